@@ -1,0 +1,98 @@
+// Shared test helpers: relative-error matrix comparison, central finite differences, random inputs.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+#include <sstream>
+
+#include <Eigen/Core>
+#include <gtest/gtest.h>
+
+#include "grammar/rotation.h"
+
+namespace grammar::test {
+
+// |a - b| / max(|a|, |b|, floor): relative error, absolute once both norms are below `floor`.
+template <class A, class B>
+double relative_error(const Eigen::MatrixBase<A>& a, const Eigen::MatrixBase<B>& b, double floor = 1.0) {
+  const double scale = std::max({a.norm(), b.norm(), floor});
+  return scale > 0.0 ? (a - b).norm() / scale : 0.0;  // scale 0: both are zero
+}
+
+// For EXPECT_TRUE(matrices_near(a, b, tol)): passes when relative_error(a, b, floor) <= tol.
+template <class A, class B>
+::testing::AssertionResult matrices_near(const Eigen::MatrixBase<A>& a, const Eigen::MatrixBase<B>& b,
+                                         double tol, double floor = 1.0) {
+  if (a.rows() != b.rows() || a.cols() != b.cols()) {
+    return ::testing::AssertionFailure() << "shapes differ: " << a.rows() << "x" << a.cols() << " vs "
+                                         << b.rows() << "x" << b.cols();
+  }
+  const double err = relative_error(a, b, floor);
+  if (err <= tol) return ::testing::AssertionSuccess();
+  std::ostringstream s;
+  s << "relative error " << err << " > " << tol << "\n got:\n" << a << "\n expected:\n" << b;
+  return ::testing::AssertionFailure() << s.str();
+}
+
+// Central differences of f: R^n -> R^m at x, as an m x n Jacobian. f takes and returns
+// Eigen::VectorXd.
+template <class F>
+Eigen::MatrixXd numeric_jacobian(F f, const Eigen::VectorXd& x, double h = 1e-6) {
+  const Eigen::VectorXd f0 = f(x);
+  Eigen::MatrixXd J(f0.size(), x.size());
+  for (Eigen::Index k = 0; k < x.size(); ++k) {
+    Eigen::VectorXd xp = x, xm = x;
+    xp[k] += h;
+    xm[k] -= h;
+    J.col(k) = (f(xp) - f(xm)) / (2.0 * h);
+  }
+  return J;
+}
+
+// Central-difference gradient of a scalar f: R^n -> R.
+template <class F>
+Eigen::VectorXd numeric_gradient(F f, const Eigen::VectorXd& x, double h = 1e-6) {
+  Eigen::VectorXd g(x.size());
+  for (Eigen::Index k = 0; k < x.size(); ++k) {
+    Eigen::VectorXd xp = x, xm = x;
+    xp[k] += h;
+    xm[k] -= h;
+    g[k] = (f(xp) - f(xm)) / (2.0 * h);
+  }
+  return g;
+}
+
+// Central differences of a matrix-valued function of a rotation on the tangent space:
+// column k of the result is d vec(f(R exp(eps e_k))) / d eps at eps = 0.
+template <class F>
+Eigen::MatrixXd tangent_jacobian(F f, const Mat3& R, double h = 1e-6) {
+  const Eigen::VectorXd f0 = f(R);
+  Eigen::MatrixXd J(f0.size(), 3);
+  for (int k = 0; k < 3; ++k) {
+    const Vec3 e = Vec3::Unit(k) * h;
+    J.col(k) = (f(R * exp_so3(e)) - f(R * exp_so3(-e))) / (2.0 * h);
+  }
+  return J;
+}
+
+// Uniformly distributed values in [-scale, scale].
+inline Eigen::MatrixXd random_matrix(std::mt19937& rng, int rows, int cols, double scale = 1.0) {
+  std::uniform_real_distribution<double> u(-scale, scale);
+  Eigen::MatrixXd m(rows, cols);
+  for (int i = 0; i < rows; ++i)
+    for (int j = 0; j < cols; ++j) m(i, j) = u(rng);
+  return m;
+}
+
+// A random unit vector.
+inline Vec3 random_unit(std::mt19937& rng) {
+  std::normal_distribution<double> n;
+  Vec3 v(n(rng), n(rng), n(rng));
+  return v.normalized();
+}
+
+// An axis-angle vector with a random axis and the given angle.
+inline Vec3 random_axis_angle(std::mt19937& rng, double angle) { return random_unit(rng) * angle; }
+
+}  // namespace grammar::test

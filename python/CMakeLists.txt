@@ -1,0 +1,7 @@
+# The pybind11 module grammar._native: one binding file per native header, nothing numeric here.
+find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
+find_package(pybind11 CONFIG REQUIRED)
+file(GLOB GRAMMAR_BINDINGS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bindings/*.cpp)
+pybind11_add_module(_native ${GRAMMAR_BINDINGS})
+target_link_libraries(_native PRIVATE grammar_core)
+install(TARGETS _native DESTINATION grammar)

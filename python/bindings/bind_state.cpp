@@ -1,0 +1,31 @@
+// Bindings for grammar/state.h: motion states x and interaction states g.
+#include <pybind11/eigen.h>
+
+#include "convert.h"
+#include "grammar/state.h"
+
+namespace py = pybind11;
+using namespace grammar;
+using namespace grammar::py_convert;
+
+void wrap_state(py::module_& m) {
+  m.attr("MOTION_STATE_SIZE") = kMotionStateSize;
+  m.attr("INTERACTION_STATE_SIZE") = kInteractionStateSize;
+  m.def("motion_states", [](const MotionClip& c, int shift) { return Eigen::MatrixXd(motion_states(c, shift)); },
+        py::arg("clip"), py::arg("shift") = 0, "T x 339 motion states, each in the canonical frame of frame t + shift.");
+  m.def(
+      "transition_states",
+      [](const MotionClip& c) {
+        RowMatrix prev, next;
+        transition_states(c, &prev, &next);
+        return py::make_tuple(Eigen::MatrixXd(prev), Eigen::MatrixXd(next));
+      },
+      py::arg("clip"), "(x_t, x_{t+1}) pairs, (T-1) x 339 each, in the canonical frame of step t.");
+  m.def(
+      "interaction_states",
+      [](const MotionClip& c, const Eigen::Vector4d& ground) {
+        return from_rows(interaction_states(c, ground), {c.num_frames(), kNumJoints, 2});
+      },
+      py::arg("clip"), py::arg("ground") = Eigen::Vector4d(0, 0, 1, 0),
+      "T x 22 x 2: signed distance to the plane n.p + d = 0 and its rate of change, per joint.");
+}

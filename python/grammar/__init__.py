@@ -1,0 +1,51 @@
+"""GraMMaR for Blender: ground-aware 3D human motion from keypoint tracks.
+
+The numeric core is native (``grammar._native``); this package re-exports it with numpy arrays in
+and out. Conventions: metres, z up, ground n.p + d = 0, SMPL-22 joints in ``JOINT_NAMES`` order,
+rotations as axis-angle (root orientation first, then the 21 local joint rotations).
+
+    >>> import grammar
+    >>> motion = grammar.read_bvh("/usr/share/assimp/models/BVH/01_01.bvh")
+    >>> result = grammar.retarget_bvh(motion)          # onto SMPL-22, metres, z up
+    >>> clip = grammar.resample(result.clip, 30.0)
+    >>> clip.joints.shape                              # (T, 22, 3)
+"""
+from ._native import (  # noqa: F401
+    CONTACT_JOINTS,
+    INTERACTION_STATE_SIZE,
+    JOINT_NAMES,
+    MOTION_STATE_SIZE,
+    PARENTS,
+    BvhMotion,
+    FileFormatError,
+    MotionClip,
+    RetargetResult,
+    axis_angle_to_quaternion,
+    bvh_forward_kinematics,
+    contact_labels,
+    detect_rig,
+    estimate_floor,
+    exp_so3,
+    forward_kinematics,
+    forward_kinematics_backward,
+    interaction_states,
+    joint_velocities,
+    log_so3,
+    matrix_to_rot6d,
+    motion_states,
+    parse_bvh,
+    quaternion_to_axis_angle,
+    read_bvh,
+    resample,
+    resample_signal,
+    retarget_bvh,
+    rot6d_to_matrix,
+    shift_vertically,
+    slice,
+    template_offsets,
+    transition_states,
+)
+from .mocap import CaptureClip, convert_bvh  # noqa: F401
+
+__version__ = "0.1.0"
+CONTACT_JOINT_NAMES = tuple(JOINT_NAMES[j] for j in CONTACT_JOINTS)
