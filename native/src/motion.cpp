@@ -40,6 +40,19 @@ int first_motion_frame(const RowMatrix& joints, double max_jump_m) {
   return begin < T ? begin : 0;
 }
 
+Eigen::VectorXi glitch_frames(const RowMatrix& joints, double fps, double max_speed) {
+  const int T = static_cast<int>(joints.rows());
+  Eigen::VectorXi glitch = Eigen::VectorXi::Zero(T);
+  const double max_step = max_speed / fps;
+  for (int t = 1; t < T; ++t)
+    for (int j = 1; j < kNumJoints && !glitch(t); ++j) {
+      const auto now = joints.block<1, 3>(t, 3 * j) - joints.block<1, 3>(t, 0);
+      const auto before = joints.block<1, 3>(t - 1, 3 * j) - joints.block<1, 3>(t - 1, 0);
+      glitch(t) = (now - before).norm() > max_step;
+    }
+  return glitch;
+}
+
 MotionClip slice(const MotionClip& clip, int begin, int end) {
   if (begin < 0 || end > clip.num_frames() || begin >= end)
     throw InvalidArgument("slice [" + std::to_string(begin) + ", " + std::to_string(end) +

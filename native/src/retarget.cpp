@@ -269,7 +269,16 @@ RetargetResult retarget_bvh(const BvhMotion& motion, const RetargetOptions& opti
   RowMatrix source(total, 3 * kNumJoints);
   for (int t = 0; t < total; ++t)
     for (int j = 0; j < kNumJoints; ++j) source.block<1, 3>(t, 3 * j) = raw[t][j].transpose();
-  const int begin = options.trim_tpose ? first_motion_frame(source) : 0;
+  int begin = 0;
+  if (options.trim_tpose) {
+    // The added T-pose, and the snap out of it, which can take a few frames at 120 Hz.
+    begin = first_motion_frame(source);
+    const double fps = 1.0 / motion.frame_time;
+    const Eigen::VectorXi glitch = glitch_frames(source, fps);
+    for (int t = 1; t < std::min<int>(total, static_cast<int>(std::ceil(fps))); ++t)
+      if (glitch(t)) begin = std::max(begin, t);
+    if (begin >= total) begin = 0;
+  }
   result.trimmed_frames = begin;
   const int T = total - begin;
   result.source_joints = source.bottomRows(T);

@@ -56,6 +56,14 @@ void wrap_motion(py::module_& m) {
         return from_rows(out, {static_cast<py::ssize_t>(out.rows()), static_cast<py::ssize_t>(out.cols())});
       },
       py::arg("signal"), py::arg("fps_in"), py::arg("fps_out"));
+  m.def(
+      "glitch_frames",
+      [](const Array& joints, double fps, double max_speed) {
+        expect_shape(joints, {-1, kNumJoints, 3}, "joints", "T x 22 x 3");
+        return Eigen::VectorXi(glitch_frames(to_rows(joints), fps, max_speed));
+      },
+      py::arg("joints"), py::arg("fps"), py::arg("max_speed") = 20.0,
+      "1 for frames entered by a joint moving faster than max_speed (m/s) relative to the pelvis.");
   m.def("slice", &slice, py::arg("clip"), py::arg("begin"), py::arg("end"));
   m.def("estimate_floor", [](const MotionClip& c) { return estimate_floor(c); }, py::arg("clip"),
         "Floor height: the lowest well-populated cluster of resting toe heights, less the toe clearance.");

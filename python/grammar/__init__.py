@@ -28,6 +28,7 @@ from ._native import (  # noqa: F401
     exp_so3,
     forward_kinematics,
     forward_kinematics_backward,
+    glitch_frames,
     interaction_states,
     joint_velocities,
     log_so3,

@@ -14,7 +14,7 @@ def _cmd_data_build(args) -> int:
     if args.report:
         os.makedirs(os.path.dirname(os.path.abspath(args.report)), exist_ok=True)
         with open(args.report, "w") as f:
-            f.write(data.report(summary, "grammar data build" + (" --force" if args.force else "") +
+            f.write(data.report(summary, "grammar data build" +
                                 f" --out {args.out} --report {args.report}") + _report_tail())
         print(f"wrote {args.report}", file=sys.stderr)
     for split, s in summary["splits"].items():

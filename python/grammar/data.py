@@ -10,6 +10,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import glob
+import hashlib
 import json
 import os
 import re
@@ -27,7 +28,7 @@ ARCHIVES = ("bandai-namco-1", "bandai-namco-2", "cmu-acrnn-dance-martial", "cmu-
 # table, not part of the data set (it is a single subject's fixture).
 EXTRA_FIXTURES = ("/usr/share/assimp/models/BVH/01_01.bvh", "/usr/share/assimp/models/BVH/01_03.bvh")
 DATASET_FILE = "motion_v1.grmd"
-PELVIS_BUCKETS = (0.0, 0.3, 0.6, 1.0, float("inf"))
+PELVIS_BUCKETS = (0.0, 0.3, 0.6, 1.0, 2.0)
 CMU_DANCE_TEST = {("martial", "10"), ("salsa", "10"), ("salsa", "25"), ("indian", "15")}
 
 
@@ -96,6 +97,13 @@ def list_sources(raw_dir: str) -> list[Source]:
             if base == "standard.bvh" or base.startswith("scaled_"):
                 continue  # a rest-pose file; metre copies of takes already included
             out.append(Source(path, f"{collection}/{short}", collection, split_of(collection, rel)))
+    seen, unique = set(), []
+    for src in out:  # the archives carry a few takes twice, under two paths
+        digest = hashlib.sha1(open(src.path, "rb").read()).hexdigest()
+        if digest not in seen:
+            seen.add(digest)
+            unique.append(src)
+    out = unique
     for path in EXTRA_FIXTURES:
         if os.path.exists(path):
             out.append(Source(path, "assimp-testmodels/" + os.path.basename(path), "assimp-testmodels", ""))
@@ -153,18 +161,22 @@ def build(out_dir: str, data_dir: str | None = None, force: bool = False, worker
             else:
                 results.append((src, cap))
 
-    kept = [(s, c) for s, c in results if s.split]
-    clips, start = [], 0
-    for s, c in kept:
-        clips.append(dataset.ClipInfo(s.name, s.split, c.rig, len(c.clip), start, c.floor_offset, c.unit,
-                                      c.source_fps, c.clip.offsets))
-        start += len(c.clip)
+    # Each glitch-free segment of a clip becomes a clip of the data set ("name#k" after the first).
+    clips, pieces, start = [], [], 0
+    for s, c in results:
+        if not s.split:
+            continue
+        for k, (a, b) in enumerate(c.segments):
+            clips.append(dataset.ClipInfo(s.name + (f"#{k}" if k else ""), s.split, c.rig, b - a, start,
+                                          c.floor_offset, c.unit, c.source_fps, c.clip.offsets))
+            pieces.append((c, a, b))
+            start += b - a
     os.makedirs(out_dir, exist_ok=True)
     dataset.write(dataset_path, 30.0, clips,
-                  np.concatenate([c.clip.trans for _, c in kept]),
-                  np.concatenate([c.clip.rotations for _, c in kept]),
-                  np.concatenate([c.clip.joints for _, c in kept]),
-                  np.concatenate([c.contacts for _, c in kept]))
+                  np.concatenate([c.clip.trans[a:b] for c, a, b in pieces]),
+                  np.concatenate([c.clip.rotations[a:b] for c, a, b in pieces]),
+                  np.concatenate([c.clip.joints[a:b] for c, a, b in pieces]),
+                  np.concatenate([c.contacts[a:b] for c, a, b in pieces]))
     summary = summarize(results, failures, time.time() - started)
     with open(summary_path, "w") as f:
         json.dump(summary, f, indent=1)
@@ -176,13 +188,13 @@ def summarize(results, failures, seconds: float) -> dict:
     names = [_native.JOINT_NAMES[j] for j in _native.CONTACT_JOINTS]
     splits = {}
     for split in dataset.SPLITS:
-        caps = [c for s, c in results if s.split == split]
-        frames = sum(len(c.clip) for c in caps)
-        min_pelvis = [float(c.clip.joints[:, 0, 2].min()) for c in caps]
-        hist = np.histogram(min_pelvis, bins=PELVIS_BUCKETS)[0] if caps else np.zeros(4, int)
-        contacts = np.concatenate([c.contacts for c in caps]).mean(0) if caps else np.zeros(9)
+        pieces = [(c, a, b) for s, c in results if s.split == split for a, b in c.segments]
+        frames = sum(b - a for _, a, b in pieces)
+        min_pelvis = [float(c.clip.joints[a:b, 0, 2].min()) for c, a, b in pieces]
+        hist = np.histogram(min_pelvis, bins=PELVIS_BUCKETS)[0] if pieces else np.zeros(4, int)
+        contacts = np.concatenate([c.contacts[a:b] for c, a, b in pieces]).mean(0) if pieces else np.zeros(9)
         splits[split] = {
-            "clips": len(caps), "frames": frames, "hours": frames / 30.0 / 3600.0,
+            "clips": len(pieces), "frames": frames, "hours": frames / 30.0 / 3600.0,
             "min_pelvis_height_histogram": {f"{a}-{b}": int(h) for a, b, h in zip(PELVIS_BUCKETS, PELVIS_BUCKETS[1:], hist)},
             "contact_rate": {n: float(r) for n, r in zip(names, contacts)},
         }
@@ -190,15 +202,19 @@ def summarize(results, failures, seconds: float) -> dict:
     for s, c in results:
         d = by_collection.setdefault(s.collection, {"rig": c.rig, "clips": 0, "err": [], "err30": [],
                                                      "max": 0.0, "max30": 0.0, "fps": set(), "unit": set(),
-                                                     "trimmed": 0, "floor": []})
+                                                     "trimmed": 0, "floor": [], "glitches": 0,
+                                                     "frames": 0, "kept": 0})
         d["clips"] += 1
         d["err"].append(c.fk_error.ravel())
         d["err30"].append(c.fk_error_30hz.ravel())
         d["max"] = max(d["max"], float(c.fk_error.max()))
-        d["max30"] = max(d["max30"], float(c.fk_error_30hz.max()))
+        d["max30"] = max(d["max30"], float(c.fk_error_30hz.max(initial=0.0)))
         d["fps"].add(round(c.source_fps, 3))
         d["unit"].add(round(c.unit, 6))
         d["trimmed"] += c.trimmed_frames
+        d["glitches"] += c.glitches
+        d["frames"] += len(c.clip)
+        d["kept"] += sum(b - a for a, b in c.segments)
         d["floor"].append(c.floor_offset)
     retarget = {}
     for name, d in by_collection.items():
@@ -207,7 +223,8 @@ def summarize(results, failures, seconds: float) -> dict:
                           "unit_m": sorted(d["unit"]), "trimmed_tpose_frames": d["trimmed"],
                           "fk_error_mean_cm": 100 * float(e.mean()), "fk_error_max_cm": 100 * d["max"],
                           "fk_error_30hz_mean_cm": 100 * float(e30.mean()), "fk_error_30hz_max_cm": 100 * d["max30"],
-                          "floor_shift_median_cm": 100 * float(np.median(d["floor"]))}
+                          "floor_shift_median_cm": 100 * float(np.median(d["floor"])),
+                          "glitch_frames": d["glitches"], "frames_30hz": d["frames"], "frames_kept": d["kept"]}
     return {"format_version": dataset.VERSION, "fps": 30.0, "seconds": seconds, "splits": splits,
             "retarget": retarget, "failures": failures}
 
@@ -234,11 +251,12 @@ def report(summary: dict, command: str) -> str:
               "Distance between each SMPL joint from forward kinematics of the retargeted rotations and bone",
               "offsets and the source rig's point it was mapped to, over every joint of every frame; at the",
               "source rate, and after both are resampled to 30 Hz.", "",
-              "| collection | rig | clips | source fps | metres per unit | T-pose frames dropped | mean (cm) | max (cm) | mean 30 Hz (cm) | max 30 Hz (cm) |",
-              "|---|---|---:|---|---|---:|---:|---:|---:|---:|"]
+              "| collection | rig | clips | source fps | metres per unit | T-pose frames dropped | glitch frames | 30 Hz frames kept | mean (cm) | max (cm) | mean 30 Hz (cm) | max 30 Hz (cm) |",
+              "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for name, r in summary["retarget"].items():
         lines.append(f"| {name} | {r['rig']} | {r['clips']} | {', '.join(f'{x:g}' for x in r['source_fps'])} | "
-                     f"{', '.join(f'{x:.5g}' for x in r['unit_m'])} | {r['trimmed_tpose_frames']} | "
+                     f"{', '.join(f'{x:.5g}' for x in r['unit_m'])} | {r['trimmed_tpose_frames']} | {r['glitch_frames']} | "
+                     f"{r['frames_kept']} of {r['frames_30hz']} | "
                      f"{r['fk_error_mean_cm']:.3f} | {r['fk_error_max_cm']:.2f} | "
                      f"{r['fk_error_30hz_mean_cm']:.3f} | {r['fk_error_30hz_max_cm']:.2f} |")
     if summary["failures"]:

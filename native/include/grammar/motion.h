@@ -41,6 +41,11 @@ void update_joints(MotionClip& clip);
 // real motion makes in one frame. Only the first few frames are examined.
 int first_motion_frame(const RowMatrix& joints, double max_jump_m = 0.08);
 
+// Frames that capture glitches (marker swaps, the snap out of an added T-pose) enter: 1 where
+// some joint moves, relative to the pelvis, faster than max_speed (m/s) from the frame before.
+// Real motion stays well below 20 m/s (fast punches and kicks reach about 10 to 14 m/s).
+Eigen::VectorXi glitch_frames(const RowMatrix& joints, double fps, double max_speed = 20.0);
+
 // Frames [begin, end) of a clip.
 MotionClip slice(const MotionClip& clip, int begin, int end);
 
