@@ -54,8 +54,9 @@ void fill_state(const MotionClip& clip, const RowMatrix& vel, const RowMatrix& t
 }
 
 RowMatrix trans_velocities(const MotionClip& clip) {
-  MotionClip root_only;
+  MotionClip root_only;  // joint_velocities takes the frame count from trans
   root_only.fps = clip.fps;
+  root_only.trans = clip.trans;
   root_only.joints = clip.trans;
   return joint_velocities(root_only);
 }
@@ -90,7 +91,7 @@ void transition_states(const MotionClip& clip, RowMatrix* prev, RowMatrix* next)
 
 RowMatrix interaction_states(const MotionClip& clip, const Plane& ground) {
   const Vec3 n = ground.head<3>();
-  if (std::abs(n.norm() - 1.0) > 1e-6)
+  if (!(std::abs(n.norm() - 1.0) <= 1e-6))  // also rejects NaN
     throw InvalidArgument("ground normal must have unit length, got length " + std::to_string(n.norm()));
   const RowMatrix vel = joint_velocities(clip);
   const int T = clip.num_frames();

@@ -54,6 +54,9 @@ py::tuple fk_backward(const Array& trans, const Array& rotations, const Array& o
   expect_shape(trans, {3}, "trans", "3");
   expect_shape(rotations, {kNumJoints, 3}, "rotations", "22 x 3");
   expect_shape(grad_joints, {kNumJoints, 3}, "grad_joints", "22 x 3");
+  expect_finite(trans, "trans");
+  expect_finite(rotations, "rotations");
+  expect_finite(grad_joints, "grad_joints");
   const Offsets bones = to_offsets(offsets);
   const JointRotations rot = Eigen::Map<const JointRotations>(rotations.data());
   const FkResult fk = forward_kinematics(Vec3(trans.data()), rot, bones);

@@ -27,19 +27,23 @@ def _cmd_data_build(args) -> int:
 
 def _report_tail() -> str:
     path = os.path.join(os.path.dirname(__file__), "data_report_notes.md")
-    return "\n" + open(path).read() if os.path.exists(path) else ""
+    if not os.path.exists(path):
+        return ""
+    with open(path) as f:
+        return "\n" + f.read()
 
 
 def _cmd_data_convert(args) -> int:
     import numpy as np
     from .mocap import convert_bvh
     cap = convert_bvh(args.bvh, fps=args.fps)
+    out = args.out if args.out.endswith(".npz") else args.out + ".npz"  # np.savez would add it
     c = cap.clip
-    np.savez(args.out, trans=c.trans, root_orient=c.rotations[:, 0], pose_body=c.rotations[:, 1:].reshape(len(c), 63),
+    np.savez(out, trans=c.trans, root_orient=c.rotations[:, 0], pose_body=c.rotations[:, 1:].reshape(len(c), 63),
              joints=c.joints, contacts=cap.contacts.astype(np.float32), offsets=c.offsets, fps=c.fps,
              ground=np.array([0.0, 0.0, 1.0, 0.0]), joint_names=np.array(_native.JOINT_NAMES))
     print(f"{args.bvh}: rig {cap.rig}, {len(c)} frames at {c.fps:g} Hz, mean retarget error "
-          f"{100 * cap.fk_error.mean():.2f} cm -> {args.out}")
+          f"{100 * cap.fk_error.mean():.2f} cm -> {out}")
     return 0
 
 

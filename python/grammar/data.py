@@ -59,8 +59,10 @@ def unpack(data_dir: str, raw_dir: str) -> None:
         dest = os.path.join(raw_dir, name)
         marker = os.path.join(dest, ".unpacked")
         stamp = f"{os.path.getsize(src)} {int(os.path.getmtime(src))}"
-        if os.path.exists(marker) and open(marker).read() == stamp:
-            continue
+        if os.path.exists(marker):
+            with open(marker) as f:
+                if f.read() == stamp:
+                    continue
         print(f"unpacking {name}.tar.xz", file=sys.stderr)
         os.makedirs(dest, exist_ok=True)
         with tarfile.open(src) as tar:
@@ -99,7 +101,8 @@ def list_sources(raw_dir: str) -> list[Source]:
             out.append(Source(path, f"{collection}/{short}", collection, split_of(collection, rel)))
     seen, unique = set(), []
     for src in out:  # the archives carry a few takes twice, under two paths
-        digest = hashlib.sha1(open(src.path, "rb").read()).hexdigest()
+        with open(src.path, "rb") as f:
+            digest = hashlib.sha1(f.read()).hexdigest()
         if digest not in seen:
             seen.add(digest)
             unique.append(src)

@@ -66,6 +66,9 @@ def _pad(n: int) -> int:
 def write(path: str, fps: float, clips: list[ClipInfo], trans, rotations, joints, contacts) -> None:
     """Writes a data set atomically (a temporary file renamed into place)."""
     n = len(trans)
+    for c in clips:
+        if c.start < 0 or c.frames < 0 or c.start + c.frames > n:
+            raise ValueError(f"clip {c.name!r} covers frames {c.start}..{c.start + c.frames} of {n}")
     arrays = [np.ascontiguousarray(trans, np.float32).reshape(n, 3),
               np.ascontiguousarray(rotations, np.float32).reshape(n, 66),
               np.ascontiguousarray(joints, np.float32).reshape(n, 66),
@@ -105,12 +108,21 @@ def read(path: str) -> MotionDataset:
     if zlib.crc32(blob[:-4]) != crc:
         fail("checksum mismatch: the file is corrupt or truncated")
     at = _HEADER.size
+    if at + nclips * _CLIP.size > len(blob) - 4:
+        fail(f"header claims {nclips} clips, more than the file holds")
     clips = []
-    for _ in range(nclips):
+    for i in range(nclips):
         rec = _CLIP.unpack_from(blob, at)
         at += _CLIP.size
-        clips.append(ClipInfo(rec[0].rstrip(b"\0").decode("utf-8"), SPLITS[rec[1]], RIGS[rec[2]], rec[3], rec[4],
-                              rec[5], rec[6], rec[7], np.array(rec[8:], np.float64).reshape(22, 3)))
+        try:
+            name = rec[0].rstrip(b"\0").decode("utf-8")
+            split, rig = SPLITS[rec[1]], RIGS[rec[2]]
+        except (UnicodeDecodeError, IndexError):
+            fail(f"clip record {i} has a bad name, split ({rec[1]}) or rig ({rec[2]})")
+        if rec[4] + rec[3] > n:
+            fail(f"clip {name!r} covers frames {rec[4]}..{rec[4] + rec[3]} of a {n}-frame data set")
+        clips.append(ClipInfo(name, split, rig, rec[3], rec[4], rec[5], rec[6], rec[7],
+                              np.array(rec[8:], np.float64).reshape(22, 3)))
     out = []
     for dtype, width in ((np.float32, 3), (np.float32, 66), (np.float32, 66), (np.uint8, 9)):
         at += _pad(at)
