@@ -4,7 +4,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <functional>
 #include <limits>
 #include <random>
 #include <vector>
@@ -12,18 +11,19 @@
 #include <gtest/gtest.h>
 
 #include "grammar/errors.h"
+#include "test_clips.h"
 #include "test_util.h"
 
 namespace grammar {
 namespace {
 
+using test::kPi;
+using test::make_clip;
 using test::matrices_near;
+using test::rot_x;
+using test::rot_y;
+using test::rot_z;
 
-constexpr double kPi = 3.14159265358979323846;
-
-Mat3 rot_z(double a) { return Eigen::AngleAxisd(a, Vec3::UnitZ()).toRotationMatrix(); }
-Mat3 rot_x(double a) { return Eigen::AngleAxisd(a, Vec3::UnitX()).toRotationMatrix(); }
-Mat3 rot_y(double a) { return Eigen::AngleAxisd(a, Vec3::UnitY()).toRotationMatrix(); }
 
 // Angle of the rotation between two rotation matrices.
 double angle_between(const Mat3& a, const Mat3& b) { return log_so3(a.transpose() * b).norm(); }
@@ -32,23 +32,6 @@ Mat3 joint_matrix(const MotionClip& clip, int t, int j) {
   return exp_so3(clip.rotations.block<1, 3>(t, 3 * j).transpose());
 }
 
-// A clip of the template body: trans(t) and, per joint, a rotation matrix as functions of the time
-// in seconds; joints by FK.
-MotionClip make_clip(int frames, double fps, const std::function<Vec3(double)>& trans,
-                     const std::function<Mat3(int, double)>& rotation) {
-  MotionClip clip;
-  clip.fps = fps;
-  clip.offsets = template_offsets();
-  clip.trans.resize(frames, 3);
-  clip.rotations.resize(frames, 3 * kNumJoints);
-  for (int t = 0; t < frames; ++t) {
-    const double time = t / fps;
-    clip.trans.row(t) = trans(time).transpose();
-    for (int j = 0; j < kNumJoints; ++j) clip.rotations.block<1, 3>(t, 3 * j) = log_so3(rotation(j, time)).transpose();
-  }
-  update_joints(clip);
-  return clip;
-}
 
 // The template body standing still at the origin, pelvis 0.95 m up.
 MotionClip standing_clip(int frames, double fps) {

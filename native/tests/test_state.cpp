@@ -4,28 +4,28 @@
 #include "grammar/state.h"
 
 #include <cmath>
-#include <functional>
 #include <random>
 
 #include <gtest/gtest.h>
 
 #include "grammar/errors.h"
+#include "test_clips.h"
 #include "test_util.h"
 
 namespace grammar {
 namespace {
 
+using test::kPi;
+using test::make_clip;
 using test::matrices_near;
-
-constexpr double kPi = 3.14159265358979323846;
+using test::rot_x;
+using test::rot_y;
+using test::rot_z;
 
 // Offsets of the blocks of the motion state (see state.h).
 constexpr int kTrans = 0, kTransVel = 3, kRootRot = 6, kRootAngVel = 15, kLocalRots = 18, kPositions = 207,
               kVelocities = 273;
 
-Mat3 rot_z(double a) { return Eigen::AngleAxisd(a, Vec3::UnitZ()).toRotationMatrix(); }
-Mat3 rot_x(double a) { return Eigen::AngleAxisd(a, Vec3::UnitX()).toRotationMatrix(); }
-Mat3 rot_y(double a) { return Eigen::AngleAxisd(a, Vec3::UnitY()).toRotationMatrix(); }
 
 // Row-major 3x3 at `at` of a state row.
 Mat3 matrix_at(const Eigen::Ref<const Eigen::RowVectorXd>& x, int at) {
@@ -36,22 +36,6 @@ Mat3 matrix_at(const Eigen::Ref<const Eigen::RowVectorXd>& x, int at) {
 }
 Vec3 vec_at(const Eigen::Ref<const Eigen::RowVectorXd>& x, int at) { return Vec3(x(at), x(at + 1), x(at + 2)); }
 
-// A clip of the template body with trans and per-joint rotations as functions of time (s).
-MotionClip make_clip(int frames, double fps, const std::function<Vec3(double)>& trans,
-                     const std::function<Mat3(int, double)>& rotation) {
-  MotionClip clip;
-  clip.fps = fps;
-  clip.offsets = template_offsets();
-  clip.trans.resize(frames, 3);
-  clip.rotations.resize(frames, 3 * kNumJoints);
-  for (int t = 0; t < frames; ++t) {
-    const double s = t / fps;
-    clip.trans.row(t) = trans(s).transpose();
-    for (int j = 0; j < kNumJoints; ++j) clip.rotations.block<1, 3>(t, 3 * j) = log_so3(rotation(j, s)).transpose();
-  }
-  update_joints(clip);
-  return clip;
-}
 
 // A varied motion: the body walks along a curve, turning (yaw over more than pi), leaning and
 // bobbing, with every joint moving by its own smooth random rotation.
