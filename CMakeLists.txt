@@ -20,7 +20,9 @@ if(GRAMMAR_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 if(GRAMMAR_NATIVE_ARCH)
-  add_compile_options(-march=native)
+  # AVX2/AVX-512 for Eigen's products (the trainer is 2-3x faster). GCC 12 warns falsely about
+  # Eigen's AVX-512 reductions under -Wall.
+  add_compile_options(-march=native -Wno-maybe-uninitialized)
 endif()
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)

@@ -11,6 +11,8 @@ void wrap_bvh(py::module_& m);
 void wrap_motion(py::module_& m);
 void wrap_retarget(py::module_& m);
 void wrap_state(py::module_& m);
+void wrap_weights(py::module_& m);
+void wrap_model(py::module_& m);
 
 PYBIND11_MODULE(_native, m) {
   m.doc() = "Native core of GraMMaR for Blender (see the grammar package for documentation).";
@@ -22,4 +24,6 @@ PYBIND11_MODULE(_native, m) {
   wrap_motion(m);
   wrap_retarget(m);
   wrap_state(m);
+  wrap_weights(m);
+  wrap_model(m);
 }

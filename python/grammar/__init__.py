@@ -9,6 +9,8 @@ rotations as axis-angle (root orientation first, then the 21 local joint rotatio
     >>> result = grammar.retarget_bvh(motion)          # onto SMPL-22, metres, z up
     >>> clip = grammar.resample(result.clip, 30.0)
     >>> clip.joints.shape                              # (T, 22, 3)
+    >>> model = grammar.MotionModel.load("models/grammar.grmw")  # the trained motion prior
+    >>> mean, log_var = model.prior_motion(x_prev)              # B x 339 states in, B x 48 out
 """
 from ._native import (  # noqa: F401
     CONTACT_JOINTS,
@@ -16,10 +18,16 @@ from ._native import (  # noqa: F401
     JOINT_NAMES,
     MOTION_STATE_SIZE,
     PARENTS,
+    RESIDUAL_SIZE,
+    WEIGHT_FILE_VERSION,
     BvhMotion,
     FileFormatError,
     MotionClip,
+    MotionModel,
     RetargetResult,
+    Trainer,
+    TransitionSet,
+    apply_residuals,
     axis_angle_to_quaternion,
     bvh_forward_kinematics,
     contact_labels,
@@ -37,14 +45,19 @@ from ._native import (  # noqa: F401
     parse_bvh,
     quaternion_to_axis_angle,
     read_bvh,
+    read_weight_file,
+    recanonicalize,
+    residual_targets,
     resample,
     resample_signal,
     retarget_bvh,
     rot6d_to_matrix,
+    set_num_threads,
     shift_vertically,
     slice,
     template_offsets,
     transition_states,
+    write_weight_file,
 )
 from .mocap import CaptureClip, convert_bvh  # noqa: F401
 

@@ -47,6 +47,37 @@ def _cmd_data_convert(args) -> int:
     return 0
 
 
+def _cmd_train(args) -> int:
+    from . import train
+    if args.threads:
+        _native.set_num_threads(args.threads)
+    if not os.path.exists(args.data):
+        raise ValueError(f"{args.data}: no such data set; run `grammar data build` first")
+    sets = train.load_splits(args.data, max_clips=args.max_clips)
+    command = "grammar " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("grammar") else \
+        "grammar train " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
+                                    if k not in ("func", "command") and v not in (None, False))
+    overrides = {}
+    if args.windows_per_epoch:
+        overrides["windows_per_epoch"] = args.windows_per_epoch
+    summary = train.train(sets, args.out, variant=args.variant, size=args.size, epochs=args.epochs, seed=args.seed,
+                          resume=args.resume, command=command, **overrides)
+    v = summary.get("validation", {})
+    print(f"{args.out}: {summary['architecture']}, {summary['epochs']} epochs in "
+          f"{summary['train_seconds'] / 60:.1f} min, best rollout validation loss "
+          f"{summary.get('validation_rollout', {}).get('total', float('nan')):.3f} "
+          f"(epoch {summary.get('best_epoch')})")
+    return 0
+
+
+def _cmd_sample(args) -> int:
+    from . import rollout
+    out = rollout.sample_to_file(args.model, args.out, seconds=args.seconds, seed=args.seed, start=args.start,
+                                data=args.data, count=args.count)
+    print(f"wrote {out}")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="grammar", description="Ground-aware 3D human motion (GraMMaR).")
     sub = p.add_subparsers(dest="command", required=True)
@@ -63,6 +94,28 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True)
     c.add_argument("--fps", type=float, default=0.0, help="the file's real frame rate, if its header is wrong")
     c.set_defaults(func=_cmd_data_convert)
+    t = sub.add_parser("train", help="train the motion model (GraMMaR or the HuMoR baseline) on the data set")
+    t.add_argument("--data", default="build/data/motion_v1.grmd", help="data set file (grammar data build)")
+    t.add_argument("--out", required=True, help="weight file to write (.grmw); .ckpt, .csv, .png next to it")
+    t.add_argument("--variant", choices=("grammar", "humor"), default="grammar")
+    t.add_argument("--size", choices=("small", "medium", "large"), default="medium")
+    t.add_argument("--epochs", type=int, default=30)
+    t.add_argument("--seed", type=int, default=1)
+    t.add_argument("--resume", action="store_true", help="continue from OUT's checkpoint if there is one")
+    t.add_argument("--threads", type=int, default=0, help="threads (default: all cores)")
+    t.add_argument("--max-clips", type=int, default=None, help="use only the first N clips of each split")
+    t.add_argument("--windows-per-epoch", type=int, default=0, help="sequences per epoch (default: all data)")
+    t.set_defaults(func=_cmd_train)
+    s = sub.add_parser("sample", help="generate motion by sampling a model's conditional priors")
+    s.add_argument("model", help="weight file (.grmw)")
+    s.add_argument("--out", required=True, help=".npz to write")
+    s.add_argument("--seconds", type=float, default=5.0)
+    s.add_argument("--count", type=int, default=1, help="how many motions (from different initial states)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--start", default=None, help="initial state: a .npz from `grammar data convert` (first frame)")
+    s.add_argument("--data", default="build/data/motion_v1.grmd",
+                   help="data set to take initial states from when --start is not given (test split)")
+    s.set_defaults(func=_cmd_sample)
     return p
 
 

@@ -1,0 +1,607 @@
+#include "grammar/model.h"
+
+#include <cmath>
+#include <sstream>
+
+#include "grammar/errors.h"
+#include "grammar/rotation.h"
+
+namespace grammar {
+
+using nn::Matrix;
+using nn::Vector;
+
+namespace {
+
+constexpr int kXJoints = 207, kXJointVel = 273;  // where joints and their velocities start in x
+constexpr int kRJoints = 75, kRJointVel = 141;   // ... and in the residual
+constexpr int kNumRotations = 22;
+constexpr int kContactOut = kNumContactJoints;
+
+// Where rotation k (0 the root, k the k-th body joint) lives in x (9, row-major) and in r (3).
+int x_rotation(int k) { return k == 0 ? 6 : 18 + 9 * (k - 1); }
+int r_rotation(int k) { return k == 0 ? 6 : 12 + 3 * (k - 1); }
+// Additive parts as (x index, r index, count).
+constexpr int kAdditive[5][3] = {{0, 0, 3}, {3, 3, 3}, {15, 9, 3}, {kXJoints, kRJoints, 66}, {kXJointVel, kRJointVel, 66}};
+
+Mat3 get_rotation(const Matrix& x, Eigen::Index col, int k) {
+  const int at = x_rotation(k);
+  Mat3 R;
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) R(r, c) = x(at + 3 * r + c, col);
+  return R;
+}
+void set_rotation(Matrix* x, Eigen::Index col, int k, const Mat3& R) {
+  const int at = x_rotation(k);
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) (*x)(at + 3 * r + c, col) = static_cast<float>(R(r, c));
+}
+Vec3 get3(const Matrix& m, int row, Eigen::Index col) { return m.block<3, 1>(row, col).cast<double>(); }
+
+Matrix normalize(const Matrix& v, const Vector& mean, const Vector& std) {
+  return ((v.colwise() - mean).array().colwise() / std.array()).matrix();
+}
+Matrix vstack(const Matrix& a, const Matrix& b) {
+  Matrix out(a.rows() + b.rows(), a.cols());
+  out << a, b;
+  return out;
+}
+
+// KL(N(mq, exp(lq)) || N(mp, exp(lp))) summed over rows, averaged over columns; gradients scaled
+// by `scale` written to the four d* matrices when they are not null.
+double gaussian_kl(const Gaussian& q, const Gaussian& p, float scale, Matrix* dmq, Matrix* dlq, Matrix* dmp,
+                   Matrix* dlp) {
+  const Eigen::ArrayXXf vq = q.log_var.array().exp(), inv_vp = (-p.log_var.array()).exp();
+  const Eigen::ArrayXXf diff = q.mean.array() - p.mean.array();
+  const Eigen::ArrayXXf kl = 0.5f * (p.log_var.array() - q.log_var.array() + (vq + diff.square()) * inv_vp - 1.0f);
+  const double B = static_cast<double>(q.mean.cols());
+  if (dmq) {
+    const float s = scale / static_cast<float>(B);
+    *dmq = (s * diff * inv_vp).matrix();
+    *dmp = -*dmq;
+    *dlq = (s * 0.5f * (vq * inv_vp - 1.0f)).matrix();
+    *dlp = (s * 0.5f * (1.0f - (vq + diff.square()) * inv_vp)).matrix();
+  }
+  return kl.cast<double>().sum() / B;
+}
+
+Gaussian split(const Matrix& out, int latent) { return {out.topRows(latent), out.bottomRows(latent)}; }
+
+// d/da of L(exp(a) P) from G = dL/dR at R = exp(a) P: J_r(a) vee(G R^T - R G^T).
+Vec3 rotation_residual_gradient(const Vec3& a, const Mat3& R, const Mat3& G) {
+  const Mat3 M = G * R.transpose();
+  const Vec3 w(M(2, 1) - M(1, 2), M(0, 2) - M(2, 0), M(1, 0) - M(0, 1));
+  return right_jacobian_so3(a) * w;
+}
+
+}  // namespace
+
+// ---- small types ----
+
+std::string ModelConfig::describe() const {
+  std::ostringstream s;
+  s << (interaction ? "GraMMaR" : "HuMoR baseline") << ": encoder/prior " << depth << "x" << hidden << ", decoder "
+    << decoder_depth << "x" << decoder_hidden << ", latent " << latent_motion;
+  if (interaction) s << "+" << latent_interaction << ", interaction " << depth << "x" << interaction_hidden;
+  return s.str();
+}
+
+LossTerms& LossTerms::operator+=(const LossTerms& o) {
+  reconstruction_x += o.reconstruction_x;
+  reconstruction_g += o.reconstruction_g;
+  kl_motion += o.kl_motion;
+  kl_interaction += o.kl_interaction;
+  consistency += o.consistency;
+  contact += o.contact;
+  joint_consistency += o.joint_consistency;
+  total += o.total;
+  return *this;
+}
+
+LossTerms LossTerms::scaled(double s) const {
+  LossTerms r = *this;
+  r.reconstruction_x *= s;
+  r.reconstruction_g *= s;
+  r.kl_motion *= s;
+  r.kl_interaction *= s;
+  r.consistency *= s;
+  r.contact *= s;
+  r.joint_consistency *= s;
+  r.total *= s;
+  return r;
+}
+
+// ---- residuals and statistics ----
+
+Matrix residual_targets(const Matrix& x_prev, const Matrix& x_next) {
+  if (x_prev.rows() != kMotionStateSize || x_next.rows() != kMotionStateSize || x_prev.cols() != x_next.cols())
+    throw InvalidArgument("residual targets: expected two 339 x B matrices, got " + std::to_string(x_prev.rows()) +
+                          " x " + std::to_string(x_prev.cols()) + " and " + std::to_string(x_next.rows()) + " x " +
+                          std::to_string(x_next.cols()));
+  Matrix r(kResidualSize, x_prev.cols());
+#pragma omp parallel for schedule(static)
+  for (Eigen::Index b = 0; b < x_prev.cols(); ++b) {
+    for (const auto& a : kAdditive)
+      r.block(a[1], b, a[2], 1) = x_next.block(a[0], b, a[2], 1) - x_prev.block(a[0], b, a[2], 1);
+    for (int k = 0; k < kNumRotations; ++k) {
+      const Mat3 P = project_to_rotation(get_rotation(x_prev, b, k));
+      const Mat3 N = project_to_rotation(get_rotation(x_next, b, k));
+      r.block<3, 1>(r_rotation(k), b) = log_so3(N * P.transpose()).cast<float>();
+    }
+  }
+  return r;
+}
+
+namespace {
+void mean_std(const Matrix& m, float floor, Vector* mean, Vector* std) {
+  const Eigen::MatrixXd d = m.cast<double>();
+  const Eigen::VectorXd mu = d.rowwise().mean();
+  const Eigen::VectorXd var = (d.colwise() - mu).array().square().rowwise().mean();
+  *mean = mu.cast<float>();
+  *std = var.array().sqrt().max(static_cast<double>(floor)).cast<float>().matrix();
+}
+}  // namespace
+
+Normalization compute_normalization(const Transitions& data) {
+  if (data.size() < 2) throw InvalidArgument("normalisation needs at least 2 transitions, got " + std::to_string(data.size()));
+  Normalization n;
+  mean_std(data.x_prev, 1e-2f, &n.x_mean, &n.x_std);
+  mean_std(data.g_prev, 1e-2f, &n.g_mean, &n.g_std);
+  mean_std(residual_targets(data.x_prev, data.x_next), 1e-4f, &n.dx_mean, &n.dx_std);
+  mean_std(data.g_next - data.g_prev, 1e-4f, &n.dg_mean, &n.dg_std);
+  return n;
+}
+
+// ---- the model ----
+
+MotionModel::MotionModel(const ModelConfig& config, const Normalization& normalization)
+    : config_(config), norm_(normalization) {
+  auto check = [](const Vector& v, int n, const char* what) {
+    if (v.size() != n)
+      throw InvalidArgument(std::string("normalisation ") + what + ": expected " + std::to_string(n) + " values, got " +
+                            std::to_string(v.size()));
+    if (!v.allFinite()) throw InvalidArgument(std::string("normalisation ") + what + " holds NaN or infinite values");
+  };
+  check(norm_.x_mean, kMotionStateSize, "x_mean");
+  check(norm_.x_std, kMotionStateSize, "x_std");
+  check(norm_.dx_mean, kResidualSize, "dx_mean");
+  check(norm_.dx_std, kResidualSize, "dx_std");
+  if (config.interaction) {
+    check(norm_.g_mean, kInteractionStateSize, "g_mean");
+    check(norm_.g_std, kInteractionStateSize, "g_std");
+    check(norm_.dg_mean, kInteractionStateSize, "dg_mean");
+    check(norm_.dg_std, kInteractionStateSize, "dg_std");
+  }
+  const int Lm = config.latent_motion, Lg = config.latent_interaction;
+  if (Lm <= 0 || (config.interaction && Lg <= 0))
+    throw InvalidArgument("latent sizes must be positive, got " + std::to_string(Lm) + " and " + std::to_string(Lg));
+  motion_encoder_ = nn::Mlp({2 * kMotionStateSize, 0, config.hidden, config.depth, 2 * Lm}, "motion_encoder");
+  motion_prior_ = nn::Mlp({kMotionStateSize, 0, config.hidden, config.depth, 2 * Lm}, "motion_prior");
+  const int g_in = config.interaction ? kInteractionStateSize : 0;
+  const int g_out = config.interaction ? kInteractionStateSize : 0;
+  if (config.interaction) {
+    interaction_encoder_ =
+        nn::Mlp({2 * kInteractionStateSize, 0, config.interaction_hidden, config.depth, 2 * Lg}, "interaction_encoder");
+    interaction_prior_ =
+        nn::Mlp({kInteractionStateSize, 0, config.interaction_hidden, config.depth, 2 * Lg}, "interaction_prior");
+  }
+  decoder_ = nn::Mlp({kMotionStateSize + g_in, latent_size(), config.decoder_hidden, config.decoder_depth,
+                      kResidualSize + g_out + kContactOut},
+                     "decoder");
+}
+
+void MotionModel::init(uint64_t seed) {
+  std::mt19937 rng(static_cast<std::mt19937::result_type>(seed));
+  motion_encoder_.init(rng, 0.1f);
+  motion_prior_.init(rng, 0.1f);
+  if (config_.interaction) {
+    interaction_encoder_.init(rng, 0.1f);
+    interaction_prior_.init(rng, 0.1f);
+  }
+  decoder_.init(rng, 0.1f);
+}
+
+nn::ParameterList MotionModel::parameters() {
+  nn::ParameterList list;
+  for (nn::Mlp* m : {&motion_encoder_, &motion_prior_, &interaction_encoder_, &interaction_prior_, &decoder_}) {
+    if (m->config().output == 0) continue;  // the baseline has no interaction networks
+    for (nn::Parameter* p : m->parameters()) list.push_back(p);
+  }
+  return list;
+}
+
+Gaussian MotionModel::encode_motion(const Matrix& x_prev, const Matrix& x_next) const {
+  const Matrix in = vstack(normalize(x_prev, norm_.x_mean, norm_.x_std), normalize(x_next, norm_.x_mean, norm_.x_std));
+  return split(motion_encoder_.forward(in, nullptr, nullptr), config_.latent_motion);
+}
+
+Gaussian MotionModel::prior_motion(const Matrix& x_prev) const {
+  return split(motion_prior_.forward(normalize(x_prev, norm_.x_mean, norm_.x_std), nullptr, nullptr),
+               config_.latent_motion);
+}
+
+Gaussian MotionModel::encode_interaction(const Matrix& g_prev, const Matrix& g_next) const {
+  if (!config_.interaction) throw InvalidArgument("the HuMoR baseline has no interaction encoder");
+  const Matrix in = vstack(normalize(g_prev, norm_.g_mean, norm_.g_std), normalize(g_next, norm_.g_mean, norm_.g_std));
+  return split(interaction_encoder_.forward(in, nullptr, nullptr), config_.latent_interaction);
+}
+
+Gaussian MotionModel::prior_interaction(const Matrix& g_prev) const {
+  if (!config_.interaction) throw InvalidArgument("the HuMoR baseline has no interaction prior");
+  return split(interaction_prior_.forward(normalize(g_prev, norm_.g_mean, norm_.g_std), nullptr, nullptr),
+               config_.latent_interaction);
+}
+
+Matrix apply_residuals(const Matrix& x_prev, const Matrix& r) {
+  if (x_prev.rows() != kMotionStateSize || r.rows() != kResidualSize || x_prev.cols() != r.cols())
+    throw InvalidArgument("apply_residuals: expected 339 x B states and 207 x B residuals, got " +
+                          std::to_string(x_prev.rows()) + " x " + std::to_string(x_prev.cols()) + " and " +
+                          std::to_string(r.rows()) + " x " + std::to_string(r.cols()));
+  Matrix x(kMotionStateSize, x_prev.cols());
+#pragma omp parallel for schedule(static)
+  for (Eigen::Index b = 0; b < x_prev.cols(); ++b) {
+    for (const auto& a : kAdditive) x.block(a[0], b, a[2], 1) = x_prev.block(a[0], b, a[2], 1) + r.block(a[1], b, a[2], 1);
+    for (int k = 0; k < kNumRotations; ++k)
+      set_rotation(&x, b, k, exp_so3(get3(r, r_rotation(k), b)) * get_rotation(x_prev, b, k));
+  }
+  return x;
+}
+
+Matrix MotionModel::assemble(const Matrix& x_prev, const Matrix& residual) const {
+  return apply_residuals(x_prev, (residual.array().colwise() * norm_.dx_std.array()).colwise() + norm_.dx_mean.array());
+}
+
+namespace {
+// g recomputed from a motion state: each joint's height and vertical velocity (ground z = 0).
+Matrix interaction_from_state(const Matrix& x) {
+  Matrix g(kInteractionStateSize, x.cols());
+  for (int j = 0; j < kNumJoints; ++j) {
+    g.row(2 * j) = x.row(kXJoints + 3 * j + 2);
+    g.row(2 * j + 1) = x.row(kXJointVel + 3 * j + 2);
+  }
+  return g;
+}
+}  // namespace
+
+Prediction MotionModel::decode(const Matrix& z, const Matrix& x_prev, const Matrix& g_prev) const {
+  if (z.rows() != latent_size() || x_prev.rows() != kMotionStateSize || z.cols() != x_prev.cols())
+    throw InvalidArgument("decode: expected z " + std::to_string(latent_size()) + " x B and x_prev 339 x B, got " +
+                          std::to_string(z.rows()) + " x " + std::to_string(z.cols()) + " and " +
+                          std::to_string(x_prev.rows()) + " x " + std::to_string(x_prev.cols()));
+  Matrix in = normalize(x_prev, norm_.x_mean, norm_.x_std);
+  if (config_.interaction) {
+    if (g_prev.rows() != kInteractionStateSize || g_prev.cols() != x_prev.cols())
+      throw InvalidArgument("decode: expected g_prev 44 x " + std::to_string(x_prev.cols()));
+    in = vstack(in, normalize(g_prev, norm_.g_mean, norm_.g_std));
+  }
+  const Matrix out = decoder_.forward(in, &z, nullptr);
+  Prediction p;
+  p.x = assemble(x_prev, out.topRows(kResidualSize));
+  if (config_.interaction) {
+    p.g = g_prev + ((out.middleRows(kResidualSize, kInteractionStateSize).array().colwise() * norm_.dg_std.array())
+                        .colwise() +
+                    norm_.dg_mean.array())
+                       .matrix();
+  } else {
+    p.g = interaction_from_state(p.x);
+  }
+  p.contact_logits = out.bottomRows(kContactOut);
+  return p;
+}
+
+LossTerms MotionModel::train_step(const Transitions& batch, const LossWeights& weights, uint64_t noise_seed,
+                                  Prediction* predicted) {
+  std::mt19937 rng(static_cast<std::mt19937::result_type>(noise_seed));
+  std::normal_distribution<float> normal;
+  Matrix noise(latent_size(), batch.size());
+  for (Eigen::Index k = 0; k < noise.size(); ++k) noise.data()[k] = normal(rng);
+  return run(batch, weights, &noise, true, predicted);
+}
+
+LossTerms MotionModel::evaluate(const Transitions& batch, const LossWeights& weights, Prediction* predicted) const {
+  // run() writes gradients only when asked to; here it only reads the model.
+  return const_cast<MotionModel*>(this)->run(batch, weights, nullptr, false, predicted);
+}
+
+LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const Matrix* noise, bool backward,
+                           Prediction* predicted) {
+  const int B = batch.size();
+  const bool gi = config_.interaction;
+  auto expect = [&](const Matrix& m, int rows, const char* what) {
+    if (m.rows() != rows || m.cols() != B)
+      throw InvalidArgument(std::string("batch ") + what + ": expected " + std::to_string(rows) + " x " +
+                            std::to_string(B) + ", got " + std::to_string(m.rows()) + " x " + std::to_string(m.cols()));
+  };
+  if (B < 1) throw InvalidArgument("batch: expected at least one transition");
+  expect(batch.x_next, kMotionStateSize, "x_next");
+  expect(batch.x_prev, kMotionStateSize, "x_prev");
+  expect(batch.contacts, kContactOut, "contacts");
+  expect(batch.offsets, 3 * kNumJoints, "offsets");
+  if (gi) {
+    expect(batch.g_prev, kInteractionStateSize, "g_prev");
+    expect(batch.g_next, kInteractionStateSize, "g_next");
+  }
+  const int Lm = config_.latent_motion, Lg = gi ? config_.latent_interaction : 0;
+  const float inv_B = 1.0f / static_cast<float>(B);
+  LossTerms loss;
+
+  // Encoders and priors.
+  const Matrix xp = normalize(batch.x_prev, norm_.x_mean, norm_.x_std);
+  const Matrix xn = normalize(batch.x_next, norm_.x_mean, norm_.x_std);
+  nn::Mlp::Cache c_qm, c_pm, c_qg, c_pg, c_dec;
+  const Gaussian qm = split(motion_encoder_.forward(vstack(xp, xn), nullptr, backward ? &c_qm : nullptr), Lm);
+  const Gaussian pm = split(motion_prior_.forward(xp, nullptr, backward ? &c_pm : nullptr), Lm);
+  Matrix gp, gn;
+  Gaussian qg, pg;
+  if (gi) {
+    gp = normalize(batch.g_prev, norm_.g_mean, norm_.g_std);
+    gn = normalize(batch.g_next, norm_.g_mean, norm_.g_std);
+    qg = split(interaction_encoder_.forward(vstack(gp, gn), nullptr, backward ? &c_qg : nullptr), Lg);
+    pg = split(interaction_prior_.forward(gp, nullptr, backward ? &c_pg : nullptr), Lg);
+  }
+
+  // Latent: reparameterised sample, or the posterior mean.
+  Matrix z(Lm + Lg, B);
+  z.topRows(Lm) = qm.mean;
+  if (gi) z.bottomRows(Lg) = qg.mean;
+  Matrix sigma_eps;  // exp(0.5 log_var) * eps, for the backward pass
+  if (noise) {
+    Matrix log_var(Lm + Lg, B);
+    log_var.topRows(Lm) = qm.log_var;
+    if (gi) log_var.bottomRows(Lg) = qg.log_var;
+    sigma_eps = ((0.5f * log_var.array()).exp() * noise->array()).matrix();
+    z += sigma_eps;
+  }
+
+  // Decoder.
+  const Matrix dec_in = gi ? vstack(xp, gp) : xp;
+  const Matrix out = decoder_.forward(dec_in, &z, backward ? &c_dec : nullptr);
+  Matrix dout = Matrix::Zero(out.rows(), B);
+  const auto r_x = out.topRows(kResidualSize);
+
+  // Reconstruction of x (in normalised residual units).
+  const Matrix t_x = normalize(residual_targets(batch.x_prev, batch.x_next), norm_.dx_mean, norm_.dx_std);
+  loss.reconstruction_x = (r_x - t_x).cast<double>().squaredNorm() * inv_B;
+  dout.topRows(kResidualSize) = (2.0f * w.reconstruction_x * inv_B) * (r_x - t_x);
+
+  // Reconstruction of g.
+  Matrix g_hat;
+  if (gi) {
+    const auto r_g = out.middleRows(kResidualSize, kInteractionStateSize);
+    const Matrix t_g = normalize(batch.g_next - batch.g_prev, norm_.dg_mean, norm_.dg_std);
+    loss.reconstruction_g = (r_g - t_g).cast<double>().squaredNorm() * inv_B;
+    dout.middleRows(kResidualSize, kInteractionStateSize) = (2.0f * w.reconstruction_g * inv_B) * (r_g - t_g);
+    g_hat = batch.g_prev +
+            ((r_g.array().colwise() * norm_.dg_std.array()).colwise() + norm_.dg_mean.array()).matrix();
+  }
+
+  // KL terms.
+  Matrix dmq, dlq, dmp, dlp, dmqg, dlqg, dmpg, dlpg;
+  loss.kl_motion = gaussian_kl(qm, pm, w.kl, backward ? &dmq : nullptr, &dlq, &dmp, &dlp);
+  if (gi) loss.kl_interaction = gaussian_kl(qg, pg, w.kl, backward ? &dmqg : nullptr, &dlqg, &dmpg, &dlpg);
+
+  // Contacts: binary cross-entropy with logits.
+  {
+    const auto logits = out.bottomRows(kContactOut).array();
+    const auto y = batch.contacts.array();
+    const Eigen::ArrayXXf softplus = logits.max(0.0f) + (-logits.abs()).exp().log1p();
+    loss.contact = (softplus - y * logits).cast<double>().sum() * inv_B;
+    const Eigen::ArrayXXf sigmoid = 1.0f / (1.0f + (-logits).exp());
+    dout.bottomRows(kContactOut) = ((w.contact * inv_B) * (sigmoid - y)).matrix();
+  }
+
+  // The predicted state in physical units; the physical residual gradients below are converted
+  // to normalised-residual gradients through dx_std.
+  const Matrix x_hat = assemble(batch.x_prev, r_x);
+  Matrix dx_hat = Matrix::Zero(kMotionStateSize, B);  // physical gradients of additive parts
+  Matrix dr_rot = Matrix::Zero(kResidualSize, B);     // physical gradients of axis-angle residuals
+
+  // Consistency of the predicted g with the predicted joints on the true ground (z = 0 here).
+  if (gi) {
+    const Matrix f = interaction_from_state(x_hat);
+    const Matrix d = ((g_hat - f).array().colwise() / norm_.dg_std.array()).matrix();
+    loss.consistency = d.cast<double>().squaredNorm() * inv_B;
+    const Matrix dg = ((2.0f * w.consistency * inv_B) * d.array()).colwise() / norm_.dg_std.array();
+    dout.middleRows(kResidualSize, kInteractionStateSize).array() += dg.array().colwise() * norm_.dg_std.array();
+    for (int j = 0; j < kNumJoints; ++j) {
+      dx_hat.row(kXJoints + 3 * j + 2) -= dg.row(2 * j);
+      dx_hat.row(kXJointVel + 3 * j + 2) -= dg.row(2 * j + 1);
+    }
+  }
+
+  // Joint consistency: predicted joints against forward kinematics of the predicted rotations.
+  const double fk_scale = norm_.dx_std.segment(kRJoints, 66).cast<double>().mean();
+  std::vector<double> fk_loss(B, 0.0);
+#pragma omp parallel for schedule(static)
+  for (int b = 0; b < B; ++b) {
+    std::array<Mat3, kNumJoints> R, G, dG;
+    std::array<Vec3, kNumJoints> p, dp;
+    for (int k = 0; k < kNumJoints; ++k) R[k] = get_rotation(x_hat, b, k);
+    G[0] = R[0];
+    p[0] = get3(x_hat, 0, b);
+    for (int j = 1; j < kNumJoints; ++j) {
+      const int par = kParents[j];
+      G[j] = G[par] * R[j];
+      p[j] = p[par] + G[par] * get3(batch.offsets, 3 * j, b);
+    }
+    double sum = 0.0;
+    for (int j = 0; j < kNumJoints; ++j) {
+      const Vec3 diff = (get3(x_hat, kXJoints + 3 * j, b) - p[j]) / fk_scale;
+      sum += diff.squaredNorm();
+      const Vec3 g = (2.0 * w.joint_consistency * inv_B / fk_scale) * diff;
+      dx_hat.block<3, 1>(kXJoints + 3 * j, b) += g.cast<float>();
+      dp[j] = -g;
+      dG[j].setZero();
+    }
+    fk_loss[b] = sum;
+    if (!backward) continue;
+    for (int j = kNumJoints - 1; j >= 1; --j) {
+      const int par = kParents[j];
+      dp[par] += dp[j];
+      dG[par] += dp[j] * get3(batch.offsets, 3 * j, b).transpose();
+      const Mat3 dR = G[par].transpose() * dG[j];
+      dG[par] += dG[j] * R[j].transpose();
+      const Vec3 a = (get3(out, r_rotation(j), b).array() * norm_.dx_std.segment<3>(r_rotation(j)).cast<double>().array() +
+                      norm_.dx_mean.segment<3>(r_rotation(j)).cast<double>().array())
+                         .matrix();
+      dr_rot.block<3, 1>(r_rotation(j), b) += rotation_residual_gradient(a, R[j], dR).cast<float>();
+    }
+    const Vec3 a0 = (get3(out, r_rotation(0), b).array() * norm_.dx_std.segment<3>(r_rotation(0)).cast<double>().array() +
+                     norm_.dx_mean.segment<3>(r_rotation(0)).cast<double>().array())
+                        .matrix();
+    dr_rot.block<3, 1>(r_rotation(0), b) += rotation_residual_gradient(a0, R[0], dG[0]).cast<float>();
+    dx_hat.block<3, 1>(0, b) += dp[0].cast<float>();
+  }
+  for (double v : fk_loss) loss.joint_consistency += v;
+  loss.joint_consistency *= inv_B;
+
+  loss.total = w.reconstruction_x * loss.reconstruction_x + w.reconstruction_g * loss.reconstruction_g +
+               w.kl * (loss.kl_motion + loss.kl_interaction) + w.consistency * loss.consistency +
+               w.contact * loss.contact + w.joint_consistency * loss.joint_consistency;
+
+  if (predicted) {
+    predicted->x = x_hat;
+    predicted->g = gi ? g_hat : interaction_from_state(x_hat);
+    predicted->contact_logits = out.bottomRows(kContactOut);
+  }
+  if (!backward) return loss;
+
+  // Physical residual gradients to normalised ones.
+  for (const auto& a : kAdditive) dr_rot.middleRows(a[1], a[2]) += dx_hat.middleRows(a[0], a[2]);
+  dout.topRows(kResidualSize).array() += dr_rot.array().colwise() * norm_.dx_std.array();
+
+  // Back through the decoder, the reparameterisation and the encoders/priors.
+  Matrix dz;
+  decoder_.backward(c_dec, dout, nullptr, &dz);
+  if (noise) {
+    Matrix dlog_var = 0.5f * (dz.array() * sigma_eps.array()).matrix();
+    dlq += dlog_var.topRows(Lm);
+    if (gi) dlqg += dlog_var.bottomRows(Lg);
+  }
+  dmq += dz.topRows(Lm);
+  motion_encoder_.backward(c_qm, vstack(dmq, dlq), nullptr, nullptr);
+  motion_prior_.backward(c_pm, vstack(dmp, dlp), nullptr, nullptr);
+  if (gi) {
+    dmqg += dz.bottomRows(Lg);
+    interaction_encoder_.backward(c_qg, vstack(dmqg, dlqg), nullptr, nullptr);
+    interaction_prior_.backward(c_pg, vstack(dmpg, dlpg), nullptr, nullptr);
+  }
+  return loss;
+}
+
+// ---- re-canonicalisation ----
+
+void recanonicalize(Matrix* x, std::vector<Mat3>* yaw, std::vector<Vec3>* origin) {
+  if (x->rows() != kMotionStateSize)
+    throw InvalidArgument("recanonicalize: expected 339 x B, got " + std::to_string(x->rows()) + " rows");
+  const Eigen::Index B = x->cols();
+  if (yaw) yaw->resize(B);
+  if (origin) origin->resize(B);
+  for (Eigen::Index b = 0; b < B; ++b) {
+    const CanonicalFrame c = canonical_frame(get_rotation(*x, b, 0), get3(*x, 0, b));
+    const Mat3 Yt = c.yaw.transpose();
+    auto point = [&](int row) { x->block<3, 1>(row, b) = (Yt * (get3(*x, row, b) - c.origin)).cast<float>(); };
+    auto vector = [&](int row) { x->block<3, 1>(row, b) = (Yt * get3(*x, row, b)).cast<float>(); };
+    point(0);
+    vector(3);
+    set_rotation(x, b, 0, Yt * get_rotation(*x, b, 0));
+    vector(15);
+    for (int j = 0; j < kNumJoints; ++j) {
+      point(kXJoints + 3 * j);
+      vector(kXJointVel + 3 * j);
+    }
+    if (yaw) (*yaw)[b] = c.yaw;
+    if (origin) (*origin)[b] = c.origin;
+  }
+}
+
+// ---- weight file ----
+
+namespace {
+Matrix column(const Vector& v) { return v; }
+}  // namespace
+
+WeightFile MotionModel::to_weight_file(const std::vector<std::pair<std::string, std::string>>& extra) const {
+  WeightFile f;
+  f.kind = kModelFileKind;
+  const ModelConfig& c = config_;
+  f.metadata = {{"architecture", c.describe()},
+                {"interaction", c.interaction ? "1" : "0"},
+                {"hidden", std::to_string(c.hidden)},
+                {"depth", std::to_string(c.depth)},
+                {"decoder_hidden", std::to_string(c.decoder_hidden)},
+                {"decoder_depth", std::to_string(c.decoder_depth)},
+                {"interaction_hidden", std::to_string(c.interaction_hidden)},
+                {"latent_motion", std::to_string(c.latent_motion)},
+                {"latent_interaction", std::to_string(c.latent_interaction)}};
+  for (const auto& kv : extra) f.metadata.push_back(kv);
+  f.tensors = {{"norm.x_mean", column(norm_.x_mean)},   {"norm.x_std", column(norm_.x_std)},
+               {"norm.dx_mean", column(norm_.dx_mean)}, {"norm.dx_std", column(norm_.dx_std)}};
+  if (c.interaction) {
+    f.tensors.push_back({"norm.g_mean", column(norm_.g_mean)});
+    f.tensors.push_back({"norm.g_std", column(norm_.g_std)});
+    f.tensors.push_back({"norm.dg_mean", column(norm_.dg_mean)});
+    f.tensors.push_back({"norm.dg_std", column(norm_.dg_std)});
+  }
+  for (nn::Parameter* p : const_cast<MotionModel*>(this)->parameters()) f.tensors.push_back({p->name, p->value});
+  return f;
+}
+
+MotionModel MotionModel::from_weight_file(const WeightFile& file, const std::string& source) {
+  if (file.kind != kModelFileKind)
+    throw FileError(source, 0, "expected a " + std::string(kModelFileKind) + " file, got kind '" + file.kind + "'");
+  auto integer = [&](const char* key, int lo, int hi) {
+    if (!file.has_meta(key)) throw FileError(source, 0, std::string("missing architecture key '") + key + "'");
+    const std::string& s = file.meta(key);
+    char* end = nullptr;
+    const long v = std::strtol(s.c_str(), &end, 10);
+    if (s.empty() || *end != '\0' || v < lo || v > hi)
+      throw FileError(source, 0, std::string("architecture key '") + key + "': expected an integer in [" +
+                                     std::to_string(lo) + ", " + std::to_string(hi) + "], got '" + s + "'");
+    return static_cast<int>(v);
+  };
+  ModelConfig c;
+  c.interaction = integer("interaction", 0, 1) == 1;
+  c.hidden = integer("hidden", 1, 8192);
+  c.depth = integer("depth", 0, 64);
+  c.decoder_hidden = integer("decoder_hidden", 1, 8192);
+  c.decoder_depth = integer("decoder_depth", 0, 64);
+  c.interaction_hidden = integer("interaction_hidden", 1, 8192);
+  c.latent_motion = integer("latent_motion", 1, 4096);
+  c.latent_interaction = integer("latent_interaction", 1, 4096);
+  auto vec = [&](const char* name, int n) -> Vector {
+    if (!file.has_tensor(name)) throw FileError(source, 0, std::string("missing tensor '") + name + "'");
+    const Matrix& m = file.tensor(name);
+    if (m.rows() != n || m.cols() != 1)
+      throw FileError(source, 0, std::string("tensor '") + name + "': expected " + std::to_string(n) + " x 1, got " +
+                                     std::to_string(m.rows()) + " x " + std::to_string(m.cols()));
+    return m.col(0);
+  };
+  Normalization n;
+  n.x_mean = vec("norm.x_mean", kMotionStateSize);
+  n.x_std = vec("norm.x_std", kMotionStateSize);
+  n.dx_mean = vec("norm.dx_mean", kResidualSize);
+  n.dx_std = vec("norm.dx_std", kResidualSize);
+  if (c.interaction) {
+    n.g_mean = vec("norm.g_mean", kInteractionStateSize);
+    n.g_std = vec("norm.g_std", kInteractionStateSize);
+    n.dg_mean = vec("norm.dg_mean", kInteractionStateSize);
+    n.dg_std = vec("norm.dg_std", kInteractionStateSize);
+  }
+  if ((n.x_std.array() <= 0).any() || (n.dx_std.array() <= 0).any() ||
+      (c.interaction && ((n.g_std.array() <= 0).any() || (n.dg_std.array() <= 0).any())))
+    throw FileError(source, 0, "normalisation holds a standard deviation that is not positive");
+  MotionModel model(c, n);
+  for (nn::Parameter* p : model.parameters()) {
+    if (!file.has_tensor(p->name)) throw FileError(source, 0, "missing tensor '" + p->name + "'");
+    const Matrix& m = file.tensor(p->name);
+    if (m.rows() != p->value.rows() || m.cols() != p->value.cols())
+      throw FileError(source, 0, "tensor '" + p->name + "': expected " + std::to_string(p->value.rows()) + " x " +
+                                     std::to_string(p->value.cols()) + ", got " + std::to_string(m.rows()) + " x " +
+                                     std::to_string(m.cols()));
+    p->value = m;
+  }
+  return model;
+}
+
+}  // namespace grammar

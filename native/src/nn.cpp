@@ -1,0 +1,242 @@
+#include "grammar/nn.h"
+
+#include <cmath>
+
+#include "grammar/errors.h"
+
+namespace grammar::nn {
+
+void zero_grad(const ParameterList& params) {
+  for (Parameter* p : params) p->grad.setZero();
+}
+
+float clip_grad_norm(const ParameterList& params, float max_norm) {
+  double sum = 0.0;
+  for (const Parameter* p : params) sum += static_cast<double>(p->grad.squaredNorm());
+  const float norm = static_cast<float>(std::sqrt(sum));
+  if (max_norm > 0.0f && norm > max_norm) {
+    const float scale = max_norm / norm;
+    for (Parameter* p : params) p->grad *= scale;
+  }
+  return norm;
+}
+
+int64_t count_parameters(const ParameterList& params) {
+  int64_t n = 0;
+  for (const Parameter* p : params) n += p->value.size();
+  return n;
+}
+
+// ---- Dense ----
+
+Dense::Dense(int inputs, int outputs, const std::string& name) {
+  if (inputs <= 0 || outputs <= 0)
+    throw InvalidArgument("dense layer " + name + ": expected positive sizes, got " + std::to_string(inputs) +
+                          " -> " + std::to_string(outputs));
+  weight.name = name + ".weight";
+  bias.name = name + ".bias";
+  weight.resize(outputs, inputs);
+  bias.resize(outputs, 1);
+}
+
+void Dense::init(std::mt19937& rng, float gain) {
+  std::normal_distribution<float> normal(0.0f, gain * std::sqrt(2.0f / static_cast<float>(inputs())));
+  for (Eigen::Index k = 0; k < weight.value.size(); ++k) weight.value.data()[k] = normal(rng);
+  bias.value.setZero();
+}
+
+Matrix Dense::forward(const Matrix& x) const {
+  GRAMMAR_ASSERT(x.rows() == inputs());
+  Matrix y(outputs(), x.cols());
+  y.noalias() = weight.value * x;
+  y.colwise() += bias.value.col(0);
+  return y;
+}
+
+void Dense::backward(const Matrix& x, const Matrix& dy, Matrix* dx) {
+  GRAMMAR_ASSERT(dy.rows() == outputs() && dy.cols() == x.cols());
+  weight.grad.noalias() += dy * x.transpose();
+  bias.grad.col(0) += dy.rowwise().sum();
+  if (dx) {
+    dx->resize(inputs(), x.cols());
+    dx->noalias() = weight.value.transpose() * dy;
+  }
+}
+
+// ---- LayerNorm ----
+
+LayerNorm::LayerNorm(int features, const std::string& name) {
+  gain.name = name + ".gain";
+  bias.name = name + ".bias";
+  gain.resize(features, 1);
+  bias.resize(features, 1);
+  gain.value.setOnes();
+}
+
+Matrix LayerNorm::forward(const Matrix& x, Cache* cache) const {
+  const Eigen::Index n = x.rows(), B = x.cols();
+  Matrix xhat(n, B);
+  Vector inv(B);
+#pragma omp parallel for schedule(static) if (B >= 256)
+  for (Eigen::Index b = 0; b < B; ++b) {
+    const float mean = x.col(b).mean();
+    const float var = (x.col(b).array() - mean).square().mean();
+    inv[b] = 1.0f / std::sqrt(var + kEpsilon);
+    xhat.col(b) = (x.col(b).array() - mean) * inv[b];
+  }
+  Matrix y = (xhat.array().colwise() * gain.value.col(0).array()).colwise() + bias.value.col(0).array();
+  if (cache) {
+    cache->normalised = std::move(xhat);
+    cache->inverse_std = std::move(inv);
+  }
+  return y;
+}
+
+void LayerNorm::backward(const Cache& cache, const Matrix& dy, Matrix* dx) {
+  const Matrix& xhat = cache.normalised;
+  gain.grad.col(0) += (dy.array() * xhat.array()).rowwise().sum().matrix();
+  bias.grad.col(0) += dy.rowwise().sum();
+  if (!dx) return;
+  const Eigen::Index n = dy.rows(), B = dy.cols();
+  dx->resize(n, B);
+#pragma omp parallel for schedule(static) if (B >= 256)
+  for (Eigen::Index b = 0; b < B; ++b) {
+    const Eigen::ArrayXf g = dy.col(b).array() * gain.value.col(0).array();
+    const float mean_g = g.mean();
+    const float mean_gx = (g * xhat.col(b).array()).mean();
+    dx->col(b) = ((g - mean_g - xhat.col(b).array() * mean_gx) * cache.inverse_std[b]).matrix();
+  }
+}
+
+// ---- SiLU ----
+
+Matrix silu(const Matrix& x) { return (x.array() / (1.0f + (-x.array()).exp())).matrix(); }
+
+void silu_backward(const Matrix& x, Matrix* dy) {
+  const Eigen::ArrayXXf s = 1.0f / (1.0f + (-x.array()).exp());
+  dy->array() *= s * (1.0f + x.array() * (1.0f - s));
+}
+
+// ---- Mlp ----
+
+Mlp::Mlp(const MlpConfig& config, const std::string& name) : config_(config) {
+  if (config.input <= 0 || config.output <= 0 || config.hidden <= 0 || config.depth < 0 || config.skip < 0)
+    throw InvalidArgument("mlp " + name + ": expected positive input, output and hidden sizes and depth >= 0, got input " +
+                          std::to_string(config.input) + ", hidden " + std::to_string(config.hidden) + ", depth " +
+                          std::to_string(config.depth) + ", output " + std::to_string(config.output));
+  int width = config.input;
+  for (int i = 0; i < config.depth; ++i) {
+    dense_.emplace_back(width + config.skip, config.hidden, name + ".layer" + std::to_string(i));
+    norm_.emplace_back(config.hidden, name + ".norm" + std::to_string(i));
+    width = config.hidden;
+  }
+  dense_.emplace_back(width + config.skip, config.output, name + ".out");
+}
+
+void Mlp::init(std::mt19937& rng, float output_gain) {
+  for (size_t i = 0; i + 1 < dense_.size(); ++i) dense_[i].init(rng);
+  dense_.back().init(rng, output_gain);
+}
+
+ParameterList Mlp::parameters() {
+  ParameterList list;
+  for (size_t i = 0; i < dense_.size(); ++i) {
+    for (Parameter* p : dense_[i].parameters()) list.push_back(p);
+    if (i < norm_.size())
+      for (Parameter* p : norm_[i].parameters()) list.push_back(p);
+  }
+  return list;
+}
+
+namespace {
+Matrix stack(const Matrix& h, const Matrix* skip) {
+  if (!skip || skip->rows() == 0) return h;
+  Matrix out(h.rows() + skip->rows(), h.cols());
+  out.topRows(h.rows()) = h;
+  out.bottomRows(skip->rows()) = *skip;
+  return out;
+}
+}  // namespace
+
+Matrix Mlp::forward(const Matrix& x, const Matrix* skip, Cache* cache) const {
+  if (x.rows() != config_.input)
+    throw InvalidArgument("mlp input: expected " + std::to_string(config_.input) + " rows, got " +
+                          std::to_string(x.rows()));
+  if (config_.skip > 0 && (!skip || skip->rows() != config_.skip || skip->cols() != x.cols()))
+    throw InvalidArgument("mlp skip input: expected " + std::to_string(config_.skip) + " x " +
+                          std::to_string(x.cols()));
+  if (cache) {
+    cache->inputs.clear();
+    cache->norms.assign(norm_.size(), {});
+    cache->normalised.clear();
+  }
+  Matrix h = x;
+  for (size_t i = 0; i < norm_.size(); ++i) {
+    Matrix in = stack(h, config_.skip ? skip : nullptr);
+    Matrix a = dense_[i].forward(in);
+    Matrix n = norm_[i].forward(a, cache ? &cache->norms[i] : nullptr);
+    h = silu(n);
+    if (cache) {
+      cache->inputs.push_back(std::move(in));
+      cache->normalised.push_back(std::move(n));
+    }
+  }
+  Matrix in = stack(h, config_.skip ? skip : nullptr);
+  Matrix y = dense_.back().forward(in);
+  if (cache) cache->inputs.push_back(std::move(in));
+  return y;
+}
+
+void Mlp::backward(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip) {
+  GRAMMAR_ASSERT(cache.inputs.size() == dense_.size());
+  const int depth = static_cast<int>(norm_.size());
+  const Eigen::Index B = dy.cols();
+  if (dskip) *dskip = Matrix::Zero(config_.skip, B);
+  Matrix din;
+  dense_.back().backward(cache.inputs.back(), dy, &din);
+  for (int i = depth - 1; i >= -1; --i) {
+    const Eigen::Index width = din.rows() - config_.skip;
+    if (dskip && config_.skip) *dskip += din.bottomRows(config_.skip);
+    if (i < 0) {
+      if (dx) *dx = din.topRows(width);
+      break;
+    }
+    Matrix dh = din.topRows(width);
+    silu_backward(cache.normalised[i], &dh);
+    Matrix da;
+    norm_[i].backward(cache.norms[i], dh, &da);
+    const bool need_input = i > 0 || dx || (dskip && config_.skip);
+    dense_[i].backward(cache.inputs[i], da, need_input ? &din : nullptr);
+    if (!need_input) break;
+  }
+}
+
+// ---- Adam ----
+
+Adam::Adam(ParameterList params, AdamOptions options) : params_(std::move(params)), options_(options) {
+  for (const Parameter* p : params_) {
+    m_.push_back(Matrix::Zero(p->value.rows(), p->value.cols()));
+    v_.push_back(Matrix::Zero(p->value.rows(), p->value.cols()));
+  }
+}
+
+void Adam::step() {
+  ++t_;
+  const float b1 = options_.beta1, b2 = options_.beta2;
+  const float correction1 = 1.0f - std::pow(b1, static_cast<float>(t_));
+  const float step = options_.learning_rate / correction1;
+  for (size_t k = 0; k < params_.size(); ++k) {
+    Parameter& p = *params_[k];
+    m_[k] = b1 * m_[k] + (1.0f - b1) * p.grad;
+    if (options_.adamax) {
+      v_[k] = (b2 * v_[k].array()).max(p.grad.array().abs());
+      p.value.array() -= step * m_[k].array() / (v_[k].array() + options_.epsilon);
+    } else {
+      v_[k] = b2 * v_[k] + (1.0f - b2) * p.grad.cwiseAbs2();
+      const float correction2 = 1.0f - std::pow(b2, static_cast<float>(t_));
+      p.value.array() -= step * m_[k].array() / ((v_[k].array() / correction2).sqrt() + options_.epsilon);
+    }
+  }
+}
+
+}  // namespace grammar::nn

@@ -1,0 +1,290 @@
+// The motion model on real capture (CMU 01_01 at 30 Hz): residual targets and their inverse,
+// re-canonicalisation, the full training loss and each of its terms against finite differences
+// for both variants, the weight file round trip and its refusals, and the trainer (a tiny set it
+// must fit, and resume = uninterrupted).
+#include "grammar/model.h"
+
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <memory>
+
+#include <gtest/gtest.h>
+
+#include "grammar/errors.h"
+#include "grammar/retarget.h"
+#include "grammar/train.h"
+
+namespace grammar {
+namespace {
+
+using nn::Matrix;
+
+const std::string kCmu0101 = "/usr/share/assimp/models/BVH/01_01.bvh";
+
+struct Walk {
+  MotionClip clip;     // 30 Hz, floor at z = 0
+  ContactLabels contacts;
+  TransitionSet set;
+};
+
+const Walk* walk() {
+  static const std::unique_ptr<Walk> data = [] {
+    if (!std::ifstream(kCmu0101)) return std::unique_ptr<Walk>();
+    auto w = std::make_unique<Walk>();
+    w->clip = resample(retarget_bvh(read_bvh(kCmu0101)).clip, 30.0);
+    shift_vertically(w->clip, -estimate_floor(w->clip));
+    w->contacts = contact_labels(w->clip);
+    w->set.add_clip(w->clip, w->contacts);
+    return w;
+  }();
+  return data.get();
+}
+
+#define REQUIRE_WALK()                                             \
+  if (!walk()) GTEST_SKIP() << kCmu0101 << " missing (assimp-testmodels)"
+
+ModelConfig tiny(bool interaction) {
+  ModelConfig c;
+  c.interaction = interaction;
+  c.hidden = 16;
+  c.depth = 1;
+  c.decoder_hidden = 16;
+  c.decoder_depth = 2;
+  c.interaction_hidden = 8;
+  c.latent_motion = 4;
+  c.latent_interaction = 3;
+  return c;
+}
+
+TEST(Residuals, ApplyingTheTargetsGivesTheNextState) {
+  REQUIRE_WALK();
+  const Transitions t = walk()->set.gather({0, 40, 200});
+  const Matrix x = apply_residuals(t.x_prev, residual_targets(t.x_prev, t.x_next));
+  EXPECT_LT((x - t.x_next).cwiseAbs().maxCoeff(), 1e-5f);
+}
+
+TEST(Recanonicalize, TurnsAPredictionIntoTheNextStepsInput) {
+  REQUIRE_WALK();
+  // x_next of transition t is x_{t+1} in frame t; in its own frame it is x_prev of t + 1.
+  const Transitions t = walk()->set.gather({10, 100, 300});
+  const Transitions u = walk()->set.gather({11, 101, 301});
+  Matrix x = t.x_next;
+  std::vector<Mat3> yaw;
+  std::vector<Vec3> origin;
+  recanonicalize(&x, &yaw, &origin);
+  EXPECT_LT((x - u.x_prev).cwiseAbs().maxCoeff(), 1e-4f);
+  // The frame change moves the pelvis back where it was in the previous frame.
+  for (int b = 0; b < 3; ++b) {
+    const Vec3 back = yaw[b] * x.block<3, 1>(0, b).cast<double>() + origin[b];
+    EXPECT_LT((back - t.x_next.block<3, 1>(0, b).cast<double>()).norm(), 1e-5);
+  }
+}
+
+TEST(Normalization, StandardDeviationsAreFlooredAndFinite) {
+  REQUIRE_WALK();
+  const Normalization n = compute_normalization(walk()->set.all());
+  EXPECT_EQ(n.x_mean.size(), kMotionStateSize);
+  EXPECT_EQ(n.dx_std.size(), kResidualSize);
+  EXPECT_GE(n.x_std.minCoeff(), 1e-2f);
+  EXPECT_GE(n.dx_std.minCoeff(), 1e-4f);
+  EXPECT_TRUE(n.g_std.allFinite());
+  // The pelvis rises and falls about a centimetre per frame in a walk, not metres.
+  EXPECT_LT(n.dx_std[2], 0.05f);
+}
+
+// Central differences of the training loss over a spread of parameter entries.
+// The loss is evaluated in single precision, so small gradients carry a few per cent of rounding
+// noise; a wrong factor, sign or missing path is far outside the tolerance.
+void check_loss_gradient(bool interaction, const LossWeights& w, const char* what, double tolerance = 6e-2) {
+  const Transitions batch = walk()->set.gather({5, 60, 120, 250});
+  MotionModel model(tiny(interaction), compute_normalization(walk()->set.all()));
+  model.init(3);
+  // Larger output weights than init() gives, so that every term has a gradient worth checking.
+  for (nn::Parameter* p : model.parameters())
+    if (p->name.find(".out.") != std::string::npos) p->value *= 5.0f;
+  nn::zero_grad(model.parameters());
+  const LossTerms base = model.train_step(batch, w, 11);
+  ASSERT_TRUE(std::isfinite(base.total));
+  double worst = 0.0;
+  std::string where;
+  int checked = 0;
+  for (nn::Parameter* p : model.parameters()) {
+    const Eigen::Index n = p->value.size();
+    for (Eigen::Index k = 0; k < n; k += std::max<Eigen::Index>(1, n / 6)) {
+      const float v = p->value.data()[k];
+      const float h = 1e-2f * std::max(1.0f, std::abs(v));
+      auto loss_at = [&](float value) {
+        p->value.data()[k] = value;
+        nn::ParameterList ps = model.parameters();
+        std::vector<Matrix> saved;
+        for (nn::Parameter* q : ps) saved.push_back(q->grad);
+        const double l = model.train_step(batch, w, 11).total;
+        for (size_t i = 0; i < ps.size(); ++i) ps[i]->grad = saved[i];
+        return l;
+      };
+      const double numeric = (loss_at(v + h) - loss_at(v - h)) / (2.0 * h);
+      p->value.data()[k] = v;
+      const double analytic = p->grad.data()[k];
+      const double err = std::abs(numeric - analytic) / std::max(0.05 * std::abs(base.total) / 100.0 + 1e-3, std::abs(numeric));
+      if (err > worst) {
+        worst = err;
+        where = p->name + "[" + std::to_string(k) + "]: numeric " + std::to_string(numeric) + ", analytic " +
+                std::to_string(analytic);
+      }
+      ++checked;
+    }
+  }
+  EXPECT_GT(checked, 50);
+  EXPECT_LT(worst, tolerance) << what << ": worst at " << where;
+}
+
+LossWeights only(float LossWeights::*term) {
+  LossWeights w{0, 0, 0, 0, 0, 0};
+  w.*term = 1.0f;
+  return w;
+}
+
+TEST(MotionModel, EachLossTermsGradientMatchesFiniteDifferences) {
+  REQUIRE_WALK();
+  check_loss_gradient(true, only(&LossWeights::reconstruction_x), "reconstruction of x");
+  check_loss_gradient(true, only(&LossWeights::reconstruction_g), "reconstruction of g");
+  check_loss_gradient(true, only(&LossWeights::kl), "KL");
+  check_loss_gradient(true, only(&LossWeights::consistency), "consistency");
+  check_loss_gradient(true, only(&LossWeights::contact), "contacts");
+  check_loss_gradient(true, only(&LossWeights::joint_consistency), "joint consistency");
+}
+
+TEST(MotionModel, FullLossGradientMatchesFiniteDifferencesForBothVariants) {
+  REQUIRE_WALK();
+  LossWeights w;
+  w.kl = 0.5f;
+  check_loss_gradient(true, w, "GraMMaR", 2e-2);
+  check_loss_gradient(false, w, "HuMoR baseline", 2e-2);
+}
+
+TEST(MotionModel, TheBaselineHasNoInteractionBranch) {
+  REQUIRE_WALK();
+  const Normalization n = compute_normalization(walk()->set.all());
+  MotionModel grammar_model(tiny(true), n), humor(tiny(false), n);
+  EXPECT_LT(humor.parameter_count(), grammar_model.parameter_count());
+  EXPECT_EQ(humor.latent_size(), 4);
+  EXPECT_THROW(humor.prior_interaction(Matrix::Zero(44, 1)), std::invalid_argument);
+  humor.init(1);
+  const Transitions t = walk()->set.gather({7});
+  const Prediction p = humor.decode(Matrix::Zero(4, 1), t.x_prev, Matrix());
+  for (int j = 0; j < kNumJoints; ++j) EXPECT_EQ(p.g(2 * j, 0), p.x(207 + 3 * j + 2, 0));  // heights
+  const LossTerms l = humor.evaluate(t, LossWeights());
+  EXPECT_EQ(l.reconstruction_g, 0.0);
+  EXPECT_EQ(l.kl_interaction, 0.0);
+}
+
+TEST(MotionModel, WeightFileRoundTripGivesTheSameOutputs) {
+  REQUIRE_WALK();
+  MotionModel model(tiny(true), compute_normalization(walk()->set.all()));
+  model.init(4);
+  const std::string path = (std::filesystem::temp_directory_path() / "grammar_test_model.grmw").string();
+  write_weight_file(path, model.to_weight_file({{"note", "test"}}));
+  const WeightFile f = read_weight_file(path);
+  EXPECT_EQ(f.meta("note"), "test");
+  const MotionModel loaded = MotionModel::from_weight_file(f, path);
+  const Transitions t = walk()->set.gather({3, 30});
+  const Matrix z = Matrix::Constant(model.latent_size(), 2, 0.3f);
+  EXPECT_EQ(model.decode(z, t.x_prev, t.g_prev).x, loaded.decode(z, t.x_prev, t.g_prev).x);
+  EXPECT_EQ(model.prior_interaction(t.g_prev).mean, loaded.prior_interaction(t.g_prev).mean);
+  std::filesystem::remove(path);
+}
+
+TEST(MotionModel, RefusesWeightFilesThatDoNotFit) {
+  REQUIRE_WALK();
+  MotionModel model(tiny(true), compute_normalization(walk()->set.all()));
+  const WeightFile good = model.to_weight_file({});
+  auto message = [](const WeightFile& f) {
+    try {
+      MotionModel::from_weight_file(f, "m.grmw");
+    } catch (const FileError& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  WeightFile kind = good;
+  kind.kind = "something-else";
+  EXPECT_NE(message(kind).find("kind 'something-else'"), std::string::npos);
+  WeightFile missing = good;
+  missing.tensors.pop_back();
+  EXPECT_NE(message(missing).find("missing tensor 'decoder.out.bias'"), std::string::npos);
+  WeightFile shape = good;
+  shape.tensors.back().second = Matrix::Zero(3, 1);
+  EXPECT_NE(message(shape).find("expected"), std::string::npos);
+  WeightFile arch = good;
+  for (auto& kv : arch.metadata)
+    if (kv.first == "hidden") kv.second = "lots";
+  EXPECT_NE(message(arch).find("'hidden'"), std::string::npos);
+}
+
+TrainOptions short_run() {
+  TrainOptions o;
+  o.epochs = 3;
+  o.teacher_forcing_epochs = 1;
+  o.scheduled_sampling_epochs = 1;
+  o.rollout_steps = 10;
+  o.batch_sequences = 8;
+  o.windows_per_epoch = 64;
+  o.kl_anneal_epochs = 2;
+  o.validation_transitions = 200;
+  o.seed = 5;
+  return o;
+}
+
+TEST(Trainer, FitsAShortClipAndKeepsTheBest) {
+  REQUIRE_WALK();
+  MotionModel model(tiny(true), compute_normalization(walk()->set.all()));
+  model.init(1);
+  TrainOptions o = short_run();
+  o.epochs = 6;
+  o.windows_per_epoch = 512;
+  o.best_path = (std::filesystem::temp_directory_path() / "grammar_test_best.grmw").string();
+  Trainer trainer(std::move(model), walk()->set, walk()->set, o);
+  const double before = trainer.validate().total;
+  int calls = 0;
+  const std::vector<EpochReport> reports = trainer.run([&](const TrainProgress& p) {
+    ++calls;
+    EXPECT_GE(p.eta, 0.0);
+    return true;
+  });
+  ASSERT_EQ(reports.size(), 6u);
+  EXPECT_EQ(calls, 6 * 64);
+  EXPECT_EQ(reports[0].sampling_probability, 0.0);
+  EXPECT_EQ(reports[2].sampling_probability, 1.0);
+  EXPECT_LT(reports.back().validation.total, 0.6 * before) << "before " << before;
+  const MotionModel best = MotionModel::from_weight_file(read_weight_file(o.best_path), o.best_path);
+  EXPECT_EQ(best.config().hidden, 16);
+  std::filesystem::remove(o.best_path);
+}
+
+TEST(Trainer, ResumingFromACheckpointRepeatsTheUninterruptedRun) {
+  REQUIRE_WALK();
+  const Normalization n = compute_normalization(walk()->set.all());
+  const std::string ckpt = (std::filesystem::temp_directory_path() / "grammar_test_ckpt.grmw").string();
+  TrainOptions o = short_run();
+  MotionModel a(tiny(true), n);
+  a.init(2);
+  Trainer straight(a, walk()->set, walk()->set, o);
+  straight.run(nullptr);
+
+  TrainOptions first = o;
+  first.checkpoint_path = ckpt;
+  Trainer part(a, walk()->set, walk()->set, first);
+  part.run([](const TrainProgress& p) { return p.report == nullptr || p.epoch < 2; });  // stop after epoch 2
+  EXPECT_EQ(part.epoch(), 2);
+  Trainer resumed(a, walk()->set, walk()->set, o);
+  resumed.resume(ckpt);
+  EXPECT_EQ(resumed.epoch(), 2);
+  resumed.run(nullptr);
+  const nn::ParameterList x = straight.model().parameters(), y = resumed.model().parameters();
+  for (size_t k = 0; k < x.size(); ++k) EXPECT_EQ(x[k]->value, y[k]->value) << x[k]->name;
+  std::filesystem::remove(ckpt);
+}
+
+}  // namespace
+}  // namespace grammar

@@ -1,0 +1,158 @@
+"""The reports of trained motion models: validation metrics (grammar.evaluate), a PNG strip of
+motions sampled from each model's conditional priors (front and side views), and a model card
+per weight file.
+
+    python -m grammar.model_report models/grammar.grmw models/humor.grmw \\
+        --json docs/model_metrics.json --png docs/model_samples.png --cards
+
+The cards go next to the weights (models/NAME.md); the tables it prints go into docs/MODEL.md.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+from . import _native, dataset, evaluate, train
+from .rollout import initial_states, rollout
+
+LICENCE = """\
+## Data and licence
+Trained on the training split of the project's motion capture data (`grammar data build`, see
+docs/DATA_REPORT.md for the split and the clean-up):
+- CMU Graphics Lab Motion Capture Database. "The data used in this project was obtained from
+  mocap.cs.cmu.edu. The database was created with funding from NSF EIA-0196217." Free for all uses.
+- Bandai Namco Research Motion dataset 1 and 2 (Kobayashi et al., 2023, arXiv:2306.08861),
+  CC BY-NC 4.0.
+
+**Because the Bandai Namco data is CC BY-NC 4.0, these weights are for non-commercial use only.**
+No SMPL model file was used: the skeleton is the project's own SMPL-22 topology with per-subject
+bone lengths.
+"""
+
+
+def sample_strip(models: list[str], png: str, data: str, seconds: float = 5.0, seed: int = 3, count: int = 2,
+                 frames: int = 6) -> None:
+    """Front and side views of `count` motions per model, sampled from the same real initial states."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from . import figures
+
+    d = dataset.read(data)
+    rng = np.random.default_rng(seed)
+    test = [i for i, c in enumerate(d.clips) if c.split == "test" and c.frames > 60 and "walk" in c.name]
+    picks = rng.choice(test, size=count, replace=False)
+    xs, gs, names = [], [], []
+    for i in picks:
+        c, a = d.clips[i], d.clip_arrays(i)
+        clip = _native.MotionClip(d.fps, c.offsets.astype(np.float64), a["trans"].astype(np.float64),
+                                  a["rotations"].astype(np.float64))
+        x, g = initial_states(clip, [30])
+        xs.append(x)
+        gs.append(g)
+        names.append(c.name.split("/")[-1])
+    x0, g0 = np.concatenate(xs), np.concatenate(gs)
+    steps = int(seconds * 30)
+    rows = []
+    for path in models:
+        m = _native.MotionModel.load(path)
+        r = rollout(m, x0, g0 if m.config["interaction"] else None, steps, seed=seed)
+        label = "GraMMaR" if m.config["interaction"] else "HuMoR baseline"
+        for b in range(count):
+            rows.append((f"{label}, start: {names[b]}", r.joints[b], np.nan_to_num(r.contacts[b]) > 0.5))
+    fig, axes = plt.subplots(len(rows), 2, figsize=(16, 3.3 * len(rows)), squeeze=False,
+                             gridspec_kw={"width_ratios": [1, 1.25]})
+    for row, (title, joints, contacts) in enumerate(rows):
+        idx = np.linspace(0, steps, frames).round().astype(int)
+        poses = [joints[i] - np.array([joints[i, 0, 0], joints[i, 0, 1], 0.0]) for i in idx]
+        labels = [f"t = {i / 30:.1f} s" for i in idx]
+        cts = [contacts[i] for i in idx]
+        figures._draw_view(axes[row, 0], poses, cts, labels, lambda p: p[:, 0], f"{title}: front (x-z)", "x (m)")
+        figures._draw_view(axes[row, 1], poses, cts, labels, lambda p: p[:, 1], f"{title}: side (y-z)", "y (m)")
+    fig.suptitle(f"{seconds:g} s sampled from the conditional priors (seed {seed}); green rings: predicted "
+                 "contact; black line: the floor", y=0.995)
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+
+
+def _fmt(v, digits=2):
+    return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+
+
+def tables(results: list[dict]) -> str:
+    names = ["GraMMaR" if "GraMMaR" in r["description"] else "HuMoR baseline" for r in results]
+    out = ["| one step (validation, posterior mean) | " + " | ".join(names) + " |",
+           "|---|" + "---|" * len(results)]
+    for key in results[0]["one_step"]:
+        if key != "transitions":
+            out.append(f"| {key} | " + " | ".join(_fmt(r["one_step"][key], 3) for r in results) + " |")
+    out += ["", "| 30-step rollouts from real states | " + " | ".join(names) + " | real motion |",
+            "|---|" + "---|" * (len(results) + 1)]
+    keys = ["joint_error_cm", "joint_error_final_cm", "contact_accuracy_feet", "contact_accuracy_all",
+            "penetration_cm", "penetrating_frames", "foot_skating_cm_s", "bone_drift_cm"]
+    for mode in ("posterior", "prior"):
+        for key in keys:
+            if key not in results[0]["rollout"][mode]:
+                continue
+            truth = results[0]["rollout"]["truth"].get(key, "")
+            out.append(f"| {mode}: {key} | " + " | ".join(_fmt(r["rollout"][mode][key], 3) for r in results) +
+                       f" | {_fmt(truth, 3) if truth != '' else ''} |")
+    return "\n".join(out)
+
+
+def model_card(path: str, result: dict) -> str:
+    f = _native.read_weight_file(path)
+    meta = f["metadata"]
+    s = json.loads(meta.get("summary", "{}"))
+    name = os.path.basename(path)
+    lines = [f"# Model card: `{name}`", "",
+             f"{meta['architecture']}; {s.get('parameters', 0):,} parameters; weight file format "
+             f"v{_native.WEIGHT_FILE_VERSION}, kind `{f['kind']}`.", "",
+             "The " + ("GraMMaR" if s.get("variant") == "grammar" else "HuMoR-baseline") +
+             " transition model of this project (docs/MODEL.md): a conditional VAE over one 30 Hz step of the "
+             "motion state" + (" and the ground interaction state" if s.get("variant") == "grammar" else "") +
+             ", used as the motion prior of the fitter.", "",
+             "## Training", "",
+             f"- Command: `{s.get('command', '?')}`",
+             f"- Seed {s.get('seed')}, code commit {s.get('commit')}, {s.get('machine')}",
+             f"- {s.get('epochs')} epochs in {s.get('train_seconds', 0) / 60:.0f} min; the weights are those of epoch "
+             f"{s.get('best_epoch')}, the lowest validation loss over 10-step rollouts",
+             f"- {s.get('train_clips')} training clips, {s.get('train_transitions'):,} transitions at 30 Hz; "
+             f"{s.get('val_transitions'):,} validation transitions",
+             f"- Options: `{meta.get('options', '')}`", "",
+             "## Validation metrics (validation split)", "",
+             tables([result]), "",
+             LICENCE]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m grammar.model_report", description=__doc__.split("\n")[0])
+    p.add_argument("models", nargs="+")
+    p.add_argument("--data", default="build/data/motion_v1.grmd")
+    p.add_argument("--json", default=None)
+    p.add_argument("--png", default=None)
+    p.add_argument("--cards", action="store_true", help="write models/NAME.md next to each weight file")
+    a = p.parse_args(argv)
+    val = train.load_split(dataset.read(a.data), "val")
+    results = [evaluate.evaluate(m, val) for m in a.models]
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(results, f, indent=1, default=float)
+    if a.cards:
+        for m, r in zip(a.models, results):
+            with open(os.path.splitext(m)[0] + ".md", "w") as f:
+                f.write(model_card(m, r))
+    if a.png:
+        sample_strip(a.models, a.png, a.data)
+    print(tables(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,173 @@
+"""Rolling the motion model out: autoregressive generation from initial states, tracked in the
+world, and turned back into poses. Used by `grammar sample`, by the evaluation and by the figures.
+
+Latents come from the conditional priors (sampling: ``mode="prior"``, or their means with
+``temperature=0``) or from the posterior encoders given the true next states
+(``mode="posterior"``: how well the model follows real motion when it has to feed back its own
+predictions).
+
+    >>> model = grammar.MotionModel.load("models/grammar.grmw")
+    >>> out = rollout(model, x0, g0, steps=150, seed=1)      # x0: B x 339, g0: B x 44
+    >>> out.joints.shape                                     # (B, 151, 22, 3), world = x0's frame
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+
+from . import _native
+
+J_AT, JV_AT = 207, 273  # where joints and joint velocities start in a motion state
+
+
+@dataclasses.dataclass
+class Rollout:
+    states: np.ndarray          # B x (T+1) x 339, each in its own canonical frame
+    joints: np.ndarray          # B x (T+1) x 22 x 3, world (the initial state's canonical frame)
+    root: np.ndarray            # B x (T+1) x 3 x 3, world root orientation
+    trans: np.ndarray           # B x (T+1) x 3, world pelvis position
+    local_rotations: np.ndarray  # B x (T+1) x 21 x 3 x 3
+    interaction: np.ndarray     # B x (T+1) x 44 (predicted g; the baseline's is recomputed from joints)
+    contacts: np.ndarray        # B x (T+1) x 9 contact probabilities (row 0: NaN, no prediction)
+
+
+def _rotations(x: np.ndarray):
+    """Root (B x 3 x 3) and local rotations (B x 21 x 3 x 3) of motion states."""
+    root = x[:, 6:15].reshape(-1, 3, 3)
+    local = x[:, 18:207].reshape(-1, 21, 3, 3)
+    return root, local
+
+
+def rollout(model, x0: np.ndarray, g0: np.ndarray | None, steps: int, seed: int = 0, mode: str = "prior",
+            temperature: float = 1.0, truth_next: np.ndarray | None = None,
+            truth_g_next: np.ndarray | None = None) -> Rollout:
+    """Rolls B sequences out for `steps` steps.
+
+    x0, g0: initial states (B x 339 in their own canonical frame, B x 44). For mode "posterior",
+    truth_next (B x steps x 339: x_{t+1} in the true frame of step t, as transition_states gives)
+    and for GraMMaR truth_g_next (B x steps x 44) drive the encoders.
+    """
+    if mode not in ("prior", "posterior"):
+        raise ValueError(f"mode must be 'prior' or 'posterior', got {mode!r}")
+    x0 = np.asarray(x0, np.float32)
+    if x0.ndim != 2 or x0.shape[1] != _native.MOTION_STATE_SIZE:
+        raise ValueError(f"x0: expected B x 339, got {x0.shape}")
+    if steps < 1:
+        raise ValueError(f"steps: expected at least 1, got {steps}")
+    interaction = model.config["interaction"]
+    B = len(x0)
+    if g0 is None:  # heights and vertical speeds of the joints (ground z = 0)
+        g0 = np.stack([x0[:, J_AT + 2::3], x0[:, JV_AT + 2::3]], axis=2).reshape(B, 44)
+    g0 = np.asarray(g0, np.float32)
+    if mode == "posterior" and (truth_next is None or truth_next.shape[:2] != (B, steps)):
+        raise ValueError("mode 'posterior' needs truth_next, B x steps x 339")
+    rng = np.random.default_rng(seed)
+    states = np.zeros((B, steps + 1, 339), np.float32)
+    gs = np.zeros((B, steps + 1, 44), np.float32)
+    contacts = np.full((B, steps + 1, 9), np.nan, np.float32)
+    yaw_w = np.repeat(np.eye(3)[None], B, axis=0)
+    origin_w = np.zeros((B, 3))
+    joints = np.zeros((B, steps + 1, 22, 3))
+    root = np.zeros((B, steps + 1, 3, 3))
+    trans = np.zeros((B, steps + 1, 3))
+    x, g = x0, g0
+    states[:, 0], gs[:, 0] = x, g
+
+    def record(t, xs):
+        r, _ = _rotations(xs)
+        joints[:, t] = np.einsum("bij,bkj->bki", yaw_w, xs[:, J_AT:J_AT + 66].reshape(B, 22, 3)) + origin_w[:, None]
+        root[:, t] = yaw_w @ r
+        trans[:, t] = np.einsum("bij,bj->bi", yaw_w, xs[:, :3]) + origin_w
+
+    record(0, x)
+    for t in range(steps):
+        if mode == "prior":
+            mean, log_var = model.prior_motion(x)
+            z = mean + temperature * np.exp(0.5 * log_var) * rng.standard_normal(mean.shape).astype(np.float32)
+            if interaction:
+                mg, lg = model.prior_interaction(g)
+                zg = mg + temperature * np.exp(0.5 * lg) * rng.standard_normal(mg.shape).astype(np.float32)
+                z = np.concatenate([z, zg], axis=1)
+        else:
+            z, _ = model.encode_motion(x, truth_next[:, t])
+            if interaction:
+                zg, _ = model.encode_interaction(g, truth_g_next[:, t])
+                z = np.concatenate([z, zg], axis=1)
+        out = model.decode(z.astype(np.float32), x, g if interaction else None)
+        record(t + 1, out["x"])  # the prediction, in the frame of step t
+        contacts[:, t + 1] = 1.0 / (1.0 + np.exp(-out["contact_logits"]))
+        x, yaw, origin = _native.recanonicalize(out["x"])
+        origin_w = np.einsum("bij,bj->bi", yaw_w, origin) + origin_w
+        yaw_w = yaw_w @ yaw
+        g = out["g"]
+        states[:, t + 1], gs[:, t + 1] = x, g
+    _, local = _rotations(states.reshape(-1, 339))
+    return Rollout(states, joints, root, trans, local.reshape(B, steps + 1, 21, 3, 3), gs, contacts)
+
+
+def initial_states(clip, frames) -> tuple:
+    """x (len(frames) x 339, own canonical frames) and g (len(frames) x 44) of a clip at these frames."""
+    x = np.asarray(_native.motion_states(clip))[frames]
+    g = np.asarray(_native.interaction_states(clip)).reshape(len(clip), 44)[frames]
+    return x.astype(np.float32), g.astype(np.float32)
+
+
+def _axis_angle(R: np.ndarray) -> np.ndarray:
+    flat = R.reshape(-1, 3, 3)
+    return np.stack([_native.log_so3(r) for r in flat]).reshape(R.shape[:-2] + (3,))
+
+
+def to_pose(r: Rollout, b: int = 0) -> dict:
+    """One rolled-out sequence as the project's result fields (axis-angle, world frame)."""
+    root_orient = _axis_angle(r.root[b])
+    pose_body = _axis_angle(r.local_rotations[b]).reshape(-1, 63)
+    return dict(trans=r.trans[b], root_orient=root_orient, pose_body=pose_body, joints=r.joints[b],
+                contacts=np.nan_to_num(r.contacts[b], nan=0.0), interaction=r.interaction[b].reshape(-1, 22, 2),
+                ground=np.array([0.0, 0.0, 1.0, 0.0]), fps=30.0, joint_names=np.array(_native.JOINT_NAMES))
+
+
+def sample_to_file(model_path: str, out: str, seconds: float = 5.0, seed: int = 0, start: str | None = None,
+                   data: str | None = None, count: int = 1) -> str:
+    """`grammar sample`: generate `count` motions of `seconds` from real initial states."""
+    if seconds <= 0 or seconds > 3600:
+        raise ValueError(f"seconds: expected (0, 3600], got {seconds}")
+    model = _native.MotionModel.load(model_path)
+    steps = max(1, int(round(seconds * 30)))
+    rng = np.random.default_rng(seed)
+    if start:
+        with np.load(start) as f:
+            rotations = np.concatenate([f["root_orient"][:, None], f["pose_body"].reshape(-1, 21, 3)], axis=1)
+            clip = _native.MotionClip(float(f["fps"]), f["offsets"], f["trans"], rotations)
+        if abs(clip.fps - 30.0) > 1e-6:
+            clip = _native.resample(clip, 30.0)
+        if len(clip) < 3:
+            raise ValueError(f"{start}: need at least 3 frames for an initial state, got {len(clip)}")
+        x0, g0 = initial_states(clip, [1] * count)
+    else:
+        from . import dataset
+        if not data or not os.path.exists(data):
+            raise ValueError(f"{data}: no data set for initial states; pass --start FILE.npz")
+        d = dataset.read(data)
+        test = [i for i, c in enumerate(d.clips) if c.split == "test" and c.frames > 30]
+        xs, gs = [], []
+        for i in rng.choice(test, size=count, replace=len(test) < count):
+            a = d.clip_arrays(i)
+            c = d.clips[i]
+            clip = _native.MotionClip(d.fps, c.offsets.astype(np.float64), a["trans"].astype(np.float64),
+                                      a["rotations"].astype(np.float64))
+            x, g = initial_states(clip, [int(rng.integers(1, c.frames - 1))])
+            xs.append(x)
+            gs.append(g)
+        x0, g0 = np.concatenate(xs), np.concatenate(gs)
+    r = rollout(model, x0, g0, steps, seed=seed)
+    out = out if out.endswith(".npz") else out + ".npz"
+    os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
+    fields = to_pose(r, 0) if count == 1 else {k: np.stack([to_pose(r, b)[k] for b in range(count)])
+                                               for k in ("trans", "root_orient", "pose_body", "joints", "contacts",
+                                                         "interaction")}
+    fields.update(ground=np.array([0.0, 0.0, 1.0, 0.0]), fps=30.0, joint_names=np.array(_native.JOINT_NAMES),
+                  model=os.path.basename(model_path), seed=seed)
+    np.savez(out, **fields)
+    return out
