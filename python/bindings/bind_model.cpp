@@ -15,9 +15,6 @@ using namespace grammar::py_convert;
 
 namespace {
 
-using FloatArray = py::array_t<float, py::array::c_style | py::array::forcecast>;
-using RowMatrixXf = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-
 // B x D rows -> D x B columns, checking the width.
 nn::Matrix columns(const FloatArray& a, int width, const char* what) {
   if (a.ndim() != 2 || (width > 0 && a.shape(1) != width))
@@ -45,16 +42,24 @@ py::dict prediction(const Prediction& p) {
   return d;
 }
 
+// The fields as (Python name, member) tables, so that dicts and structs convert in one loop.
+constexpr std::pair<const char*, double LossTerms::*> kLossFields[] = {
+    {"reconstruction_x", &LossTerms::reconstruction_x}, {"reconstruction_g", &LossTerms::reconstruction_g},
+    {"kl_motion", &LossTerms::kl_motion},               {"kl_interaction", &LossTerms::kl_interaction},
+    {"consistency", &LossTerms::consistency},           {"contact", &LossTerms::contact},
+    {"joint_consistency", &LossTerms::joint_consistency}, {"total", &LossTerms::total}};
+constexpr std::pair<const char*, int ModelConfig::*> kConfigFields[] = {
+    {"hidden", &ModelConfig::hidden},
+    {"depth", &ModelConfig::depth},
+    {"decoder_hidden", &ModelConfig::decoder_hidden},
+    {"decoder_depth", &ModelConfig::decoder_depth},
+    {"interaction_hidden", &ModelConfig::interaction_hidden},
+    {"latent_motion", &ModelConfig::latent_motion},
+    {"latent_interaction", &ModelConfig::latent_interaction}};
+
 py::dict losses(const LossTerms& l) {
   py::dict d;
-  d["reconstruction_x"] = l.reconstruction_x;
-  d["reconstruction_g"] = l.reconstruction_g;
-  d["kl_motion"] = l.kl_motion;
-  d["kl_interaction"] = l.kl_interaction;
-  d["consistency"] = l.consistency;
-  d["contact"] = l.contact;
-  d["joint_consistency"] = l.joint_consistency;
-  d["total"] = l.total;
+  for (const auto& [name, field] : kLossFields) d[name] = l.*field;
   return d;
 }
 
@@ -62,15 +67,17 @@ ModelConfig config_from(const py::dict& d) {
   ModelConfig c;
   for (auto item : d) {
     const std::string key = py::str(item.first);
-    if (key == "interaction") c.interaction = item.second.cast<bool>();
-    else if (key == "hidden") c.hidden = item.second.cast<int>();
-    else if (key == "depth") c.depth = item.second.cast<int>();
-    else if (key == "decoder_hidden") c.decoder_hidden = item.second.cast<int>();
-    else if (key == "decoder_depth") c.decoder_depth = item.second.cast<int>();
-    else if (key == "interaction_hidden") c.interaction_hidden = item.second.cast<int>();
-    else if (key == "latent_motion") c.latent_motion = item.second.cast<int>();
-    else if (key == "latent_interaction") c.latent_interaction = item.second.cast<int>();
-    else throw InvalidArgument("unknown model option '" + key + "'");
+    if (key == "interaction") {
+      c.interaction = item.second.cast<bool>();
+      continue;
+    }
+    bool known = false;
+    for (const auto& [name, field] : kConfigFields)
+      if (key == name) {
+        c.*field = item.second.cast<int>();
+        known = true;
+      }
+    if (!known) throw InvalidArgument("unknown model option '" + key + "'");
   }
   return c;
 }
@@ -78,13 +85,7 @@ ModelConfig config_from(const py::dict& d) {
 py::dict config_to(const ModelConfig& c) {
   py::dict d;
   d["interaction"] = c.interaction;
-  d["hidden"] = c.hidden;
-  d["depth"] = c.depth;
-  d["decoder_hidden"] = c.decoder_hidden;
-  d["decoder_depth"] = c.decoder_depth;
-  d["interaction_hidden"] = c.interaction_hidden;
-  d["latent_motion"] = c.latent_motion;
-  d["latent_interaction"] = c.latent_interaction;
+  for (const auto& [name, field] : kConfigFields) d[name] = c.*field;
   return d;
 }
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import sys
 
 from . import _native
@@ -54,14 +55,16 @@ def _cmd_train(args) -> int:
     if not os.path.exists(args.data):
         raise ValueError(f"{args.data}: no such data set; run `grammar data build` first")
     sets = train.load_splits(args.data, max_clips=args.max_clips)
-    command = "grammar " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("grammar") else \
-        "grammar train " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
-                                    if k not in ("func", "command") and v not in (None, False))
+    command = "grammar " + shlex.join(args.argv)
     overrides = {}
     if args.windows_per_epoch:
         overrides["windows_per_epoch"] = args.windows_per_epoch
+    if args.rollout_steps:
+        overrides["rollout_steps"] = args.rollout_steps
+    if args.learning_rate:
+        overrides["learning_rate"] = args.learning_rate
     summary = train.train(sets, args.out, variant=args.variant, size=args.size, epochs=args.epochs, seed=args.seed,
-                          resume=args.resume, command=command, **overrides)
+                          resume=args.resume, command=command, init=args.init, **overrides)
     v = summary.get("validation", {})
     print(f"{args.out}: {summary['architecture']}, {summary['epochs']} epochs in "
           f"{summary['train_seconds'] / 60:.1f} min, best rollout validation loss "
@@ -73,7 +76,7 @@ def _cmd_train(args) -> int:
 def _cmd_sample(args) -> int:
     from . import rollout
     out = rollout.sample_to_file(args.model, args.out, seconds=args.seconds, seed=args.seed, start=args.start,
-                                data=args.data, count=args.count)
+                                data=args.data, count=args.count, temperature=args.temperature)
     print(f"wrote {out}")
     return 0
 
@@ -105,6 +108,10 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--threads", type=int, default=0, help="threads (default: all cores)")
     t.add_argument("--max-clips", type=int, default=None, help="use only the first N clips of each split")
     t.add_argument("--windows-per-epoch", type=int, default=0, help="sequences per epoch (default: all data)")
+    t.add_argument("--rollout-steps", type=int, default=0, help="transitions per training sequence (default 10)")
+    t.add_argument("--learning-rate", type=float, default=0.0, help="Adam's initial learning rate (default 1e-3)")
+    t.add_argument("--init", default=None,
+                   help="fine-tune these weights (variant and size from the file), rolling out from the first epoch")
     t.set_defaults(func=_cmd_train)
     s = sub.add_parser("sample", help="generate motion by sampling a model's conditional priors")
     s.add_argument("model", help="weight file (.grmw)")
@@ -112,6 +119,8 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--seconds", type=float, default=5.0)
     s.add_argument("--count", type=int, default=1, help="how many motions (from different initial states)")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--temperature", type=float, default=0.5,
+                   help="scale of the priors' standard deviations (0: their means; default 0.5)")
     s.add_argument("--start", default=None, help="initial state: a .npz from `grammar data convert` (first frame)")
     s.add_argument("--data", default="build/data/motion_v1.grmd",
                    help="data set to take initial states from when --start is not given (test split)")
@@ -120,7 +129,9 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser().parse_args(argv)
+    args.argv = argv
     try:
         return args.func(args)
     except (ValueError, OSError) as e:  # bad input: a message, not a traceback

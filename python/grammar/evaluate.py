@@ -91,6 +91,8 @@ def plausibility(joints: np.ndarray, offsets: np.ndarray) -> dict:
 
 def rollouts(model, s: _native.TransitionSet, steps: int = 30, n: int = 256, seed: int = 0) -> dict:
     starts = np.array(s.window_starts(steps))
+    if len(starts) == 0:
+        raise ValueError(f"no clip of the set has {steps + 1} frames for a {steps}-step rollout")
     starts = starts[np.linspace(0, len(starts) - 1, min(n, len(starts))).astype(int)]
     t0 = s.gather(list(starts))
     seq = [s.gather(list(starts + k)) for k in range(steps)]
@@ -117,10 +119,40 @@ def rollouts(model, s: _native.TransitionSet, steps: int = 30, n: int = 256, see
     return out
 
 
+def long_horizon(model, s: _native.TransitionSet, steps: int = 150, n: int = 256, seed: int = 1,
+                 temperatures=((1.0, 1.0), (0.5, 0.5), (0.5, 0.0), (0.0, 0.0))) -> list[dict]:
+    """Free generation for `steps` steps (5 s) from real states, on the skeleton (joints = FK of the
+    predicted rotations after every step), at several prior temperatures (motion, interaction).
+
+    floating: share of sequences whose lowest joint stays above 15 cm over the last second;
+    sinking: below -5 cm at some point of it; upright: share of last-second frames with the head
+    30 cm above the pelvis.
+    """
+    starts = np.array(s.window_starts(1))
+    starts = starts[np.linspace(0, len(starts) - 1, min(n, len(starts))).astype(int)]
+    t0 = s.gather(list(starts))
+    gi = model.config["interaction"]
+    out = []
+    for tm, tg in temperatures:
+        if not gi and tg != tm:
+            continue
+        r = rollout(model, t0["x_prev"], t0["g_prev"] if gi else None, steps, seed=seed, temperature=tm,
+                    interaction_temperature=tg, offsets=t0["offsets"])
+        J = r.joints
+        end = J[:, -30:, :, 2].min(axis=2)
+        m = dict(temperature=tm, interaction_temperature=tg if gi else None,
+                 floating=float((end.min(axis=1) > 0.15).mean()), sinking=float((end.min(axis=1) < -0.05).mean()),
+                 upright=float((J[:, -30:, 15, 2] - J[:, -30:, 0, 2] > 0.3).mean()))
+        m.update(plausibility(J, t0["offsets"]))
+        out.append(m)
+    return out
+
+
 def evaluate(model_path: str, val: _native.TransitionSet, seed: int = 0) -> dict:
     model = _native.MotionModel.load(model_path)
     return dict(model=model_path, description=model.description, parameters=model.parameter_count,
-                one_step=one_step(model, val), rollout=rollouts(model, val, seed=seed))
+                one_step=one_step(model, val), rollout=rollouts(model, val, seed=seed),
+                long_horizon=long_horizon(model, val, seed=seed + 1))
 
 
 def main(argv=None) -> int:

@@ -35,7 +35,7 @@ bone lengths.
 
 
 def sample_strip(models: list[str], png: str, data: str, seconds: float = 5.0, seed: int = 3, count: int = 2,
-                 frames: int = 6) -> None:
+                 frames: int = 6, temperature: float = 0.5) -> None:
     """Front and side views of `count` motions per model, sampled from the same real initial states."""
     import matplotlib
     matplotlib.use("Agg")
@@ -46,7 +46,7 @@ def sample_strip(models: list[str], png: str, data: str, seconds: float = 5.0, s
     rng = np.random.default_rng(seed)
     test = [i for i, c in enumerate(d.clips) if c.split == "test" and c.frames > 60 and "walk" in c.name]
     picks = rng.choice(test, size=count, replace=False)
-    xs, gs, names = [], [], []
+    xs, gs, names, offs = [], [], [], []
     for i in picks:
         c, a = d.clips[i], d.clip_arrays(i)
         clip = _native.MotionClip(d.fps, c.offsets.astype(np.float64), a["trans"].astype(np.float64),
@@ -55,12 +55,14 @@ def sample_strip(models: list[str], png: str, data: str, seconds: float = 5.0, s
         xs.append(x)
         gs.append(g)
         names.append(c.name.split("/")[-1])
+        offs.append(c.offsets)
     x0, g0 = np.concatenate(xs), np.concatenate(gs)
     steps = int(seconds * 30)
     rows = []
     for path in models:
         m = _native.MotionModel.load(path)
-        r = rollout(m, x0, g0 if m.config["interaction"] else None, steps, seed=seed)
+        r = rollout(m, x0, g0 if m.config["interaction"] else None, steps, seed=seed, offsets=np.stack(offs),
+                    temperature=temperature)
         label = "GraMMaR" if m.config["interaction"] else "HuMoR baseline"
         for b in range(count):
             rows.append((f"{label}, start: {names[b]}", r.joints[b], np.nan_to_num(r.contacts[b]) > 0.5))
@@ -73,15 +75,15 @@ def sample_strip(models: list[str], png: str, data: str, seconds: float = 5.0, s
         cts = [contacts[i] for i in idx]
         figures._draw_view(axes[row, 0], poses, cts, labels, lambda p: p[:, 0], f"{title}: front (x-z)", "x (m)")
         figures._draw_view(axes[row, 1], poses, cts, labels, lambda p: p[:, 1], f"{title}: side (y-z)", "y (m)")
-    fig.suptitle(f"{seconds:g} s sampled from the conditional priors (seed {seed}); green rings: predicted "
-                 "contact; black line: the floor", y=0.995)
+    fig.suptitle(f"{seconds:g} s sampled from the conditional priors (temperature {temperature:g}, seed {seed}); "
+                 "green rings: predicted contact; black line: the floor", y=0.995)
     fig.tight_layout()
     fig.savefig(png, dpi=90)
     plt.close(fig)
 
 
 def _fmt(v, digits=2):
-    return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+    return f"{v:.{digits}f}" if isinstance(v, (float, np.floating)) else str(v)
 
 
 def tables(results: list[dict]) -> str:
@@ -102,6 +104,18 @@ def tables(results: list[dict]) -> str:
             truth = results[0]["rollout"]["truth"].get(key, "")
             out.append(f"| {mode}: {key} | " + " | ".join(_fmt(r["rollout"][mode][key], 3) for r in results) +
                        f" | {_fmt(truth, 3) if truth != '' else ''} |")
+    out += ["", "| 5 s of free generation (on the skeleton), temperature motion/interaction | " +
+            " | ".join(names) + " |", "|---|" + "---|" * len(results)]
+    for k, row in enumerate(results[0]["long_horizon"]):
+        t = f"{row['temperature']:g}/{row['interaction_temperature']:g}" if row["interaction_temperature"] is not None \
+            else f"{row['temperature']:g}"
+        for key in ("floating", "sinking", "upright", "penetration_cm", "foot_skating_cm_s"):
+            vals = []
+            for r in results:
+                match = [q for q in r["long_horizon"] if q["temperature"] == row["temperature"] and
+                         q["interaction_temperature"] in (row["interaction_temperature"], None)]
+                vals.append(_fmt(match[0][key], 3) if match else "")
+            out.append(f"| {t}: {key} | " + " | ".join(vals) + " |")
     return "\n".join(out)
 
 
@@ -117,11 +131,21 @@ def model_card(path: str, result: dict) -> str:
              " transition model of this project (docs/MODEL.md): a conditional VAE over one 30 Hz step of the "
              "motion state" + (" and the ground interaction state" if s.get("variant") == "grammar" else "") +
              ", used as the motion prior of the fitter.", "",
-             "## Training", "",
+             "## Training", ""]
+    init = s.get("init")
+    total = s.get("train_seconds", 0) + (init["summary"].get("train_seconds", 0) if init else 0)
+    if init:
+        i = init["summary"]
+        lines += [f"Two stages, {total / 60:.0f} min in all on this machine (logs of stage 1 in models/stage1/):", "",
+                  f"1. `{i.get('command', '?')}` (then moved to `{init['path']}`): {i.get('epochs')} epochs in "
+                  f"{i.get('train_seconds', 0) / 60:.0f} min, seed {i.get('seed')}, commit {i.get('commit')}",
+                  f"2. `{s.get('command', '?')}`: fine-tuning on 30-step rollouts", ""]
+    lines += [
              f"- Command: `{s.get('command', '?')}`",
              f"- Seed {s.get('seed')}, code commit {s.get('commit')}, {s.get('machine')}",
              f"- {s.get('epochs')} epochs in {s.get('train_seconds', 0) / 60:.0f} min; the weights are those of epoch "
-             f"{s.get('best_epoch')}, the lowest validation loss over 10-step rollouts",
+             f"{s.get('best_epoch')}, the lowest validation loss over "
+             f"{json.loads(meta.get('options', '{}')).get('rollout_steps', 10)}-step rollouts",
              f"- {s.get('train_clips')} training clips, {s.get('train_transitions'):,} transitions at 30 Hz; "
              f"{s.get('val_transitions'):,} validation transitions",
              f"- Options: `{meta.get('options', '')}`", "",

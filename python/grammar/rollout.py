@@ -42,12 +42,17 @@ def _rotations(x: np.ndarray):
 
 def rollout(model, x0: np.ndarray, g0: np.ndarray | None, steps: int, seed: int = 0, mode: str = "prior",
             temperature: float = 1.0, truth_next: np.ndarray | None = None,
-            truth_g_next: np.ndarray | None = None) -> Rollout:
+            truth_g_next: np.ndarray | None = None, interaction_temperature: float | None = None,
+            offsets: np.ndarray | None = None) -> Rollout:
     """Rolls B sequences out for `steps` steps.
 
     x0, g0: initial states (B x 339 in their own canonical frame, B x 44). For mode "posterior",
     truth_next (B x steps x 339: x_{t+1} in the true frame of step t, as transition_states gives)
-    and for GraMMaR truth_g_next (B x steps x 44) drive the encoders.
+    and for GraMMaR truth_g_next (B x steps x 44) drive the encoders. temperature scales the
+    prior's standard deviation (0: its mean); interaction_temperature, if given, that of z^g alone.
+    offsets (B x 22 x 3 bone offsets of each sequence's subject), if given, puts the predicted joints
+    back on the skeleton after every step: they become the forward kinematics of the predicted
+    rotations, as HuMoR does at test time, so that bones cannot stretch over long rollouts.
     """
     if mode not in ("prior", "posterior"):
         raise ValueError(f"mode must be 'prior' or 'posterior', got {mode!r}")
@@ -59,7 +64,7 @@ def rollout(model, x0: np.ndarray, g0: np.ndarray | None, steps: int, seed: int 
     interaction = model.config["interaction"]
     B = len(x0)
     if g0 is None:  # heights and vertical speeds of the joints (ground z = 0)
-        g0 = np.stack([x0[:, J_AT + 2::3], x0[:, JV_AT + 2::3]], axis=2).reshape(B, 44)
+        g0 = np.stack([x0[:, J_AT + 2:J_AT + 66:3], x0[:, JV_AT + 2::3]], axis=2).reshape(B, 44)
     g0 = np.asarray(g0, np.float32)
     if mode == "posterior" and (truth_next is None or truth_next.shape[:2] != (B, steps)):
         raise ValueError("mode 'posterior' needs truth_next, B x steps x 339")
@@ -88,7 +93,8 @@ def rollout(model, x0: np.ndarray, g0: np.ndarray | None, steps: int, seed: int 
             z = mean + temperature * np.exp(0.5 * log_var) * rng.standard_normal(mean.shape).astype(np.float32)
             if interaction:
                 mg, lg = model.prior_interaction(g)
-                zg = mg + temperature * np.exp(0.5 * lg) * rng.standard_normal(mg.shape).astype(np.float32)
+                tg = temperature if interaction_temperature is None else interaction_temperature
+                zg = mg + tg * np.exp(0.5 * lg) * rng.standard_normal(mg.shape).astype(np.float32)
                 z = np.concatenate([z, zg], axis=1)
         else:
             z, _ = model.encode_motion(x, truth_next[:, t])
@@ -96,8 +102,10 @@ def rollout(model, x0: np.ndarray, g0: np.ndarray | None, steps: int, seed: int 
                 zg, _ = model.encode_interaction(g, truth_g_next[:, t])
                 z = np.concatenate([z, zg], axis=1)
         out = model.decode(z.astype(np.float32), x, g if interaction else None)
+        if offsets is not None:
+            out["x"] = on_skeleton(out["x"], offsets)
         record(t + 1, out["x"])  # the prediction, in the frame of step t
-        contacts[:, t + 1] = 1.0 / (1.0 + np.exp(-out["contact_logits"]))
+        contacts[:, t + 1] = 1.0 / (1.0 + np.exp(-np.clip(out["contact_logits"], -30.0, 30.0)))
         x, yaw, origin = _native.recanonicalize(out["x"])
         origin_w = np.einsum("bij,bj->bi", yaw_w, origin) + origin_w
         yaw_w = yaw_w @ yaw
@@ -105,6 +113,23 @@ def rollout(model, x0: np.ndarray, g0: np.ndarray | None, steps: int, seed: int 
         states[:, t + 1], gs[:, t + 1] = x, g
     _, local = _rotations(states.reshape(-1, 339))
     return Rollout(states, joints, root, trans, local.reshape(B, steps + 1, 21, 3, 3), gs, contacts)
+
+
+def on_skeleton(x: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Motion states with their joints replaced by forward kinematics of their rotations and the
+    given bone offsets (B x 22 x 3)."""
+    x = x.copy()
+    B = len(x)
+    off = np.asarray(offsets, np.float64).reshape(B, 22, 3)
+    root, local = _rotations(x)
+    G = [root.astype(np.float64)]
+    p = [x[:, :3].astype(np.float64)]
+    for j in range(1, 22):
+        par = _native.PARENTS[j]
+        p.append(p[par] + np.einsum("bij,bj->bi", G[par], off[:, j]))
+        G.append(G[par] @ local[:, j - 1])
+    x[:, J_AT:J_AT + 66] = np.stack(p, axis=1).reshape(B, 66)
+    return x
 
 
 def initial_states(clip, frames) -> tuple:
@@ -129,8 +154,9 @@ def to_pose(r: Rollout, b: int = 0) -> dict:
 
 
 def sample_to_file(model_path: str, out: str, seconds: float = 5.0, seed: int = 0, start: str | None = None,
-                   data: str | None = None, count: int = 1) -> str:
-    """`grammar sample`: generate `count` motions of `seconds` from real initial states."""
+                   data: str | None = None, count: int = 1, temperature: float = 0.5) -> str:
+    """`grammar sample`: generate `count` motions of `seconds` from real initial states, on the
+    subject's skeleton (see rollout's offsets)."""
     if seconds <= 0 or seconds > 3600:
         raise ValueError(f"seconds: expected (0, 3600], got {seconds}")
     model = _native.MotionModel.load(model_path)
@@ -145,13 +171,14 @@ def sample_to_file(model_path: str, out: str, seconds: float = 5.0, seed: int = 
         if len(clip) < 3:
             raise ValueError(f"{start}: need at least 3 frames for an initial state, got {len(clip)}")
         x0, g0 = initial_states(clip, [1] * count)
+        offsets = np.repeat(np.asarray(clip.offsets)[None], count, axis=0)
     else:
         from . import dataset
         if not data or not os.path.exists(data):
             raise ValueError(f"{data}: no data set for initial states; pass --start FILE.npz")
         d = dataset.read(data)
         test = [i for i, c in enumerate(d.clips) if c.split == "test" and c.frames > 30]
-        xs, gs = [], []
+        xs, gs, offs = [], [], []
         for i in rng.choice(test, size=count, replace=len(test) < count):
             a = d.clip_arrays(i)
             c = d.clips[i]
@@ -160,8 +187,9 @@ def sample_to_file(model_path: str, out: str, seconds: float = 5.0, seed: int = 
             x, g = initial_states(clip, [int(rng.integers(1, c.frames - 1))])
             xs.append(x)
             gs.append(g)
-        x0, g0 = np.concatenate(xs), np.concatenate(gs)
-    r = rollout(model, x0, g0, steps, seed=seed)
+            offs.append(c.offsets)
+        x0, g0, offsets = np.concatenate(xs), np.concatenate(gs), np.stack(offs)
+    r = rollout(model, x0, g0, steps, seed=seed, temperature=temperature, offsets=offsets)
     out = out if out.endswith(".npz") else out + ".npz"
     os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
     fields = to_pose(r, 0) if count == 1 else {k: np.stack([to_pose(r, b)[k] for b in range(count)])

@@ -97,12 +97,20 @@ LOG_FIELDS = ["epoch", "seconds", "elapsed", "sampling_probability", "kl_weight"
 
 
 def train(sets: dict, out: str, variant: str = "grammar", size: str = "medium", epochs: int = 30, seed: int = 1,
-          resume: bool = False, command: str = "", quiet: bool = False, **overrides) -> dict:
+          resume: bool = False, command: str = "", quiet: bool = False, init: str | None = None,
+          **overrides) -> dict:
     """Trains one model; writes out (best weights), out + ".ckpt", out + ".csv" and out + ".png".
 
-    Returns the summary stored in the weight file's metadata.
+    init: start from these weights instead of a fresh model (fine-tuning; variant and size are
+    then the file's), with the whole run in full rollouts. Returns the summary stored in the weight
+    file's metadata.
     """
-    config = model_config(variant, size)
+    start_model = _native.MotionModel.load(init) if init else None
+    if start_model is not None:
+        c = start_model.config
+        variant = "grammar" if c["interaction"] else "humor"
+        size = next((k for k, v in SIZES.items() if all(c[f] == v[f] for f in v)), "custom")
+    config = model_config(variant, size) if start_model is None else start_model.config
     base, _ = os.path.splitext(out)
     ckpt, log_path, png = base + ".ckpt", base + ".csv", base + ".png"
     os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
@@ -110,8 +118,12 @@ def train(sets: dict, out: str, variant: str = "grammar", size: str = "medium", 
                    train_transitions=sets["train"].size, train_clips=sets["train"].num_clips,
                    val_transitions=sets["val"].size, machine=f"{platform.machine()}, {os.cpu_count()} cores")
     options = dict(DEFAULTS, **schedule(epochs), seed=seed, checkpoint_path=ckpt, best_path=out)
+    if start_model is not None:  # fine-tuning: rollouts from the first epoch, full KL weight
+        options.update(teacher_forcing_epochs=0, scheduled_sampling_epochs=1, kl_anneal_epochs=1)
+        summary["init"] = dict(path=init, summary=json.loads(_native.read_weight_file(init)["metadata"]
+                                                             .get("summary", "{}")))
     options.update(overrides)
-    model = _native.MotionModel.create(config, sets["train"], seed)
+    model = start_model if start_model is not None else _native.MotionModel.create(config, sets["train"], seed)
     summary["parameters"] = model.parameter_count
     summary["architecture"] = model.description
     meta = [("summary", json.dumps(summary)), ("options", json.dumps({k: v for k, v in options.items()

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import grammar
-from grammar import _native, cli, dataset, evaluate, rollout, train
+from grammar import _native, cli, dataset, evaluate, model_report, rollout, train
 from grammar.mocap import convert_bvh
 
 SMALL = dict(train.SIZES["small"], interaction=True)
@@ -30,10 +30,10 @@ def walk_set(walk):
 
 @pytest.fixture(scope="module")
 def tiny_data(tmp_path_factory, walk):
-    """A two-clip data set file: the walk's first 120 frames for training, the rest for validation."""
+    """A two-clip data set file: the walk's first 60 frames (2 s) for training, the rest for validation."""
     c = walk.clip
     n = len(c)
-    cut = 120
+    cut = 60
     clips = [dataset.ClipInfo("walk-a", "train", "cmu_motionbuilder", cut, 0, 0.0, 0.056, 120.0, c.offsets),
              dataset.ClipInfo("walk-b", "val", "cmu_motionbuilder", n - cut, cut, 0.0, 0.056, 120.0, c.offsets)]
     path = str(tmp_path_factory.mktemp("data") / "motion_v1.grmd")
@@ -102,6 +102,18 @@ def test_rollout_world_tracking_reproduces_the_true_motion(walk, walk_set):
     assert np.abs(joints - expected).max() < 1e-4
 
 
+@pytest.mark.parametrize("interaction", [True, False])
+def test_rollout_shapes_and_the_baselines_interaction_state(walk_set, interaction):
+    m = _native.MotionModel.create(dict(SMALL, interaction=interaction), walk_set, 2)
+    t = walk_set.gather([5, 50])
+    r = rollout.rollout(m, t["x_prev"], t["g_prev"] if interaction else None, steps=4, seed=1)
+    assert r.joints.shape == (2, 5, 22, 3) and r.interaction.shape == (2, 5, 44)
+    assert np.isnan(r.contacts[:, 0]).all() and ((r.contacts[:, 1:] >= 0) & (r.contacts[:, 1:] <= 1)).all()
+    if not interaction:  # the baseline's g is each joint's height and vertical speed
+        heights = r.states[:, :, 207:273].reshape(2, 5, 22, 3)[..., 2]
+        assert np.allclose(r.interaction.reshape(2, 5, 22, 2)[..., 0], heights, atol=1e-6)
+
+
 def test_plausibility_of_real_motion(walk, walk_set):
     starts = np.array(walk_set.window_starts(30))[::20]
     seq = [walk_set.gather(list(starts + k)) for k in range(30)]
@@ -125,7 +137,7 @@ def test_train_cli_short_run_resume_and_sample(tmp_path, tiny_data, repo_root):
     meta = _native.read_weight_file(out)["metadata"]
     summary = json.loads(meta["summary"])
     assert summary["seed"] == 3 and summary["variant"] == "grammar" and "train" in summary["command"]
-    assert summary["epochs"] == 2 and summary["train_transitions"] == 119
+    assert summary["epochs"] == 2 and summary["train_transitions"] == 59
 
     # Resume: one more epoch on top of the checkpoint, the log keeps the first two.
     assert cli.main(args[:-4] + ["--epochs", "3", "--resume", "--windows-per-epoch", "40", "--seed", "3"]) == 0
@@ -141,6 +153,14 @@ def test_train_cli_short_run_resume_and_sample(tmp_path, tiny_data, repo_root):
         assert f["joints"].shape == (31, 22, 3) and np.isfinite(f["joints"]).all()
         assert f["pose_body"].shape == (31, 63) and float(f["fps"]) == 30.0
     assert cli.main(["sample", out, "--out", npz, "--seconds", "0", "--start", start]) == 1
+
+    # The evaluation and the model card run on the trained weights.
+    val = train.load_split(dataset.read(tiny_data), "val")
+    result = evaluate.evaluate(out, val)
+    assert 0.0 <= result["rollout"]["posterior"]["contact_accuracy_feet"] <= 1.0
+    assert result["rollout"]["truth"]["bone_drift_cm"] < 0.01
+    card = model_report.model_card(out, result)
+    assert "non-commercial" in card and "--seed 3" in card and "joint_error_cm" in card
 
 
 def test_train_cli_reports_a_missing_data_set(tmp_path, capsys):
