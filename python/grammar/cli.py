@@ -119,8 +119,9 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--seconds", type=float, default=5.0)
     s.add_argument("--count", type=int, default=1, help="how many motions (from different initial states)")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--temperature", type=float, default=0.5,
-                   help="scale of the priors' standard deviations (0: their means; default 0.5)")
+    s.add_argument("--temperature", type=float, default=0.0,
+                   help="scale of the priors' standard deviations (default 0: their means, the most likely "
+                        "motion; above 0 motions vary and drift within seconds)")
     s.add_argument("--start", default=None, help="initial state: a .npz from `grammar data convert` (first frame)")
     s.add_argument("--data", default="build/data/motion_v1.grmd",
                    help="data set to take initial states from when --start is not given (test split)")

@@ -154,7 +154,7 @@ def to_pose(r: Rollout, b: int = 0) -> dict:
 
 
 def sample_to_file(model_path: str, out: str, seconds: float = 5.0, seed: int = 0, start: str | None = None,
-                   data: str | None = None, count: int = 1, temperature: float = 0.5) -> str:
+                   data: str | None = None, count: int = 1, temperature: float = 0.0) -> str:
     """`grammar sample`: generate `count` motions of `seconds` from real initial states, on the
     subject's skeleton (see rollout's offsets)."""
     if seconds <= 0 or seconds > 3600:
