@@ -4,6 +4,8 @@ per weight file.
 
     python -m grammar.model_report models/grammar.grmw models/humor.grmw \\
         --json docs/model_metrics.json --png docs/model_samples.png --cards
+    python -m grammar.model_report models/grammar.grmw models/humor.grmw --png docs/model_samples_t05.png \\
+        --temperature 0.5
 
 The cards go next to the weights (models/NAME.md); the tables it prints go into docs/MODEL.md.
 """
@@ -35,7 +37,7 @@ bone lengths.
 
 
 def sample_strip(models: list[str], png: str, data: str, seconds: float = 5.0, seed: int = 3, count: int = 2,
-                 frames: int = 6, temperature: float = 0.5) -> None:
+                 frames: int = 6, temperature: float = 0.0) -> None:
     """Front and side views of `count` motions per model, sampled from the same real initial states."""
     import matplotlib
     matplotlib.use("Agg")
@@ -162,6 +164,7 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None)
     p.add_argument("--png", default=None)
     p.add_argument("--cards", action="store_true", help="write models/NAME.md next to each weight file")
+    p.add_argument("--temperature", type=float, default=0.0, help="prior temperature of the PNG's samples")
     a = p.parse_args(argv)
     val = train.load_split(dataset.read(a.data), "val")
     results = [evaluate.evaluate(m, val) for m in a.models]
@@ -173,7 +176,7 @@ def main(argv=None) -> int:
             with open(os.path.splitext(m)[0] + ".md", "w") as f:
                 f.write(model_card(m, r))
     if a.png:
-        sample_strip(a.models, a.png, a.data)
+        sample_strip(a.models, a.png, a.data, temperature=a.temperature)
     print(tables(results))
     return 0
 
