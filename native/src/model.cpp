@@ -263,7 +263,8 @@ Matrix interaction_from_state(const Matrix& x) {
 }
 }  // namespace
 
-Prediction MotionModel::decode(const Matrix& z, const Matrix& x_prev, const Matrix& g_prev) const {
+Prediction MotionModel::decode(const Matrix& z, const Matrix& x_prev, const Matrix& g_prev,
+                               DecodeCache* cache) const {
   if (z.rows() != latent_size() || x_prev.rows() != kMotionStateSize || z.cols() != x_prev.cols())
     throw InvalidArgument("decode: expected z " + std::to_string(latent_size()) + " x B and x_prev 339 x B, got " +
                           std::to_string(z.rows()) + " x " + std::to_string(z.cols()) + " and " +
@@ -274,7 +275,12 @@ Prediction MotionModel::decode(const Matrix& z, const Matrix& x_prev, const Matr
       throw InvalidArgument("decode: expected g_prev 44 x " + std::to_string(x_prev.cols()));
     in = vstack(in, normalize(g_prev, norm_.g_mean, norm_.g_std));
   }
-  const Matrix out = decoder_.forward(in, &z, nullptr);
+  const Matrix out = decoder_.forward(in, &z, cache ? &cache->mlp : nullptr);
+  if (cache) {
+    cache->x_prev = x_prev;
+    cache->g_prev = config_.interaction ? g_prev : Matrix();
+    cache->out = out;
+  }
   Prediction p;
   p.x = assemble(x_prev, out.topRows(kResidualSize));
   if (config_.interaction) {
@@ -287,6 +293,62 @@ Prediction MotionModel::decode(const Matrix& z, const Matrix& x_prev, const Matr
   }
   p.contact_logits = out.bottomRows(kContactOut);
   return p;
+}
+
+MotionModel::DecodeGradient MotionModel::decode_backward(const DecodeCache& cache, const Matrix& dx_in,
+                                                         const Matrix& dg_in, const Matrix& dlogits) {
+  const Eigen::Index B = cache.x_prev.cols();
+  const bool gi = config_.interaction;
+  auto or_zero = [&](const Matrix& m, int rows, const char* what) {
+    if (m.size() == 0) return Matrix(Matrix::Zero(rows, B));
+    if (m.rows() != rows || m.cols() != B)
+      throw InvalidArgument(std::string("decode_backward: expected ") + what + " " + std::to_string(rows) + " x " +
+                            std::to_string(B) + ", got " + std::to_string(m.rows()) + " x " + std::to_string(m.cols()));
+    return m;
+  };
+  Matrix dx = or_zero(dx_in, kMotionStateSize, "dx");
+  const Matrix dg = or_zero(dg_in, kInteractionStateSize, "dg");
+  DecodeGradient grad;
+  grad.x_prev = Matrix::Zero(kMotionStateSize, B);
+  if (gi) {
+    grad.g_prev = dg;  // g = g_prev + residual
+  } else {             // the baseline's g is read off its joints
+    for (int j = 0; j < kNumJoints; ++j) {
+      dx.row(kXJoints + 3 * j + 2) += dg.row(2 * j);
+      dx.row(kXJointVel + 3 * j + 2) += dg.row(2 * j + 1);
+    }
+  }
+  Matrix dout = Matrix::Zero(cache.out.rows(), B);
+  const Matrix r = (cache.out.topRows(kResidualSize).array().colwise() * norm_.dx_std.array()).colwise() +
+                   norm_.dx_mean.array();
+  Matrix dr = Matrix::Zero(kResidualSize, B);  // physical residual gradients
+#pragma omp parallel for schedule(static)
+  for (Eigen::Index b = 0; b < B; ++b) {
+    for (const auto& a : kAdditive) {
+      grad.x_prev.block(a[0], b, a[2], 1) += dx.block(a[0], b, a[2], 1);
+      dr.block(a[1], b, a[2], 1) = dx.block(a[0], b, a[2], 1);
+    }
+    for (int k = 0; k < kNumRotations; ++k) {
+      const Vec3 a = get3(r, r_rotation(k), b);
+      const Mat3 E = exp_so3(a), P = get_rotation(cache.x_prev, b, k);
+      Mat3 G;
+      for (int i = 0; i < 3; ++i)
+        for (int c = 0; c < 3; ++c) G(i, c) = dx(x_rotation(k) + 3 * i + c, b);
+      dr.block<3, 1>(r_rotation(k), b) = rotation_residual_gradient(a, E * P, G).cast<float>();
+      const Mat3 dP = E.transpose() * G;
+      for (int i = 0; i < 3; ++i)
+        for (int c = 0; c < 3; ++c) grad.x_prev(x_rotation(k) + 3 * i + c, b) += static_cast<float>(dP(i, c));
+    }
+  }
+  dout.topRows(kResidualSize) = (dr.array().colwise() * norm_.dx_std.array()).matrix();
+  if (gi) dout.middleRows(kResidualSize, kInteractionStateSize) = (dg.array().colwise() * norm_.dg_std.array()).matrix();
+  dout.bottomRows(kContactOut) = or_zero(dlogits, kContactOut, "dlogits");
+  Matrix din;
+  decoder_.backward(cache.mlp, dout, &din, &grad.z, /*accumulate=*/false);
+  grad.x_prev += (din.topRows(kMotionStateSize).array().colwise() / norm_.x_std.array()).matrix();
+  if (gi)
+    grad.g_prev += (din.bottomRows(kInteractionStateSize).array().colwise() / norm_.g_std.array()).matrix();
+  return grad;
 }
 
 LossTerms MotionModel::train_step(const Transitions& batch, const LossWeights& weights, uint64_t noise_seed,

@@ -53,10 +53,12 @@ Matrix Dense::forward(const Matrix& x) const {
   return y;
 }
 
-void Dense::backward(const Matrix& x, const Matrix& dy, Matrix* dx) {
+void Dense::backward(const Matrix& x, const Matrix& dy, Matrix* dx, bool accumulate) {
   GRAMMAR_ASSERT(dy.rows() == outputs() && dy.cols() == x.cols());
-  weight.grad.noalias() += dy * x.transpose();
-  bias.grad.col(0) += dy.rowwise().sum();
+  if (accumulate) {
+    weight.grad.noalias() += dy * x.transpose();
+    bias.grad.col(0) += dy.rowwise().sum();
+  }
   if (dx) {
     dx->resize(inputs(), x.cols());
     dx->noalias() = weight.value.transpose() * dy;
@@ -92,10 +94,12 @@ Matrix LayerNorm::forward(const Matrix& x, Cache* cache) const {
   return y;
 }
 
-void LayerNorm::backward(const Cache& cache, const Matrix& dy, Matrix* dx) {
+void LayerNorm::backward(const Cache& cache, const Matrix& dy, Matrix* dx, bool accumulate) {
   const Matrix& xhat = cache.normalised;
-  gain.grad.col(0) += (dy.array() * xhat.array()).rowwise().sum().matrix();
-  bias.grad.col(0) += dy.rowwise().sum();
+  if (accumulate) {
+    gain.grad.col(0) += (dy.array() * xhat.array()).rowwise().sum().matrix();
+    bias.grad.col(0) += dy.rowwise().sum();
+  }
   if (!dx) return;
   const Eigen::Index n = dy.rows(), B = dy.cols();
   dx->resize(n, B);
@@ -187,13 +191,13 @@ Matrix Mlp::forward(const Matrix& x, const Matrix* skip, Cache* cache) const {
   return y;
 }
 
-void Mlp::backward(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip) {
+void Mlp::backward(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip, bool accumulate) {
   GRAMMAR_ASSERT(cache.inputs.size() == dense_.size());
   const int depth = static_cast<int>(norm_.size());
   const Eigen::Index B = dy.cols();
   if (dskip) *dskip = Matrix::Zero(config_.skip, B);
   Matrix din;
-  dense_.back().backward(cache.inputs.back(), dy, &din);
+  dense_.back().backward(cache.inputs.back(), dy, &din, accumulate);
   for (int i = depth - 1; i >= -1; --i) {
     const Eigen::Index width = din.rows() - config_.skip;
     if (dskip && config_.skip) *dskip += din.bottomRows(config_.skip);
@@ -204,9 +208,9 @@ void Mlp::backward(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dsk
     Matrix dh = din.topRows(width);
     silu_backward(cache.normalised[i], &dh);
     Matrix da;
-    norm_[i].backward(cache.norms[i], dh, &da);
+    norm_[i].backward(cache.norms[i], dh, &da, accumulate);
     const bool need_input = i > 0 || dx || (dskip && config_.skip);
-    dense_[i].backward(cache.inputs[i], da, need_input ? &din : nullptr);
+    dense_[i].backward(cache.inputs[i], da, need_input ? &din : nullptr, accumulate);
     if (!need_input) break;
   }
 }

@@ -163,6 +163,66 @@ TEST(MotionModel, FullLossGradientMatchesFiniteDifferencesForBothVariants) {
   check_loss_gradient(false, w, "HuMoR baseline", 2e-2);
 }
 
+// The fitter's backward pass through one decoder step: d(sum W .* outputs) / d(z, x_prev, g_prev).
+void check_decode_gradient(bool interaction) {
+  const Transitions t = walk()->set.gather({8, 90, 210});
+  MotionModel model(tiny(interaction), compute_normalization(walk()->set.all()));
+  model.init(6);
+  for (nn::Parameter* p : model.parameters())
+    if (p->name.find(".out.") != std::string::npos) p->value *= 5.0f;
+  std::mt19937 rng(3);
+  std::normal_distribution<float> normal;
+  auto random = [&](int rows) {
+    Matrix m(rows, 3);
+    for (Eigen::Index k = 0; k < m.size(); ++k) m.data()[k] = normal(rng);
+    return m;
+  };
+  Matrix z = 0.5f * random(model.latent_size()), x = t.x_prev, g = t.g_prev;
+  const Matrix wx = random(kMotionStateSize), wg = random(kInteractionStateSize), wc = random(kNumContactJoints);
+  auto loss = [&] {
+    const Prediction p = model.decode(z, x, g);
+    return (p.x.cast<double>().array() * wx.cast<double>().array()).sum() +
+           (p.g.cast<double>().array() * wg.cast<double>().array()).sum() +
+           (p.contact_logits.cast<double>().array() * wc.cast<double>().array()).sum();
+  };
+  MotionModel::DecodeCache cache;
+  model.decode(z, x, g, &cache);
+  nn::zero_grad(model.parameters());
+  const MotionModel::DecodeGradient grad = model.decode_backward(cache, wx, wg, wc);
+  for (nn::Parameter* p : model.parameters()) EXPECT_EQ(p->grad.squaredNorm(), 0.0f) << p->name;
+  // Small steps: a state dimension whose standard deviation is floored at 1e-2 moves a whole
+  // standard deviation of the network's input for a step of 1e-2, far outside the linear range.
+  auto check = [&](Matrix* m, const Matrix& analytic, const char* what) {
+    double worst = 0.0;
+    Eigen::Index at = 0;
+    for (Eigen::Index k = 0; k < m->size(); ++k) {
+      const float v = m->data()[k], h = 1e-3f * std::max(1.0f, std::abs(v));
+      m->data()[k] = v + h;
+      const double up = loss();
+      m->data()[k] = v - h;
+      const double down = loss();
+      m->data()[k] = v;
+      const double numeric = (up - down) / (2.0 * h);
+      const double err = std::abs(numeric - analytic.data()[k]) / std::max(1.0, std::abs(numeric));
+      if (err > worst) {
+        worst = err;
+        at = k;
+      }
+    }
+    EXPECT_LT(worst, 2e-2) << what << (interaction ? " (GraMMaR)" : " (baseline)") << " worst at row "
+                           << at % m->rows() << ": analytic " << analytic.data()[at];
+  };
+  check(&z, grad.z, "z");
+  check(&x, grad.x_prev, "x_prev");
+  if (interaction) check(&g, grad.g_prev, "g_prev");
+}
+
+TEST(MotionModel, DecoderInputGradientsMatchFiniteDifferences) {
+  REQUIRE_WALK();
+  check_decode_gradient(true);
+  check_decode_gradient(false);
+}
+
 TEST(MotionModel, TheBaselineHasNoInteractionBranch) {
   REQUIRE_WALK();
   const Normalization n = compute_normalization(walk()->set.all());

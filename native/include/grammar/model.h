@@ -107,8 +107,22 @@ class MotionModel {
   Gaussian prior_motion(const nn::Matrix& x_prev) const;
   Gaussian encode_interaction(const nn::Matrix& g_prev, const nn::Matrix& g_next) const;
   Gaussian prior_interaction(const nn::Matrix& g_prev) const;
-  // z is latent_size() x B: [z^m; z^g]. g_prev is ignored by the baseline.
-  Prediction decode(const nn::Matrix& z, const nn::Matrix& x_prev, const nn::Matrix& g_prev) const;
+  // z is latent_size() x B: [z^m; z^g]. g_prev is ignored by the baseline. cache, if given,
+  // keeps what decode_backward needs.
+  struct DecodeCache {
+    nn::Matrix x_prev, g_prev, out;
+    nn::Mlp::Cache mlp;
+  };
+  Prediction decode(const nn::Matrix& z, const nn::Matrix& x_prev, const nn::Matrix& g_prev,
+                    DecodeCache* cache = nullptr) const;
+  // Gradients of a loss with respect to decode's inputs, from its gradients with respect to the
+  // prediction (dx 339 x B, dg 44 x B, dlogits 9 x B; an empty matrix means zero). Parameter
+  // gradients are not touched: this is the fitter's backward pass through one rollout step.
+  struct DecodeGradient {
+    nn::Matrix z, x_prev, g_prev;
+  };
+  DecodeGradient decode_backward(const DecodeCache& cache, const nn::Matrix& dx, const nn::Matrix& dg,
+                                 const nn::Matrix& dlogits);
 
   // Forward and backward of the training loss on a batch with z drawn from the posteriors with
   // noise from noise_seed; gradients are added to parameters(). predicted, if given, receives

@@ -50,8 +50,8 @@ class Dense {
   // He (Kaiming) normal weights scaled by `gain`, zero bias.
   void init(std::mt19937& rng, float gain = 1.0f);
   Matrix forward(const Matrix& x) const;
-  // Accumulates dW, db; writes dL/dx when dx is not null.
-  void backward(const Matrix& x, const Matrix& dy, Matrix* dx);
+  // Accumulates dW, db (unless accumulate is false); writes dL/dx when dx is not null.
+  void backward(const Matrix& x, const Matrix& dy, Matrix* dx, bool accumulate = true);
   int inputs() const { return static_cast<int>(weight.value.cols()); }
   int outputs() const { return static_cast<int>(weight.value.rows()); }
   ParameterList parameters() { return {&weight, &bias}; }
@@ -69,7 +69,7 @@ class LayerNorm {
     Vector inverse_std;   // one per sample
   };
   Matrix forward(const Matrix& x, Cache* cache) const;
-  void backward(const Cache& cache, const Matrix& dy, Matrix* dx);
+  void backward(const Cache& cache, const Matrix& dy, Matrix* dx, bool accumulate = true);
   ParameterList parameters() { return {&gain, &bias}; }
 
   Parameter gain, bias;
@@ -105,8 +105,9 @@ class Mlp {
   };
   // skip may be null when config.skip == 0. cache may be null for inference.
   Matrix forward(const Matrix& x, const Matrix* skip, Cache* cache) const;
-  // Accumulates parameter gradients; writes dL/dx and dL/ds where not null.
-  void backward(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip);
+  // Accumulates parameter gradients (unless accumulate is false: only input gradients, as the
+  // fitter needs); writes dL/dx and dL/ds where not null.
+  void backward(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip, bool accumulate = true);
 
   const MlpConfig& config() const { return config_; }
   ParameterList parameters();
