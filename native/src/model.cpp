@@ -351,6 +351,46 @@ MotionModel::DecodeGradient MotionModel::decode_backward(const DecodeCache& cach
   return grad;
 }
 
+MotionModel::PriorTerm MotionModel::prior_nll(const Matrix& z, const Matrix& x_prev, const Matrix& g_prev) {
+  const bool gi = config_.interaction;
+  const int Lm = config_.latent_motion, Lg = gi ? config_.latent_interaction : 0;
+  const Eigen::Index B = x_prev.cols();
+  if (z.rows() != Lm + Lg || z.cols() != B || x_prev.rows() != kMotionStateSize ||
+      (gi && (g_prev.rows() != kInteractionStateSize || g_prev.cols() != B)))
+    throw InvalidArgument("prior_nll: expected z " + std::to_string(Lm + Lg) + " x B, x_prev 339 x B" +
+                          (gi ? std::string(" and g_prev 44 x B") : std::string()) + " with the same B");
+  constexpr double kLog2Pi = 1.8378770664093453;
+  PriorTerm term;
+  term.nll = nn::Vector::Zero(B);
+  term.z.resize(Lm + Lg, B);
+  // One branch: NLL of z_part under N(mean, exp(log_var)), gradients into dz_part and d(out).
+  auto branch = [&](const Matrix& out, const auto& zp, int L, auto dz_part) {
+    const Eigen::ArrayXXf mean = out.topRows(L).array(), log_var = out.bottomRows(L).array();
+    const Eigen::ArrayXXf inv = (-log_var).exp(), d = zp.array() - mean;
+    term.nll += (0.5 * (d.square() * inv + log_var + kLog2Pi)).colwise().sum().matrix().transpose().cast<float>();
+    dz_part = (d * inv).matrix();
+    Matrix dout(2 * L, B);
+    dout.topRows(L) = (-d * inv).matrix();
+    dout.bottomRows(L) = (0.5f * (1.0f - d.square() * inv)).matrix();
+    return dout;
+  };
+  nn::Mlp::Cache cm;
+  const Matrix xp = normalize(x_prev, norm_.x_mean, norm_.x_std);
+  const Matrix om = motion_prior_.forward(xp, nullptr, &cm);
+  const Matrix dom = branch(om, z.topRows(Lm), Lm, term.z.topRows(Lm));
+  Matrix din;
+  motion_prior_.backward(cm, dom, &din, nullptr, /*accumulate=*/false);
+  term.x_prev = (din.array().colwise() / norm_.x_std.array()).matrix();
+  if (gi) {
+    nn::Mlp::Cache cg;
+    const Matrix og = interaction_prior_.forward(normalize(g_prev, norm_.g_mean, norm_.g_std), nullptr, &cg);
+    const Matrix dog = branch(og, z.bottomRows(Lg), Lg, term.z.bottomRows(Lg));
+    interaction_prior_.backward(cg, dog, &din, nullptr, /*accumulate=*/false);
+    term.g_prev = (din.array().colwise() / norm_.g_std.array()).matrix();
+  }
+  return term;
+}
+
 LossTerms MotionModel::train_step(const Transitions& batch, const LossWeights& weights, uint64_t noise_seed,
                                   Prediction* predicted) {
   std::mt19937 rng(static_cast<std::mt19937::result_type>(noise_seed));

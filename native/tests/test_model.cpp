@@ -223,6 +223,44 @@ TEST(MotionModel, DecoderInputGradientsMatchFiniteDifferences) {
   check_decode_gradient(false);
 }
 
+TEST(MotionModel, PriorLikelihoodGradientsMatchFiniteDifferences) {
+  REQUIRE_WALK();
+  for (bool interaction : {true, false}) {
+    const Transitions t = walk()->set.gather({12, 70});
+    MotionModel model(tiny(interaction), compute_normalization(walk()->set.all()));
+    model.init(8);
+    for (nn::Parameter* p : model.parameters())
+      if (p->name.find(".out.") != std::string::npos) p->value *= 5.0f;
+    Matrix z = Matrix::Constant(model.latent_size(), 2, 0.3f), x = t.x_prev, g = t.g_prev;
+    z(1, 0) = -0.7f;
+    const MotionModel::PriorTerm term = model.prior_nll(z, x, g);
+    ASSERT_EQ(term.nll.size(), 2);
+    auto loss = [&] { return static_cast<double>(model.prior_nll(z, x, g).nll.cast<double>().sum()); };
+    auto check = [&](Matrix* m, const Matrix& analytic, const char* what) {
+      double worst = 0.0;
+      for (Eigen::Index k = 0; k < m->size(); ++k) {
+        const float v = m->data()[k], h = 1e-3f * std::max(1.0f, std::abs(v));
+        m->data()[k] = v + h;
+        const double up = loss();
+        m->data()[k] = v - h;
+        const double down = loss();
+        m->data()[k] = v;
+        const double numeric = (up - down) / (2.0 * h);
+        worst = std::max(worst, std::abs(numeric - analytic.data()[k]) / std::max(1.0, std::abs(numeric)));
+      }
+      EXPECT_LT(worst, 2e-2) << what << (interaction ? " (GraMMaR)" : " (baseline)");
+    };
+    check(&z, term.z, "z");
+    check(&x, term.x_prev, "x_prev");
+    if (interaction) check(&g, term.g_prev, "g_prev");
+    // The prior's mean is its most likely latent.
+    Matrix at_mean(model.latent_size(), 2);
+    at_mean.topRows(4) = model.prior_motion(x).mean;
+    if (interaction) at_mean.bottomRows(3) = model.prior_interaction(g).mean;
+    EXPECT_TRUE((model.prior_nll(at_mean, x, g).nll.array() < term.nll.array()).all());
+  }
+}
+
 TEST(MotionModel, TheBaselineHasNoInteractionBranch) {
   REQUIRE_WALK();
   const Normalization n = compute_normalization(walk()->set.all());

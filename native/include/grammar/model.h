@@ -124,6 +124,14 @@ class MotionModel {
   DecodeGradient decode_backward(const DecodeCache& cache, const nn::Matrix& dx, const nn::Matrix& dg,
                                  const nn::Matrix& dlogits);
 
+  // The fitter's dual prior: -log N(z | prior(x_prev, g_prev)) per sample (both branches summed),
+  // with its gradients with respect to z, x_prev and g_prev. Parameter gradients are not touched.
+  struct PriorTerm {
+    nn::Vector nll;               // B
+    nn::Matrix z, x_prev, g_prev;  // gradients
+  };
+  PriorTerm prior_nll(const nn::Matrix& z, const nn::Matrix& x_prev, const nn::Matrix& g_prev);
+
   // Forward and backward of the training loss on a batch with z drawn from the posteriors with
   // noise from noise_seed; gradients are added to parameters(). predicted, if given, receives
   // the decoder output (for scheduled sampling).
