@@ -247,8 +247,8 @@ Matrix apply_residuals(const Matrix& x_prev, const Matrix& r) {
   return x;
 }
 
-Matrix MotionModel::assemble(const Matrix& x_prev, const Matrix& residual) const {
-  return apply_residuals(x_prev, (residual.array().colwise() * norm_.dx_std.array()).colwise() + norm_.dx_mean.array());
+Matrix MotionModel::physical_residuals(const Matrix& normalised) const {
+  return (normalised.array().colwise() * norm_.dx_std.array()).colwise() + norm_.dx_mean.array();
 }
 
 namespace {
@@ -282,7 +282,7 @@ Prediction MotionModel::decode(const Matrix& z, const Matrix& x_prev, const Matr
     cache->out = out;
   }
   Prediction p;
-  p.x = assemble(x_prev, out.topRows(kResidualSize));
+  p.x = apply_residuals(x_prev, physical_residuals(out.topRows(kResidualSize)));
   if (config_.interaction) {
     p.g = g_prev + ((out.middleRows(kResidualSize, kInteractionStateSize).array().colwise() * norm_.dg_std.array())
                         .colwise() +
@@ -319,8 +319,7 @@ MotionModel::DecodeGradient MotionModel::decode_backward(const DecodeCache& cach
     }
   }
   Matrix dout = Matrix::Zero(cache.out.rows(), B);
-  const Matrix r = (cache.out.topRows(kResidualSize).array().colwise() * norm_.dx_std.array()).colwise() +
-                   norm_.dx_mean.array();
+  const Matrix r = physical_residuals(cache.out.topRows(kResidualSize));
   Matrix dr = Matrix::Zero(kResidualSize, B);  // physical residual gradients
 #pragma omp parallel for schedule(static)
   for (Eigen::Index b = 0; b < B; ++b) {
@@ -494,7 +493,8 @@ LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const
 
   // The predicted state in physical units; the physical residual gradients below are converted
   // to normalised-residual gradients through dx_std.
-  const Matrix x_hat = assemble(batch.x_prev, r_x);
+  const Matrix r_phys = physical_residuals(r_x);
+  const Matrix x_hat = apply_residuals(batch.x_prev, r_phys);
   Matrix dx_hat = Matrix::Zero(kMotionStateSize, B);  // physical gradients of additive parts
   Matrix dr_rot = Matrix::Zero(kResidualSize, B);     // physical gradients of axis-angle residuals
 
@@ -537,21 +537,18 @@ LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const
     }
     fk_loss[b] = sum;
     if (!backward) continue;
+    std::array<Mat3, kNumJoints> dR;  // Euclidean gradients of the predicted rotations
     for (int j = kNumJoints - 1; j >= 1; --j) {
       const int par = kParents[j];
       dp[par] += dp[j];
       dG[par] += dp[j] * get3(batch.offsets, 3 * j, b).transpose();
-      const Mat3 dR = G[par].transpose() * dG[j];
+      dR[j] = G[par].transpose() * dG[j];
       dG[par] += dG[j] * R[j].transpose();
-      const Vec3 a = (get3(out, r_rotation(j), b).array() * norm_.dx_std.segment<3>(r_rotation(j)).cast<double>().array() +
-                      norm_.dx_mean.segment<3>(r_rotation(j)).cast<double>().array())
-                         .matrix();
-      dr_rot.block<3, 1>(r_rotation(j), b) += rotation_residual_gradient(a, R[j], dR).cast<float>();
     }
-    const Vec3 a0 = (get3(out, r_rotation(0), b).array() * norm_.dx_std.segment<3>(r_rotation(0)).cast<double>().array() +
-                     norm_.dx_mean.segment<3>(r_rotation(0)).cast<double>().array())
-                        .matrix();
-    dr_rot.block<3, 1>(r_rotation(0), b) += rotation_residual_gradient(a0, R[0], dG[0]).cast<float>();
+    dR[0] = dG[0];
+    for (int k = 0; k < kNumJoints; ++k)
+      dr_rot.block<3, 1>(r_rotation(k), b) +=
+          rotation_residual_gradient(get3(r_phys, r_rotation(k), b), R[k], dR[k]).cast<float>();
     dx_hat.block<3, 1>(0, b) += dp[0].cast<float>();
   }
   for (double v : fk_loss) loss.joint_consistency += v;

@@ -14,6 +14,7 @@
 #include "grammar/errors.h"
 #include "grammar/retarget.h"
 #include "grammar/train.h"
+#include "test_util.h"
 
 namespace grammar {
 namespace {
@@ -57,6 +58,16 @@ ModelConfig tiny(bool interaction) {
   return c;
 }
 
+// A tiny model for the gradient checks, with output weights larger than init() gives, so that
+// every term has a gradient worth checking.
+MotionModel checked_model(bool interaction, uint64_t seed) {
+  MotionModel model(tiny(interaction), compute_normalization(walk()->set.all()));
+  model.init(seed);
+  for (nn::Parameter* p : model.parameters())
+    if (p->name.find(".out.") != std::string::npos) p->value *= 5.0f;
+  return model;
+}
+
 TEST(Residuals, ApplyingTheTargetsGivesTheNextState) {
   REQUIRE_WALK();
   const Transitions t = walk()->set.gather({0, 40, 200});
@@ -98,11 +109,7 @@ TEST(Normalization, StandardDeviationsAreFlooredAndFinite) {
 // noise; a wrong factor, sign or missing path is far outside the tolerance.
 void check_loss_gradient(bool interaction, const LossWeights& w, const char* what, double tolerance = 6e-2) {
   const Transitions batch = walk()->set.gather({5, 60, 120, 250});
-  MotionModel model(tiny(interaction), compute_normalization(walk()->set.all()));
-  model.init(3);
-  // Larger output weights than init() gives, so that every term has a gradient worth checking.
-  for (nn::Parameter* p : model.parameters())
-    if (p->name.find(".out.") != std::string::npos) p->value *= 5.0f;
+  MotionModel model = checked_model(interaction, 3);
   nn::zero_grad(model.parameters());
   const LossTerms base = model.train_step(batch, w, 11);
   ASSERT_TRUE(std::isfinite(base.total));
@@ -166,17 +173,9 @@ TEST(MotionModel, FullLossGradientMatchesFiniteDifferencesForBothVariants) {
 // The fitter's backward pass through one decoder step: d(sum W .* outputs) / d(z, x_prev, g_prev).
 void check_decode_gradient(bool interaction) {
   const Transitions t = walk()->set.gather({8, 90, 210});
-  MotionModel model(tiny(interaction), compute_normalization(walk()->set.all()));
-  model.init(6);
-  for (nn::Parameter* p : model.parameters())
-    if (p->name.find(".out.") != std::string::npos) p->value *= 5.0f;
+  MotionModel model = checked_model(interaction, 6);
   std::mt19937 rng(3);
-  std::normal_distribution<float> normal;
-  auto random = [&](int rows) {
-    Matrix m(rows, 3);
-    for (Eigen::Index k = 0; k < m.size(); ++k) m.data()[k] = normal(rng);
-    return m;
-  };
+  auto random = [&](int rows) { return Matrix(test::random_normal(rng, rows, 3)); };
   Matrix z = 0.5f * random(model.latent_size()), x = t.x_prev, g = t.g_prev;
   const Matrix wx = random(kMotionStateSize), wg = random(kInteractionStateSize), wc = random(kNumContactJoints);
   auto loss = [&] {
@@ -193,24 +192,10 @@ void check_decode_gradient(bool interaction) {
   // Small steps: a state dimension whose standard deviation is floored at 1e-2 moves a whole
   // standard deviation of the network's input for a step of 1e-2, far outside the linear range.
   auto check = [&](Matrix* m, const Matrix& analytic, const char* what) {
-    double worst = 0.0;
     Eigen::Index at = 0;
-    for (Eigen::Index k = 0; k < m->size(); ++k) {
-      const float v = m->data()[k], h = 1e-3f * std::max(1.0f, std::abs(v));
-      m->data()[k] = v + h;
-      const double up = loss();
-      m->data()[k] = v - h;
-      const double down = loss();
-      m->data()[k] = v;
-      const double numeric = (up - down) / (2.0 * h);
-      const double err = std::abs(numeric - analytic.data()[k]) / std::max(1.0, std::abs(numeric));
-      if (err > worst) {
-        worst = err;
-        at = k;
-      }
-    }
-    EXPECT_LT(worst, 2e-2) << what << (interaction ? " (GraMMaR)" : " (baseline)") << " worst at row "
-                           << at % m->rows() << ": analytic " << analytic.data()[at];
+    EXPECT_LT(test::worst_gradient_error(m, analytic, loss, 1e-3f, &at), 2e-2)
+        << what << (interaction ? " (GraMMaR)" : " (baseline)") << " worst at row " << at % m->rows()
+        << ": analytic " << analytic.data()[at];
   };
   check(&z, grad.z, "z");
   check(&x, grad.x_prev, "x_prev");
@@ -227,28 +212,15 @@ TEST(MotionModel, PriorLikelihoodGradientsMatchFiniteDifferences) {
   REQUIRE_WALK();
   for (bool interaction : {true, false}) {
     const Transitions t = walk()->set.gather({12, 70});
-    MotionModel model(tiny(interaction), compute_normalization(walk()->set.all()));
-    model.init(8);
-    for (nn::Parameter* p : model.parameters())
-      if (p->name.find(".out.") != std::string::npos) p->value *= 5.0f;
+    MotionModel model = checked_model(interaction, 8);
     Matrix z = Matrix::Constant(model.latent_size(), 2, 0.3f), x = t.x_prev, g = t.g_prev;
     z(1, 0) = -0.7f;
     const MotionModel::PriorTerm term = model.prior_nll(z, x, g);
     ASSERT_EQ(term.nll.size(), 2);
     auto loss = [&] { return static_cast<double>(model.prior_nll(z, x, g).nll.cast<double>().sum()); };
     auto check = [&](Matrix* m, const Matrix& analytic, const char* what) {
-      double worst = 0.0;
-      for (Eigen::Index k = 0; k < m->size(); ++k) {
-        const float v = m->data()[k], h = 1e-3f * std::max(1.0f, std::abs(v));
-        m->data()[k] = v + h;
-        const double up = loss();
-        m->data()[k] = v - h;
-        const double down = loss();
-        m->data()[k] = v;
-        const double numeric = (up - down) / (2.0 * h);
-        worst = std::max(worst, std::abs(numeric - analytic.data()[k]) / std::max(1.0, std::abs(numeric)));
-      }
-      EXPECT_LT(worst, 2e-2) << what << (interaction ? " (GraMMaR)" : " (baseline)");
+      EXPECT_LT(test::worst_gradient_error(m, analytic, loss, 1e-3f), 2e-2)
+          << what << (interaction ? " (GraMMaR)" : " (baseline)");
     };
     check(&z, term.z, "z");
     check(&x, term.x_prev, "x_prev");

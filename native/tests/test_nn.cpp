@@ -5,36 +5,20 @@
 #include <functional>
 
 #include "grammar/nn.h"
+#include "test_util.h"
 
 namespace grammar::nn {
 namespace {
 
 Matrix random_matrix(int rows, int cols, std::mt19937& rng, float scale = 1.0f) {
-  std::normal_distribution<float> normal(0.0f, scale);
-  Matrix m(rows, cols);
-  for (Eigen::Index k = 0; k < m.size(); ++k) m.data()[k] = normal(rng);
-  return m;
+  return test::random_normal(rng, rows, cols, scale);
 }
 
 // Checks d loss / d m (analytic, in `grad`) against central differences of loss() over every
 // entry of m, in double precision arithmetic on float storage.
 void expect_gradient(Matrix* m, const Matrix& grad, const std::function<double()>& loss, const char* what,
                      float h = 1e-2f, double tol = 2e-3) {
-  ASSERT_EQ(grad.rows(), m->rows());
-  ASSERT_EQ(grad.cols(), m->cols());
-  double worst = 0.0;
-  for (Eigen::Index k = 0; k < m->size(); ++k) {
-    const float v = m->data()[k];
-    m->data()[k] = v + h;
-    const double up = loss();
-    m->data()[k] = v - h;
-    const double down = loss();
-    m->data()[k] = v;
-    const double numeric = (up - down) / (2.0 * h);
-    const double err = std::abs(numeric - grad.data()[k]) / std::max(1.0, std::abs(numeric));
-    worst = std::max(worst, err);
-  }
-  EXPECT_LT(worst, tol) << what;
+  EXPECT_LT(test::worst_gradient_error(m, grad, loss, h), tol) << what;
 }
 
 // A scalar loss of a layer output: sum(y .* weights), so dL/dy = weights.

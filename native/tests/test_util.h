@@ -85,6 +85,41 @@ inline Eigen::MatrixXd random_matrix(std::mt19937& rng, int rows, int cols, doub
   return m;
 }
 
+// Normally distributed float values (network weights, inputs, loss weights).
+inline Eigen::MatrixXf random_normal(std::mt19937& rng, int rows, int cols, float scale = 1.0f) {
+  std::normal_distribution<float> normal(0.0f, scale);
+  Eigen::MatrixXf m(rows, cols);
+  for (Eigen::Index k = 0; k < m.size(); ++k) m.data()[k] = normal(rng);
+  return m;
+}
+
+// Checks the analytic gradient of a scalar loss() with respect to a float matrix m by central
+// differences over every entry (step h * max(1, |m_k|), loss in double): returns the worst
+// |numeric - analytic| / max(1, |numeric|), and its entry's index in *where when given.
+template <class F>
+double worst_gradient_error(Eigen::MatrixXf* m, const Eigen::MatrixXf& analytic, F loss, float h,
+                            Eigen::Index* where = nullptr) {
+  EXPECT_EQ(analytic.rows(), m->rows());
+  EXPECT_EQ(analytic.cols(), m->cols());
+  if (analytic.size() != m->size()) return 1e300;
+  double worst = 0.0;
+  for (Eigen::Index k = 0; k < m->size(); ++k) {
+    const float v = m->data()[k], step = h * std::max(1.0f, std::abs(v));
+    m->data()[k] = v + step;
+    const double up = loss();
+    m->data()[k] = v - step;
+    const double down = loss();
+    m->data()[k] = v;
+    const double numeric = (up - down) / (2.0 * step);
+    const double err = std::abs(numeric - analytic.data()[k]) / std::max(1.0, std::abs(numeric));
+    if (err > worst) {
+      worst = err;
+      if (where) *where = k;
+    }
+  }
+  return worst;
+}
+
 // A random unit vector.
 inline Vec3 random_unit(std::mt19937& rng) {
   std::normal_distribution<double> n;

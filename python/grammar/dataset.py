@@ -59,6 +59,14 @@ class MotionDataset:
         return dict(trans=self.trans[s], rotations=self.rotations[s], joints=self.joints[s], contacts=self.contacts[s])
 
 
+def motion_clip(data: MotionDataset, i: int):
+    """Clip i of a data set as a grammar.MotionClip (joints recomputed by FK, float64)."""
+    from . import _native  # the file format itself needs no native code
+    c, a = data.clips[i], data.clip_arrays(i)
+    return _native.MotionClip(data.fps, c.offsets.astype(np.float64), a["trans"].astype(np.float64),
+                              a["rotations"].astype(np.float64))
+
+
 def _pad(n: int) -> int:
     return (-n) % _ALIGN
 

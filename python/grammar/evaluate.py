@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 from . import _native, dataset, train
-from .rollout import rollout
+from .rollout import WorldFrames, rollout
 
 FOOT = [7, 8, 10, 11]                        # ankles, toes (SMPL "foot")
 FOOT_HEIGHT = np.array([0.08, 0.08, 0.06, 0.06])  # contact heights of contact_labels (m)
@@ -57,17 +57,15 @@ def one_step(model, s: _native.TransitionSet, n: int = 20000) -> dict:
 
 
 def _chain_truth(next_states: np.ndarray) -> np.ndarray:
-    """World joints (B x (T+1) x 22 x 3, frame of step 0) of true next states (B x T x 339)."""
+    """World joints (B x T x 22 x 3, frame of step 0) of true next states (B x T x 339)."""
     B, T, _ = next_states.shape
-    yaw_w = np.repeat(np.eye(3)[None], B, axis=0)
-    origin_w = np.zeros((B, 3))
+    world = WorldFrames(B)
     joints = np.zeros((B, T, 22, 3))
     for t in range(T):
         xs = next_states[:, t]
-        joints[:, t] = np.einsum("bij,bkj->bki", yaw_w, xs[:, 207:273].reshape(B, 22, 3)) + origin_w[:, None]
+        joints[:, t] = world.points(xs[:, 207:273].reshape(B, 22, 3))
         _, yaw, origin = _native.recanonicalize(xs)
-        origin_w = np.einsum("bij,bj->bi", yaw_w, origin) + origin_w
-        yaw_w = yaw_w @ yaw
+        world.advance(yaw, origin)
     return joints
 
 

@@ -50,10 +50,8 @@ def sample_strip(models: list[str], png: str, data: str, seconds: float = 5.0, s
     picks = rng.choice(test, size=count, replace=False)
     xs, gs, names, offs = [], [], [], []
     for i in picks:
-        c, a = d.clips[i], d.clip_arrays(i)
-        clip = _native.MotionClip(d.fps, c.offsets.astype(np.float64), a["trans"].astype(np.float64),
-                                  a["rotations"].astype(np.float64))
-        x, g = initial_states(clip, [30])
+        c = d.clips[i]
+        x, g = initial_states(dataset.motion_clip(d, i), [30])
         xs.append(x)
         gs.append(g)
         names.append(c.name.split("/")[-1])

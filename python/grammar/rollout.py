@@ -33,6 +33,24 @@ class Rollout:
     contacts: np.ndarray        # B x (T+1) x 9 contact probabilities (row 0: NaN, no prediction)
 
 
+class WorldFrames:
+    """Where each sequence's current canonical frame sits in the world (the first state's frame),
+    chained step by step from what recanonicalize returns."""
+
+    def __init__(self, batch: int):
+        self.yaw = np.repeat(np.eye(3)[None], batch, axis=0)
+        self.origin = np.zeros((batch, 3))
+
+    def points(self, p: np.ndarray) -> np.ndarray:
+        """B x N x 3 points of the current frames in the world."""
+        return np.einsum("bij,bkj->bki", self.yaw, p) + self.origin[:, None]
+
+    def advance(self, yaw: np.ndarray, origin: np.ndarray) -> None:
+        """Moves on to the next frames, given as (yaw, origin) in the current ones."""
+        self.origin = np.einsum("bij,bj->bi", self.yaw, origin) + self.origin
+        self.yaw = self.yaw @ yaw
+
+
 def _rotations(x: np.ndarray):
     """Root (B x 3 x 3) and local rotations (B x 21 x 3 x 3) of motion states."""
     root = x[:, 6:15].reshape(-1, 3, 3)
@@ -72,8 +90,7 @@ def rollout(model, x0: np.ndarray, g0: np.ndarray | None, steps: int, seed: int 
     states = np.zeros((B, steps + 1, 339), np.float32)
     gs = np.zeros((B, steps + 1, 44), np.float32)
     contacts = np.full((B, steps + 1, 9), np.nan, np.float32)
-    yaw_w = np.repeat(np.eye(3)[None], B, axis=0)
-    origin_w = np.zeros((B, 3))
+    world = WorldFrames(B)
     joints = np.zeros((B, steps + 1, 22, 3))
     root = np.zeros((B, steps + 1, 3, 3))
     trans = np.zeros((B, steps + 1, 3))
@@ -82,9 +99,9 @@ def rollout(model, x0: np.ndarray, g0: np.ndarray | None, steps: int, seed: int 
 
     def record(t, xs):
         r, _ = _rotations(xs)
-        joints[:, t] = np.einsum("bij,bkj->bki", yaw_w, xs[:, J_AT:J_AT + 66].reshape(B, 22, 3)) + origin_w[:, None]
-        root[:, t] = yaw_w @ r
-        trans[:, t] = np.einsum("bij,bj->bi", yaw_w, xs[:, :3]) + origin_w
+        joints[:, t] = world.points(xs[:, J_AT:J_AT + 66].reshape(B, 22, 3))
+        root[:, t] = world.yaw @ r
+        trans[:, t] = world.points(xs[:, None, :3])[:, 0]
 
     record(0, x)
     for t in range(steps):
@@ -107,8 +124,7 @@ def rollout(model, x0: np.ndarray, g0: np.ndarray | None, steps: int, seed: int 
         record(t + 1, out["x"])  # the prediction, in the frame of step t
         contacts[:, t + 1] = 1.0 / (1.0 + np.exp(-np.clip(out["contact_logits"], -30.0, 30.0)))
         x, yaw, origin = _native.recanonicalize(out["x"])
-        origin_w = np.einsum("bij,bj->bi", yaw_w, origin) + origin_w
-        yaw_w = yaw_w @ yaw
+        world.advance(yaw, origin)
         g = out["g"]
         states[:, t + 1], gs[:, t + 1] = x, g
     _, local = _rotations(states.reshape(-1, 339))
@@ -180,11 +196,8 @@ def sample_to_file(model_path: str, out: str, seconds: float = 5.0, seed: int = 
         test = [i for i, c in enumerate(d.clips) if c.split == "test" and c.frames > 30]
         xs, gs, offs = [], [], []
         for i in rng.choice(test, size=count, replace=len(test) < count):
-            a = d.clip_arrays(i)
             c = d.clips[i]
-            clip = _native.MotionClip(d.fps, c.offsets.astype(np.float64), a["trans"].astype(np.float64),
-                                      a["rotations"].astype(np.float64))
-            x, g = initial_states(clip, [int(rng.integers(1, c.frames - 1))])
+            x, g = initial_states(dataset.motion_clip(d, i), [int(rng.integers(1, c.frames - 1))])
             xs.append(x)
             gs.append(g)
             offs.append(c.offsets)
@@ -192,9 +205,10 @@ def sample_to_file(model_path: str, out: str, seconds: float = 5.0, seed: int = 
     r = rollout(model, x0, g0, steps, seed=seed, temperature=temperature, offsets=offsets)
     out = out if out.endswith(".npz") else out + ".npz"
     os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
-    fields = to_pose(r, 0) if count == 1 else {k: np.stack([to_pose(r, b)[k] for b in range(count)])
-                                               for k in ("trans", "root_orient", "pose_body", "joints", "contacts",
-                                                         "interaction")}
+    poses = [to_pose(r, b) for b in range(count)]
+    fields = poses[0] if count == 1 else {k: np.stack([p[k] for p in poses])
+                                          for k in ("trans", "root_orient", "pose_body", "joints", "contacts",
+                                                    "interaction")}
     fields.update(ground=np.array([0.0, 0.0, 1.0, 0.0]), fps=30.0, joint_names=np.array(_native.JOINT_NAMES),
                   model=os.path.basename(model_path), seed=seed)
     np.savez(out, **fields)

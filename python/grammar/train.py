@@ -45,10 +45,7 @@ def load_split(data: dataset.MotionDataset, split: str, max_clips: int | None = 
     for i, c in enumerate(data.clips):
         if c.split != split or c.frames < 2:
             continue
-        a = data.clip_arrays(i)
-        clip = _native.MotionClip(data.fps, c.offsets.astype(np.float64), a["trans"].astype(np.float64),
-                                  a["rotations"].astype(np.float64))
-        s.add_clip(clip, a["contacts"].astype(np.float64))
+        s.add_clip(dataset.motion_clip(data, i), data.clip_arrays(i)["contacts"].astype(np.float64))
         if max_clips and s.num_clips >= max_clips:
             break
     if s.size == 0:

@@ -153,7 +153,7 @@ class MotionModel {
   struct Forward;
   LossTerms run(const Transitions& batch, const LossWeights& weights, const nn::Matrix* noise, bool backward,
                 Prediction* predicted);
-  nn::Matrix assemble(const nn::Matrix& x_prev, const nn::Matrix& normalised_residual) const;
+  nn::Matrix physical_residuals(const nn::Matrix& normalised) const;  // r * dx_std + dx_mean
 
   ModelConfig config_;
   Normalization norm_;
