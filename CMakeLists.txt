@@ -22,11 +22,12 @@ endif()
 if(GRAMMAR_NATIVE_ARCH)
   # AVX2/AVX-512 for Eigen's products (the trainer is 2-3x faster). GCC 12 warns falsely about
   # Eigen's AVX-512 reductions under -Wall.
-  add_compile_options(-march=native -Wno-maybe-uninitialized)
+  add_compile_options(-march=native -Wno-maybe-uninitialized -Wno-uninitialized -Wno-array-bounds)
 endif()
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED)
+find_package(Ceres 2.0 REQUIRED)
 
 add_subdirectory(native)
 if(GRAMMAR_BUILD_TESTS)

@@ -1,0 +1,46 @@
+// The initialiser: a per-frame fit of the skeleton to observed 3D joints (the paper's "VPoser-t"
+// row, with the Gaussian-mixture pose prior of pose_prior.h in VPoser's place). The skeleton (rest
+// offsets) is shared by the whole track; each frame has its root translation, root orientation and 21 local
+// rotations; smoothness penalises accelerations. Ceres least squares with automatic derivatives,
+// sparse over frames, so the cost is linear in the track's length. Missing joints (NaN) are
+// masked out of the data term, not fitted.
+//
+//   InitResult init = fit_initial(observed, 30.0, prior);   // observed: T x 66, metres, z up
+//   init.clip.joints                                         // T x 66 on the fitted skeleton
+#pragma once
+
+#include "grammar/motion.h"
+#include "grammar/pose_prior.h"
+
+namespace grammar {
+
+struct InitOptions {
+  double joint_sigma = 0.04;             // m: the observation noise the data term assumes
+  double pose_prior_weight = 1.0;        // on the pose prior's negative log-likelihood
+  double translation_smoothness = 0.01;  // m per frame^2: sigma of the root's acceleration
+  double rotation_smoothness = 0.05;     // rad per frame^2: sigma of each rotation's acceleration
+  double rest_pose_sigma = 0.01;         // m: how far each rest offset may move from the prior's
+                                         // (1 cm: 19.8 mm on validation, 5 cm: 23.6, fixed: 22.9)
+  int max_iterations = 10;               // Levenberg-Marquardt iterations per solve (8 reach
+                                         // the error of 50 on noisy capture)
+  double function_tolerance = 1e-6;      // stop when the cost changes by less than this share
+  int chunk_frames = 300;  // longer tracks are solved in chunks of this many frames, with the
+  int bone_frames = 240;   // the skeleton estimated first from this many frames spread over it
+  int threads = 1;
+};
+
+struct InitResult {
+  MotionClip clip;          // trans, rotations, joints on the fitted skeleton (offsets)
+  int iterations = 0;       // summed over the solves
+  double final_cost = 0.0;  // Ceres' 0.5 * sum of squared residuals, summed over the solves
+};
+
+// Fits the skeleton to observed joints (T x 66 rows of 22 x 3, NaN where missing) at frame rate
+// fps. Throws InvalidArgument for a wrong shape, no frames, infinite values or a track with no
+// observed joint at all. The skeleton's rest offsets are fitted too, held near the prior's rest
+// pose (PosePrior::bone_directions and mean_bone_lengths), so that a rig that places its joints
+// differently is followed without bending the rotations out of the training distribution.
+InitResult fit_initial(const RowMatrix& observed, double fps, const PosePrior& prior,
+                       const InitOptions& options = {});
+
+}  // namespace grammar
