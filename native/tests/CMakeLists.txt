@@ -7,7 +7,8 @@ function(grammar_add_test name)
   target_link_libraries(${name} PRIVATE grammar_core GTest::gtest_main)
   target_compile_definitions(${name} PRIVATE
     GRAMMAR_SHARED_DATA="${PROJECT_SOURCE_DIR}/../shared/data"
-    GRAMMAR_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/data")
+    GRAMMAR_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/data"
+    GRAMMAR_MODELS="${PROJECT_SOURCE_DIR}/models")
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
 endfunction()
 

@@ -1,0 +1,185 @@
+// The test-time optimiser: fits the motion model's latents z^m, z^g of every step, the initial
+// state and the bone lengths so that the decoder's autoregressive rollout matches observed 3D
+// joints, under the dual prior and HuMoR's regularisers. Gradients are reverse mode through the
+// whole rollout (network, re-canonicalisation, world tracking, forward kinematics); L-BFGS is
+// Ceres' GradientProblemSolver. Long tracks are cut into overlapping windows that are optimised
+// side by side (one matrix product per step for all of them) and cross-faded where they overlap.
+//
+// Frames: observations are in a world whose ground is z = 0 (fit_joints3d moves any other plane
+// there and back); the rollout runs in the canonical frame of each step (state.h) and is tracked
+// in that world by a yaw angle and an origin per step.
+//
+//   FitResult r = fit_joints3d(model, prior, observed, Plane(0, 0, 1, 0));   // observed: T x 66, 30 Hz
+//   r.clip.joints, r.contacts                                               // T x 66, T x 9
+#pragma once
+
+#include <functional>
+#include <vector>
+
+#include "grammar/init.h"
+#include "grammar/model.h"
+
+namespace grammar {
+
+// Weights of the loss terms. Each term is a sum over frames (and joints) in metres, m/s and nats;
+// the defaults are HuMoR's for noisy 3D joints (DESIGN.md), prior_consistency is GraMMaR's.
+struct FitWeights {
+  double data = 1.0;               // |FK joint - observed|^2
+  double motion_prior = 1e-3;      // -log N(z_t | prior(x_{t-1}, g_{t-1})), both branches
+  double initial_prior = 1e-3;     // pose prior cost of the initial state's body rotations
+  double joint_consistency = 1.0;  // |decoded joint - FK joint|^2
+  double bone_length = 10.0;       // (|decoded bone| - bone length)^2
+  double contact_velocity = 1.0;   // p(contact) |world displacement per frame|^2, 9 contact joints
+  double contact_height = 1.0;     // p(contact) (height above the contact height, or below 0)^2;
+                                   // p is the decoder's and gets gradients too, as in HuMoR
+  double prior_consistency = 1.0;  // |g_t - g(x_t)|^2: interaction state against decoded joints
+};
+
+struct FitOptions {
+  FitWeights weights;
+  int window = 90;             // frames per rollout; longer tracks are cut into windows
+  int overlap = 10;            // frames shared by neighbouring windows, cross-faded in the result
+  int warmup_frames = 15;      // stage 1 fits the rollout of the first frames only, then of
+  int warmup_iterations = 30;  // twice as many and so on, this many L-BFGS iterations each
+  int iterations = 300;        // stage 2: all frames (100 leave the error 25% higher)
+  int batch_windows = 32;      // windows optimised together; memory is bounded by this x window
+  InitOptions init;            // the initialiser's options
+  // The rollout starts from the initialiser's motion smoothed by a Gaussian of this many frames:
+  // its accelerations are otherwise about 3x those of real motion, which the model never saw.
+  double start_smoothing = 2.0;
+  // A window whose fitted joints end up further from the observations than this times the
+  // initialiser's (on average) ran away; it keeps the initialiser's motion (FitResult::fallbacks).
+  double fallback_ratio = 1.1;
+};
+
+// What the optimiser reports after each L-BFGS iteration; return false to cancel.
+struct FitReport {
+  int batch = 0, batches = 0;  // windows are optimised in batches
+  int stage = 0;               // 1: warm-up, 2: all frames
+  int iteration = 0;
+  double cost = 0.0;
+};
+using FitCallback = std::function<bool(const FitReport&)>;
+
+// Seconds spent, summed over all batches.
+struct FitTimings {
+  double initialiser = 0, forward = 0, backward = 0, solver = 0, total = 0;
+  int evaluations = 0;
+};
+
+struct FitResult {
+  MotionClip clip;     // the fitted motion in the input's world frame, at the input's rate
+  RowMatrix contacts;  // T x 9 contact probabilities (kContactJoints order)
+  InitResult init;     // the initialiser's motion (also the result when the model is null)
+  FitTimings timings;
+  bool cancelled = false;  // the callback stopped it: clip holds the initialiser's motion
+  int windows = 0;         // rollout windows fitted
+  int fallbacks = 0;       // of which kept the initialiser's motion (see FitOptions::fallback_ratio)
+};
+
+// The loss terms of one evaluation, summed over windows, before weighting.
+struct FitTerms {
+  double data = 0, motion_prior = 0, initial_prior = 0, joint_consistency = 0, bone_length = 0;
+  double contact_velocity = 0, contact_height = 0, prior_consistency = 0, total = 0;
+};
+
+// The objective of a batch of windows of equal length: parameters, value and gradient.
+// Parameters of window b, contiguous: initial state (trans 3, root axis-angle 3, body axis-angle
+// 63, trans velocity 3, root angular velocity 3, joint velocities 66), bone lengths 21 (along the
+// window's bone directions: its initialiser's skeleton), then the
+// latents of steps 1 .. T-1 (latent_size() each).
+class RolloutObjective {
+ public:
+  static constexpr int kStateParameters = 141;
+  static constexpr int kBoneParameters = kNumBodyJoints;
+
+  // windows: observed joints, T x 66 each (NaN where missing), ground at z = 0. The model and
+  // prior must outlive the objective. optimise_bones false holds the bone lengths (zero gradient).
+  RolloutObjective(MotionModel* model, const PosePrior& prior, const std::vector<RowMatrix>& windows,
+                   const FitWeights& weights, bool optimise_bones = true);
+  ~RolloutObjective();
+  RolloutObjective(const RolloutObjective&) = delete;
+  RolloutObjective& operator=(const RolloutObjective&) = delete;
+
+  int windows() const { return static_cast<int>(observed_.size()); }
+  int frames() const { return frames_; }
+  int parameters_per_window() const { return kStateParameters + kBoneParameters + (frames_ - 1) * latent_; }
+  int num_parameters() const { return windows() * parameters_per_window(); }
+
+  // Starting parameters from initialiser motions of the windows (same frames as the
+  // observations): their initial states, bone lengths (along their skeletons' bone directions,
+  // which the objective keeps from here on; CMU 01_01 fits at 42 mm this way and at 125 mm on the
+  // prior's directions), and latents encoded in closed loop (the
+  // encoders' means for the step from the rollout's previous state to the initialiser's next).
+  Eigen::VectorXd initial_parameters(const std::vector<MotionClip>& init);
+  // Re-encodes the latents of steps [begin, end) in closed loop from the rollout as the
+  // parameters now make it; each window keeps the new latents only where they lower its objective
+  // over the first `end` frames. Used when a staged fit extends its horizon.
+  void reencode(double* parameters, const std::vector<MotionClip>& init, int begin, int end);
+
+  // The loss of the rollout over the first `frames` frames (all when <= 0), and its gradient when
+  // gradient is not null (num_parameters() numbers).
+  double evaluate(const double* parameters, double* gradient, int frames = 0);
+  const FitTerms& last_terms() const { return terms_; }
+  const FitTimings& timings() const { return timings_; }
+
+  // The rolled-out motion of every window (trans, rotations, FK joints in the window's world) and
+  // the contact probabilities (T x 9; frame 0 copies frame 1's).
+  void motions(const double* parameters, std::vector<MotionClip>* clips, std::vector<RowMatrix>* contacts);
+
+ private:
+  struct Step;
+  void forward(const double* parameters, int frames);
+  void first_step(const double* parameters, std::vector<FitTerms>* per_window);
+  void rollout_step(const double* parameters, int t, std::vector<FitTerms>* per_window);
+  double weighted_total(const FitTerms& terms) const;
+  void backward(const double* parameters, int frames, double* gradient);
+
+  MotionModel* model_;
+  const PosePrior& prior_;
+  std::vector<RowMatrix> observed_;
+  FitWeights weights_;
+  bool optimise_bones_;
+  int frames_ = 0, latent_ = 0;
+  std::vector<Step> steps_;
+  FitTerms terms_;
+  std::vector<FitTerms> window_terms_;
+  std::vector<Offsets> directions_;  // each window's bone directions (its initialiser's skeleton)
+  FitTimings timings_;
+};
+
+// The whole fit of a track of observed joints (T x 66, NaN where missing) at 30 Hz on a known
+// ground plane: the initialiser, then the rollout optimisation window by window. model null
+// returns the initialiser's motion (`--prior none`). Throws InvalidArgument for bad input.
+FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatrix& observed,
+                       const Plane& ground = Plane(0, 0, 1, 0), const FitOptions& options = {},
+                       const FitCallback& callback = nullptr);
+
+// Gaussian smoothing over time (sigma in frames): trans linearly, rotations as sign-aligned
+// quaternions; joints by FK.
+MotionClip smooth_motion(const MotionClip& clip, double sigma);
+
+// Window starts for a track of T frames: every window - overlap frames, the last one ending at T.
+std::vector<int> window_starts(int frames, int window, int overlap);
+
+// Rigid motion taking the world to the frame of a plane (the plane becomes z = 0, its normal +z)
+// and back; `to_plane * p` for points.
+Eigen::Isometry3d plane_frame(const Plane& ground);
+
+// Backward passes the fitter is built from, exposed for their finite-difference tests.
+namespace fit_detail {
+// Re-canonicalisation of one motion state (339 numbers, in the previous step's frame) into its
+// own canonical frame: fills x and returns the yaw psi and origin o of the new frame in the old.
+void canonicalize(const double* x_hat, double* x, double* psi, Vec3* origin);
+// Adds to dx_hat the gradient from dL/dx, dL/dpsi and dL/dorigin.
+void canonicalize_backward(const double* x_hat, double psi, const double* dx, double dpsi, const Vec3& dorigin,
+                           double* dx_hat);
+// Forward kinematics' backward pass with respect to the local rotation matrices (Euclidean
+// gradients), the root translation and the offsets, given dL/dp_j.
+void fk_backward_matrices(const FkResult& fk, const Offsets& offsets, const JointPositions& dp, Vec3* dtrans,
+                          std::array<Mat3, kNumJoints>* dlocals, Offsets* doffsets);
+// dL/dw for R = exp(w) from the Euclidean gradient dL/dR.
+Vec3 axis_angle_gradient(const Vec3& w, const Mat3& dR);
+}  // namespace fit_detail
+
+}  // namespace grammar
