@@ -13,6 +13,7 @@ void wrap_retarget(py::module_& m);
 void wrap_state(py::module_& m);
 void wrap_weights(py::module_& m);
 void wrap_model(py::module_& m);
+void wrap_fit(py::module_& m);
 
 PYBIND11_MODULE(_native, m) {
   m.doc() = "Native core of GraMMaR for Blender (see the grammar package for documentation).";
@@ -26,4 +27,5 @@ PYBIND11_MODULE(_native, m) {
   wrap_state(m);
   wrap_weights(m);
   wrap_model(m);
+  wrap_fit(m);
 }

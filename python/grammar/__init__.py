@@ -18,6 +18,7 @@ from ._native import (  # noqa: F401
     JOINT_NAMES,
     MOTION_STATE_SIZE,
     PARENTS,
+    PosePrior,
     RESIDUAL_SIZE,
     WEIGHT_FILE_VERSION,
     BvhMotion,
@@ -33,6 +34,7 @@ from ._native import (  # noqa: F401
     contact_labels,
     detect_rig,
     estimate_floor,
+    fit_initial,
     exp_so3,
     forward_kinematics,
     forward_kinematics_backward,
@@ -60,6 +62,7 @@ from ._native import (  # noqa: F401
     write_weight_file,
 )
 from .mocap import CaptureClip, convert_bvh  # noqa: F401
+from .api import FitResult, fit_joints3d, models_dir  # noqa: F401
 
 __version__ = "0.1.0"
 CONTACT_JOINT_NAMES = tuple(JOINT_NAMES[j] for j in CONTACT_JOINTS)

@@ -1,0 +1,248 @@
+// Bindings for grammar/pose_prior.h, grammar/init.h and grammar/fit.h: the pose prior, the
+// initialiser, the rollout objective (for tests and benchmarks) and the whole fit. Joints are
+// T x 22 x 3 arrays (NaN where missing); options and weights are dicts of the struct fields.
+#include <pybind11/eigen.h>
+#include <pybind11/functional.h>
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include "convert.h"
+#include "grammar/fit.h"
+
+namespace py = pybind11;
+using namespace grammar;
+using namespace grammar::py_convert;
+
+namespace {
+
+RowMatrix joints_argument(const Array& a, const char* what) {
+  if (a.ndim() != 3 || a.shape(1) != kNumJoints || a.shape(2) != 3)
+    throw InvalidArgument(std::string(what) + ": expected T x 22 x 3 joints, got " + shape_string(a));
+  return to_rows(a);
+}
+
+constexpr std::pair<const char*, double FitWeights::*> kWeightFields[] = {
+    {"data", &FitWeights::data},
+    {"motion_prior", &FitWeights::motion_prior},
+    {"initial_prior", &FitWeights::initial_prior},
+    {"joint_consistency", &FitWeights::joint_consistency},
+    {"bone_length", &FitWeights::bone_length},
+    {"contact_velocity", &FitWeights::contact_velocity},
+    {"contact_height", &FitWeights::contact_height},
+    {"prior_consistency", &FitWeights::prior_consistency}};
+constexpr std::pair<const char*, double FitTerms::*> kTermFields[] = {
+    {"data", &FitTerms::data},
+    {"motion_prior", &FitTerms::motion_prior},
+    {"initial_prior", &FitTerms::initial_prior},
+    {"joint_consistency", &FitTerms::joint_consistency},
+    {"bone_length", &FitTerms::bone_length},
+    {"contact_velocity", &FitTerms::contact_velocity},
+    {"contact_height", &FitTerms::contact_height},
+    {"prior_consistency", &FitTerms::prior_consistency},
+    {"total", &FitTerms::total}};
+constexpr std::pair<const char*, int FitOptions::*> kFitIntFields[] = {
+    {"window", &FitOptions::window},
+    {"overlap", &FitOptions::overlap},
+    {"warmup_frames", &FitOptions::warmup_frames},
+    {"warmup_iterations", &FitOptions::warmup_iterations},
+    {"iterations", &FitOptions::iterations},
+    {"batch_windows", &FitOptions::batch_windows}};
+constexpr std::pair<const char*, double InitOptions::*> kInitFields[] = {
+    {"joint_sigma", &InitOptions::joint_sigma},
+    {"pose_prior_weight", &InitOptions::pose_prior_weight},
+    {"translation_smoothness", &InitOptions::translation_smoothness},
+    {"rotation_smoothness", &InitOptions::rotation_smoothness},
+    {"function_tolerance", &InitOptions::function_tolerance},
+    {"rest_pose_sigma", &InitOptions::rest_pose_sigma}};
+
+FitWeights weights_from(const py::dict& d) {
+  FitWeights w;
+  for (auto item : d) {
+    const std::string key = py::str(item.first);
+    bool known = false;
+    for (const auto& [name, field] : kWeightFields)
+      if (key == name) w.*field = item.second.cast<double>(), known = true;
+    if (!known) throw InvalidArgument("unknown fit weight '" + key + "'");
+  }
+  return w;
+}
+
+InitOptions init_from(const py::dict& d) {
+  InitOptions o;
+  for (auto item : d) {
+    const std::string key = py::str(item.first);
+    bool known = false;
+    for (const auto& [name, field] : kInitFields)
+      if (key == name) o.*field = item.second.cast<double>(), known = true;
+    if (key == "max_iterations") o.max_iterations = item.second.cast<int>(), known = true;
+    if (key == "chunk_frames") o.chunk_frames = item.second.cast<int>(), known = true;
+    if (key == "bone_frames") o.bone_frames = item.second.cast<int>(), known = true;
+    if (key == "threads") o.threads = item.second.cast<int>(), known = true;
+    if (!known) throw InvalidArgument("unknown initialiser option '" + key + "'");
+  }
+  return o;
+}
+
+FitOptions options_from(const py::dict& d) {
+  FitOptions o;
+  for (auto item : d) {
+    const std::string key = py::str(item.first);
+    bool known = false;
+    for (const auto& [name, field] : kFitIntFields)
+      if (key == name) o.*field = item.second.cast<int>(), known = true;
+    if (key == "weights") o.weights = weights_from(item.second.cast<py::dict>()), known = true;
+    if (key == "init") o.init = init_from(item.second.cast<py::dict>()), known = true;
+    if (key == "start_smoothing") o.start_smoothing = item.second.cast<double>(), known = true;
+    if (key == "fallback_ratio") o.fallback_ratio = item.second.cast<double>(), known = true;
+    if (!known) throw InvalidArgument("unknown fit option '" + key + "'");
+  }
+  return o;
+}
+
+py::dict terms_dict(const FitTerms& t) {
+  py::dict d;
+  for (const auto& [name, field] : kTermFields) d[name] = t.*field;
+  return d;
+}
+
+py::dict timings_dict(const FitTimings& t) {
+  py::dict d;
+  d["initialiser"] = t.initialiser;
+  d["forward"] = t.forward;
+  d["backward"] = t.backward;
+  d["solver"] = t.solver;
+  d["total"] = t.total;
+  d["evaluations"] = t.evaluations;
+  return d;
+}
+
+}  // namespace
+
+void wrap_fit(py::module_& m) {
+  py::class_<PosePrior>(m, "PosePrior",
+                        "Gaussian mixture over the 63 local body rotations, with the rest pose they are relative to.")
+      .def_static("load", [](const std::string& path) {
+        py::gil_scoped_release release;
+        return PosePrior::from_weight_file(read_weight_file(path), path);
+      }, py::arg("path"), "Reads a grammar-pose-prior weight file (python -m grammar.pose_prior).")
+      .def_static("standard_normal", []() { return PosePrior::standard_normal(); })
+      .def_property_readonly("components", &PosePrior::components)
+      .def("cost", [](const PosePrior& p, const Array& x) {
+        expect_shape(x, {63}, "body rotations", "63");
+        return p.cost(Eigen::Map<const Eigen::VectorXd>(x.data(), 63));
+      }, py::arg("body"), "min_k of the components' negative log densities at 63 axis-angle numbers.")
+      .def_property_readonly("bone_directions", [](const PosePrior& p) { return Eigen::MatrixXd(p.bone_directions()); })
+      .def_property_readonly("mean_bone_lengths", [](const PosePrior& p) { return Eigen::VectorXd(p.mean_bone_lengths()); });
+
+  m.def("fit_initial", [](const Array& joints, double fps, const PosePrior& prior, const py::dict& options) {
+    const RowMatrix obs = joints_argument(joints, "fit_initial");
+    const InitOptions o = init_from(options);
+    InitResult r;
+    {
+      py::gil_scoped_release release;
+      r = fit_initial(obs, fps, prior, o);
+    }
+    py::dict d;
+    d["clip"] = r.clip;
+    d["iterations"] = r.iterations;
+    d["final_cost"] = r.final_cost;
+    return d;
+  }, py::arg("joints"), py::arg("fps"), py::arg("prior"), py::arg("options") = py::dict(),
+     "The initialiser alone: the skeleton fitted to T x 22 x 3 joints (NaN where missing).\n"
+     "Returns dict(clip=MotionClip, iterations, final_cost).");
+
+  m.def("fit_joints3d", [](MotionModel* model, const PosePrior& prior, const Array& joints, const Array& ground,
+                           const py::dict& options, const py::object& callback) {
+    const RowMatrix obs = joints_argument(joints, "fit_joints3d");
+    expect_shape(ground, {4}, "ground", "4 (nx, ny, nz, d)");
+    const Plane plane(ground.data()[0], ground.data()[1], ground.data()[2], ground.data()[3]);
+    const FitOptions o = options_from(options);
+    std::exception_ptr error;
+    bool interrupted = false;
+    FitResult r;
+    {
+      py::gil_scoped_release release;
+      r = fit_joints3d(model, prior, obs, plane, o, [&](const FitReport& report) {
+        py::gil_scoped_acquire acquire;
+        if (PyErr_CheckSignals() != 0) {
+          PyErr_Clear();
+          interrupted = true;
+          return false;
+        }
+        if (callback.is_none()) return true;
+        try {
+          py::dict d;
+          d["batch"] = report.batch;
+          d["batches"] = report.batches;
+          d["stage"] = report.stage;
+          d["iteration"] = report.iteration;
+          d["cost"] = report.cost;
+          return callback(d).cast<bool>();
+        } catch (...) {
+          error = std::current_exception();
+          return false;
+        }
+      });
+    }
+    if (error) std::rethrow_exception(error);
+    if (interrupted) {
+      PyErr_SetNone(PyExc_KeyboardInterrupt);
+      throw py::error_already_set();
+    }
+    py::dict d;
+    d["clip"] = r.clip;
+    d["contacts"] = Eigen::MatrixXd(r.contacts);
+    d["init_clip"] = r.init.clip;
+    d["timings"] = timings_dict(r.timings);
+    d["cancelled"] = r.cancelled;
+    d["windows"] = r.windows;
+    d["fallbacks"] = r.fallbacks;
+    return d;
+  }, py::arg("model").none(true), py::arg("prior"), py::arg("joints"), py::arg("ground"),
+     py::arg("options") = py::dict(), py::arg("callback") = py::none(),
+     "The whole fit at 30 Hz (grammar.fit_joints3d is the friendly front end). model None: the\n"
+     "initialiser alone. callback(dict(batch, batches, stage, iteration, cost)) after each L-BFGS\n"
+     "iteration; returning False cancels (the result is then the initialiser's, cancelled=True).\n"
+     "Returns dict(clip, contacts T x 9, init_clip, timings, cancelled). Releases the GIL.");
+
+  py::class_<RolloutObjective>(m, "RolloutObjective",
+                               "The fitter's objective on a batch of equal-length windows, for tests and benchmarks.")
+      .def(py::init([](MotionModel* model, const PosePrior& prior, const std::vector<Array>& windows,
+                       const py::dict& weights, bool optimise_bones) {
+             std::vector<RowMatrix> w;
+             for (const Array& a : windows) w.push_back(joints_argument(a, "RolloutObjective window"));
+             return std::make_unique<RolloutObjective>(model, prior, w, weights_from(weights), optimise_bones);
+           }),
+           py::arg("model"), py::arg("prior"), py::arg("windows"), py::arg("weights") = py::dict(),
+           py::arg("optimise_bones") = true, py::keep_alive<1, 2>(), py::keep_alive<1, 3>())
+      .def_property_readonly("num_parameters", &RolloutObjective::num_parameters)
+      .def_property_readonly("parameters_per_window", &RolloutObjective::parameters_per_window)
+      .def_property_readonly("frames", &RolloutObjective::frames)
+      .def("initial_parameters", [](RolloutObjective& o, const std::vector<MotionClip>& clips) {
+        return Eigen::VectorXd(o.initial_parameters(clips));
+      }, py::arg("clips"), "Parameters from initialiser motions of the windows (their states and encoder means).")
+      .def("evaluate", [](RolloutObjective& o, const Array& params, int frames, bool gradient) {
+        expect_shape(params, {o.num_parameters()}, "parameters", "num_parameters");
+        Eigen::VectorXd g(gradient ? o.num_parameters() : 0);
+        double value;
+        {
+          py::gil_scoped_release release;
+          value = o.evaluate(params.data(), gradient ? g.data() : nullptr, frames);
+        }
+        if (!gradient) return py::object(py::float_(value));
+        return py::object(py::make_tuple(value, g));
+      }, py::arg("parameters"), py::arg("frames") = 0, py::arg("gradient") = true,
+         "The loss over the first `frames` frames (0: all), and its gradient unless gradient=False.")
+      .def_property_readonly("terms", [](const RolloutObjective& o) { return terms_dict(o.last_terms()); })
+      .def_property_readonly("timings", [](const RolloutObjective& o) { return timings_dict(o.timings()); })
+      .def("motions", [](RolloutObjective& o, const Array& params) {
+        expect_shape(params, {o.num_parameters()}, "parameters", "num_parameters");
+        std::vector<MotionClip> clips;
+        std::vector<RowMatrix> contacts;
+        o.motions(params.data(), &clips, &contacts);
+        std::vector<Eigen::MatrixXd> c(contacts.begin(), contacts.end());
+        return py::make_tuple(clips, c);
+      }, py::arg("parameters"), "The rolled-out motions (MotionClip per window) and contact probabilities.");
+
+  m.def("window_starts", &window_starts, py::arg("frames"), py::arg("window"), py::arg("overlap"));
+}

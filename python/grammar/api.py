@@ -1,0 +1,196 @@
+"""The fitting API: noisy 3D joint tracks in, clean ground-aware motion out.
+
+    >>> import grammar
+    >>> result = grammar.fit_joints3d(joints, fps=30.0)            # joints: T x 22 x 3, metres, z up
+    >>> result.joints, result.contacts, result.ground               # T x 22 x 3, T x 9, (n, d)
+    >>> result.save("fit.npz")
+
+The fit runs natively at 30 Hz with the GIL released; other rates are resampled to 30 Hz and the
+result is returned at the input's rate. `progress` is called with a dict after every optimiser
+iteration, and `cancel` (a threading.Event or anything with is_set()) stops the fit between
+iterations: the result is then the initialiser's motion with `cancelled` set.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Callable
+
+import numpy as np
+
+from . import _native
+
+FIT_RATE = 30.0
+PRIORS = ("grammar", "humor", "none")
+MAX_FRAMES_WARNING = 30 * 60 * 60  # an hour at 30 Hz: allowed, but said
+
+
+def models_dir() -> str:
+    """Where the shipped weights are: $GRAMMAR_MODELS, else the checkout's models/ folder."""
+    env = os.environ.get("GRAMMAR_MODELS")
+    if env:
+        return env
+    return os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "models"))
+
+
+_cache: dict = {}
+
+
+def load_prior(name: str):
+    """(motion model or None, pose prior) for a prior name: grammar, humor or none."""
+    if name not in PRIORS:
+        raise ValueError(f"unknown prior {name!r}; expected one of {', '.join(PRIORS)}")
+    d = models_dir()
+    key = (d, name)
+    if key not in _cache:
+        pose = _native.PosePrior.load(os.path.join(d, "pose_prior.grmw"))
+        model = None if name == "none" else _native.MotionModel.load(os.path.join(d, f"{name}.grmw"))
+        _cache[key] = (model, pose)
+    return _cache[key]
+
+
+@dataclasses.dataclass
+class FitResult:
+    """A fitted motion at the input's frame rate, in the input's world frame (metres, z up).
+
+    trans T x 3 (pelvis), root_orient T x 3 and pose_body T x 63 (axis-angle, AMASS layout),
+    joints T x 22 x 3, contacts T x 9 (probabilities, CONTACT_JOINT_NAMES order), interaction
+    T x 22 x 2 (signed distance to the ground and its rate), ground (nx, ny, nz, d), offsets 22 x 3
+    and bone_lengths 22 (pelvis 0) of the fitted skeleton, fps, prior, timings (seconds; also the
+    number of rollout windows and of those that kept the initialiser's motion because their
+    rollout ran away, `fallbacks`) and whether it was cancelled. `initial` holds the initialiser's joints (T x 22 x 3)."""
+    trans: np.ndarray
+    root_orient: np.ndarray
+    pose_body: np.ndarray
+    joints: np.ndarray
+    contacts: np.ndarray
+    interaction: np.ndarray
+    ground: np.ndarray
+    offsets: np.ndarray
+    bone_lengths: np.ndarray
+    fps: float
+    prior: str
+    initial: np.ndarray
+    timings: dict
+    cancelled: bool = False
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.trans)
+
+    def save(self, path: str) -> None:
+        """Writes the result as .npz with DESIGN.md's fields (atomically)."""
+        tmp = path + ".tmp.npz"
+        np.savez(tmp, trans=self.trans, root_orient=self.root_orient, pose_body=self.pose_body, joints=self.joints,
+                 contacts=self.contacts, interaction=self.interaction, ground=self.ground,
+                 bone_lengths=self.bone_lengths, offsets=self.offsets, fps=np.float64(self.fps),
+                 joint_names=np.array(_native.JOINT_NAMES), contact_joint_names=np.array(
+                     [_native.JOINT_NAMES[j] for j in _native.CONTACT_JOINTS]),
+                 initial_joints=self.initial, prior=np.array(self.prior), cancelled=np.bool_(self.cancelled))
+        os.replace(tmp, path)
+
+
+def _check_joints(joints) -> np.ndarray:
+    a = np.asarray(joints, dtype=np.float64)
+    if a.ndim != 3 or a.shape[1:] != (22, 3):
+        raise ValueError(f"joints must be T x 22 x 3 (SMPL-22 joints, metres), got shape {a.shape}")
+    if len(a) == 0:
+        raise ValueError("joints: the track has no frames")
+    if np.isinf(a).any():
+        raise ValueError("joints hold infinite values; mark missing joints with NaN instead")
+    missing = np.isnan(a).any(axis=2)
+    if missing.all():
+        raise ValueError("joints: every joint of every frame is missing (NaN)")
+    seen = a[~missing]
+    extent = np.ptp(seen, axis=0).max() if len(seen) > 1 else 0.0
+    if extent > 200.0:
+        raise ValueError(f"joints span {extent:.0f} units: they look like centimetres or millimetres; "
+                         "convert them to metres")
+    return a
+
+
+def _check_ground(ground) -> np.ndarray:
+    g = np.asarray(ground, dtype=np.float64).reshape(-1)
+    if g.shape != (4,) or not np.isfinite(g).all():
+        raise ValueError(f"ground must be 4 finite numbers (nx, ny, nz, d), got {ground!r}")
+    n = np.linalg.norm(g[:3])
+    if n < 1e-9:
+        raise ValueError("ground normal is zero")
+    return g / n  # the plane n.p + d = 0 is the same after scaling
+
+
+def _fill_gaps(a: np.ndarray) -> np.ndarray:
+    """Missing joints filled by linear interpolation in time (for resampling only)."""
+    out = a.copy()
+    t = np.arange(len(a))
+    for j in range(a.shape[1]):
+        ok = ~np.isnan(a[:, j, 0])
+        if ok.any() and not ok.all():
+            for k in range(3):
+                out[:, j, k] = np.interp(t, t[ok], a[ok, j, k])
+    return out
+
+
+def _resample_track(a: np.ndarray, fps: float) -> np.ndarray:
+    T = len(a)
+    missing = np.isnan(a).any(axis=2)
+    filled = _fill_gaps(a)
+    never = missing.all(axis=0)
+    filled[:, never] = 0.0
+    out = _native.resample_signal(filled.reshape(T, -1), fps, FIT_RATE).reshape(-1, 22, 3)
+    # A resampled frame is missing where its nearest input frame was.
+    src = np.clip(np.round(np.arange(len(out)) * fps / FIT_RATE).astype(int), 0, T - 1)
+    out[missing[src]] = np.nan
+    return out
+
+
+def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: str = "grammar",
+                 seed: int = 0, options: dict | None = None,
+                 progress: Callable[[dict], object] | None = None, cancel=None) -> FitResult:
+    """Fits clean motion to a track of 3D joints (T x 22 x 3 in metres, z up, NaN where missing).
+
+    ground: the known plane n.p + d = 0 (default z = 0). prior: "grammar" (the ground-aware
+    prior), "humor" (the baseline) or "none" (the initialiser alone). seed: the fit is
+    deterministic; the seed is recorded for the command line's sake. options: FitOptions fields
+    (window, overlap, iterations, warmup_frames, warmup_iterations, batch_windows, weights={...},
+    init={...}). Raises ValueError with what is wrong for bad input."""
+    del seed
+    a = _check_joints(joints)
+    g = _check_ground(ground)
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    model, pose = load_prior(prior)
+    T_in = len(a)
+    track = a if abs(fps - FIT_RATE) < 1e-9 or T_in < 2 else _resample_track(a, fps)
+
+    def callback(report: dict) -> bool:
+        if cancel is not None and cancel.is_set():
+            return False
+        if progress is not None:
+            return progress(report) is not False
+        return True
+
+    r = _native.fit_joints3d(model, pose, track, g, dict(options or {}), callback)  # ValueError on bad input
+    clip, init = r["clip"], r["init_clip"]
+    contacts = np.asarray(r["contacts"], np.float64)
+    if track is not a:
+        clip = _native.resample(clip, fps)
+        init = _native.resample(init, fps)
+        contacts = _native.resample_signal(contacts, FIT_RATE, fps)
+
+    def fit_length(x):
+        x = np.asarray(x)
+        if len(x) >= T_in:
+            return x[:T_in]
+        return np.concatenate([x, np.repeat(x[-1:], T_in - len(x), axis=0)])
+
+    rotations = fit_length(clip.rotations)
+    offsets = np.asarray(clip.offsets)
+    final = _native.MotionClip(fps, offsets, fit_length(clip.trans), rotations)
+    return FitResult(
+        trans=final.trans, root_orient=rotations[:, 0], pose_body=rotations[:, 1:].reshape(T_in, 63),
+        joints=final.joints, contacts=np.clip(fit_length(contacts), 0.0, 1.0),
+        interaction=_native.interaction_states(final, g), ground=g, offsets=offsets,
+        bone_lengths=np.linalg.norm(offsets, axis=1), fps=float(fps), prior=prior,
+        initial=fit_length(init.joints), timings=dict(r["timings"], windows=r["windows"], fallbacks=r["fallbacks"]),
+        cancelled=bool(r["cancelled"]))

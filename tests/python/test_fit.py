@@ -1,0 +1,164 @@
+"""grammar.fit_joints3d and `grammar fit` on real capture (CMU 01_01, resampled to 30 Hz) with
+noise: it cleans the noise, keeps long tracks seamless across windows, reports progress, can be
+cancelled, and turns bad input into clear errors."""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+import grammar
+from grammar import cli
+
+
+@pytest.fixture(scope="module")
+def walk(cmu_01_01_path):
+    clip = grammar.resample(grammar.retarget_bvh(grammar.read_bvh(str(cmu_01_01_path))).clip, 30.0)
+    grammar.shift_vertically(clip, -grammar.estimate_floor(clip))
+    return np.asarray(clip.joints)
+
+
+def noisy(joints, seed=0, sigma=0.04):
+    return joints + np.random.default_rng(seed).normal(0.0, sigma, joints.shape)
+
+
+def error(a, b):
+    return float(np.linalg.norm(a - b, axis=2).mean())
+
+
+def test_fit_removes_most_of_the_noise(walk):
+    # CMU's rig places joints unlike the training data (mostly Bandai Namco): the initialiser
+    # follows it, the learned priors less well (docs/RESULTS.md has the test split's numbers).
+    truth = walk[100:190]
+    obs = noisy(truth)
+    for prior, most in (("none", 0.5), ("grammar", 0.75), ("humor", 0.75)):
+        r = grammar.fit_joints3d(obs, 30.0, prior=prior)
+        assert r.joints.shape == (90, 22, 3) and r.contacts.shape == (90, 9) and r.interaction.shape == (90, 22, 2)
+        assert np.isfinite(r.joints).all()
+        assert error(r.joints, truth) < most * error(obs, truth), (prior, error(r.joints, truth))
+        # The result is FK of its own parameters.
+        clip = grammar.MotionClip(30.0, r.offsets, r.trans, np.concatenate(
+            [r.root_orient[:, None], r.pose_body.reshape(-1, 21, 3)], axis=1))
+        np.testing.assert_allclose(clip.joints, r.joints, atol=1e-9)
+
+
+def test_long_tracks_are_stitched_without_a_seam(walk):
+    truth = walk[:250]  # windows start at 0, 80 and 160
+    r = grammar.fit_joints3d(noisy(truth, 1), 30.0, prior="grammar")
+    assert grammar._native.window_starts(250, 90, 10) == [0, 80, 160]
+    acc = np.linalg.norm(r.joints[2:] - 2 * r.joints[1:-1] + r.joints[:-2], axis=2).max(axis=1)  # per frame
+    seam = np.zeros(len(acc), bool)
+    for s in (80, 160):
+        seam[s - 2:s + 12] = True  # the overlaps, a frame either side
+    assert acc[seam].max() < 1.5 * np.percentile(acc[~seam], 99), (acc[seam].max(), np.percentile(acc[~seam], 99))
+    assert error(r.joints, truth) < 0.75 * error(noisy(truth, 1), truth)
+
+
+def test_other_frame_rates_come_back_at_their_rate(walk):
+    truth = walk[100:160]
+    t = np.arange(119) / 2.0  # 60 Hz, odd length, linearly interpolated between the 30 Hz frames
+    lo = np.floor(t).astype(int)
+    hi = np.minimum(lo + 1, len(truth) - 1)
+    fast_truth = truth[lo] + (t - lo)[:, None, None] * (truth[hi] - truth[lo])
+    r = grammar.fit_joints3d(noisy(fast_truth), 60.0, prior="none")
+    assert r.joints.shape == (119, 22, 3) and r.fps == 60.0
+    assert error(r.joints, fast_truth) < 0.6 * error(noisy(fast_truth), fast_truth)
+
+
+def test_missing_joints_are_masked(walk):
+    obs = noisy(walk[100:160])
+    obs[:, grammar.JOINT_NAMES.index("left_wrist")] = np.nan
+    obs[10:20, 5] = np.nan
+    r = grammar.fit_joints3d(obs, 30.0, prior="grammar")
+    assert np.isfinite(r.joints).all()
+
+
+def test_one_frame_gives_one_frame(walk):
+    r = grammar.fit_joints3d(noisy(walk[:1], sigma=0.01), 30.0)
+    assert r.joints.shape == (1, 22, 3) and np.isfinite(r.joints).all()
+    assert error(r.joints, walk[:1]) < 0.05
+
+
+def test_twenty_thousand_frames_run_in_bounded_windows(walk):
+    # 11 minutes at 30 Hz: one optimiser iteration each, to check the shapes and the windows
+    # (bench/fit_speed.py measures time and memory of the full schedule).
+    reps = 20000 // len(walk) + 1
+    track = np.concatenate([walk] * reps)[:20000]
+    r = grammar.fit_joints3d(noisy(track), 30.0, prior="grammar", options=dict(
+        iterations=1, warmup_iterations=0, init=dict(max_iterations=1)))
+    assert r.joints.shape == (20000, 22, 3) and np.isfinite(r.joints).all()
+
+
+def test_progress_and_cancel(walk):
+    obs = noisy(walk[:90])
+    seen = []
+    r = grammar.fit_joints3d(obs, 30.0, progress=lambda d: seen.append(d) or True)
+    assert seen and {"batch", "batches", "stage", "iteration", "cost"} <= set(seen[0]) and not r.cancelled
+    cancel = threading.Event()
+    cancel.set()
+    r = grammar.fit_joints3d(obs, 30.0, cancel=cancel)
+    assert r.cancelled and np.isfinite(r.joints).all()
+    np.testing.assert_allclose(r.joints, r.initial)
+
+
+@pytest.mark.parametrize("bad, message", [
+    (np.zeros((10, 21, 3)), "T x 22 x 3"),
+    (np.zeros((0, 22, 3)), "no frames"),
+    (np.full((5, 22, 3), np.nan), "missing"),
+    (np.full((5, 22, 3), np.inf), "infinite"),
+    (np.random.default_rng(0).normal(0, 100.0, (5, 22, 3)), "metres"),
+])
+def test_bad_joints_are_refused_clearly(bad, message):
+    with pytest.raises(ValueError, match=message):
+        grammar.fit_joints3d(bad, 30.0)
+
+
+def test_bad_ground_fps_and_prior_are_refused(walk):
+    obs = walk[:10]
+    with pytest.raises(ValueError, match="ground"):
+        grammar.fit_joints3d(obs, 30.0, ground=(0, 0, 0, 0))
+    with pytest.raises(ValueError, match="fps"):
+        grammar.fit_joints3d(obs, -1.0)
+    with pytest.raises(ValueError, match="prior"):
+        grammar.fit_joints3d(obs, 30.0, prior="vposer")
+
+
+def test_a_tilted_ground_is_respected(walk):
+    # The same motion on a tilted floor: the fit in the tilted world, moved back, matches the fit on z = 0.
+    truth = walk[100:160]
+    obs = noisy(truth)
+    n = np.array([0.1, -0.2, 1.0])
+    n /= np.linalg.norm(n)
+    axis = np.cross([0, 0, 1.0], n)
+    angle = np.arcsin(np.linalg.norm(axis))
+    R = grammar.exp_so3(axis / np.linalg.norm(axis) * angle)
+    tilted = obs @ R.T + np.array([0.0, 0.0, 0.5])
+    d = -n @ np.array([0.0, 0.0, 0.5])
+    r = grammar.fit_joints3d(tilted, 30.0, ground=(*n, d), prior="none")
+    back = (r.joints - np.array([0.0, 0.0, 0.5])) @ R
+    flat = grammar.fit_joints3d(obs, 30.0, prior="none")
+    assert error(back, flat.joints) < 0.005
+    np.testing.assert_allclose(r.interaction[..., 0], flat.interaction[..., 0], atol=0.01)
+
+
+def test_cli_fit_writes_the_result_fields(walk, tmp_path, capsys):
+    src = tmp_path / "in.npz"
+    np.savez(src, joints=noisy(walk[:60]), fps=30.0)
+    out = tmp_path / "out.npz"
+    assert cli.main(["fit", "--joints3d", str(src), "--prior", "none", "--out", str(out), "--quiet"]) == 0
+    with np.load(out) as f:
+        for key in ("trans", "root_orient", "pose_body", "joints", "contacts", "interaction", "ground",
+                    "bone_lengths", "fps", "joint_names"):
+            assert key in f, key
+        assert f["joints"].shape == (60, 22, 3) and f["pose_body"].shape == (60, 63)
+
+
+def test_cli_fit_bad_input_exits_with_a_message(tmp_path, capsys):
+    src = tmp_path / "bad.npz"
+    np.savez(src, points=np.zeros((4, 22, 3)))
+    assert cli.main(["fit", "--joints3d", str(src), "--out", str(tmp_path / "o.npz")]) == 1
+    assert "joints" in capsys.readouterr().err
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    assert cli.main(["fit", "--joints3d", str(tmp_path / "junk.npz"), "--out", str(tmp_path / "o.npz")]) == 1
+    assert cli.main(["fit", "--joints3d", str(src), "--ground", "0,0,1", "--out", str(tmp_path / "o.npz")]) == 1
