@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The main job on the shipped example: install, build, then turn the example BVH capture into a
 # clean SMPL-22 motion (examples/output/walk_smpl22.npz) and a picture of it (front and side, floor),
-# then sample 5 s of motion from the shipped GraMMaR model starting from that walk.
+# then sample 5 s of motion from the shipped GraMMaR model starting from that walk, and fit clean
+# motion to the walk's joints with noise added.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/install_deps.sh
@@ -11,4 +12,13 @@ grammar data convert examples/cmu_01_01_walk.bvh --out examples/output/walk_smpl
 python3 -m grammar.figures --bvh examples/cmu_01_01_walk.bvh examples/output/walk_smpl22.png
 grammar sample models/grammar.grmw --start examples/output/walk_smpl22.npz --seconds 5 --seed 1 \
   --out examples/output/walk_continued.npz
-echo "wrote examples/output/walk_smpl22.npz, walk_smpl22.png and walk_continued.npz"
+# A noisy 3D joint track (the walk's first 10 s with 4 cm of Gaussian noise, seed 0), fitted.
+python3 - <<'PY'
+import numpy as np
+with np.load("examples/output/walk_smpl22.npz") as f:
+    joints = f["joints"][:300]
+noisy = joints + np.random.default_rng(0).normal(0.0, 0.04, joints.shape)
+np.savez("examples/output/walk_noisy_joints3d.npz", joints=noisy, fps=30.0)
+PY
+grammar fit --joints3d examples/output/walk_noisy_joints3d.npz --out examples/output/walk_fit.npz
+echo "wrote examples/output/walk_smpl22.npz, walk_smpl22.png, walk_continued.npz, walk_noisy_joints3d.npz and walk_fit.npz"
