@@ -5,3 +5,6 @@ file(GLOB GRAMMAR_BINDINGS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/binding
 pybind11_add_module(_native ${GRAMMAR_BINDINGS})
 target_link_libraries(_native PRIVATE grammar_core)
 install(TARGETS _native DESTINATION grammar)
+# The shipped weights travel with the package (grammar.models_dir() finds them there).
+install(FILES ${PROJECT_SOURCE_DIR}/models/grammar.grmw ${PROJECT_SOURCE_DIR}/models/humor.grmw
+              ${PROJECT_SOURCE_DIR}/models/pose_prior.grmw DESTINATION grammar/models)

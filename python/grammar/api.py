@@ -26,11 +26,16 @@ MAX_FRAMES_WARNING = 30 * 60 * 60  # an hour at 30 Hz: allowed, but said
 
 
 def models_dir() -> str:
-    """Where the shipped weights are: $GRAMMAR_MODELS, else the checkout's models/ folder."""
+    """Where the shipped weights are: $GRAMMAR_MODELS, else the installed package's models/ folder,
+    else the checkout's models/ folder (running from python/ with PYTHONPATH)."""
     env = os.environ.get("GRAMMAR_MODELS")
     if env:
         return env
-    return os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "models"))
+    here = os.path.dirname(os.path.abspath(__file__))
+    installed = os.path.join(here, "models")
+    if os.path.exists(os.path.join(installed, "pose_prior.grmw")):
+        return installed
+    return os.path.abspath(os.path.join(here, "..", "..", "models"))
 
 
 _cache: dict = {}
