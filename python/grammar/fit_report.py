@@ -1,5 +1,5 @@
 """Figure-5-like picture of the noisy-joints fits: `python -m grammar.fit_report --eval build/eval/noisy.json
---png docs/fit_noisy.png`. Picks the evaluated clip with the lowest pelvis (the hard case of Table 2),
+--png docs/fit_noisy.png`. Picks the evaluated clip with the lowest pelvis that both priors fitted (the hard case of Table 2),
 fits it again exactly as `grammar eval noisy` did (same noise seed), and draws front and side views
 of the ground truth, the noisy input, the initialiser, the HuMoR baseline and GraMMaR.
 """
@@ -21,6 +21,10 @@ def main(argv=None) -> int:
     p.add_argument("--png", default="docs/fit_noisy.png")
     p.add_argument("--clip", default=None, help="clip name (default: the lowest minimum pelvis height)")
     p.add_argument("--frames", type=int, default=5)
+    p.add_argument("--any", action="store_true",
+                   help="pick among all clips, also those where a rollout ran away and fell back")
+    p.add_argument("--no-fallback", action="store_true",
+                   help="show the rollouts' own results even where they ran away")
     a = p.parse_args(argv)
     import matplotlib
     matplotlib.use("Agg")
@@ -33,8 +37,12 @@ def main(argv=None) -> int:
     command = summary["command"].split()
     every = int(command[command.index("--every") + 1]) if "--every" in command else 1
     seed0 = int(command[command.index("--seed") + 1]) if "--seed" in command else 0
+    # Default: the lowest pelvis among the clips that both priors fitted (no fallback to the
+    # initialiser), so that the picture compares the three fits.
+    fitted = [i for i, c in enumerate(clips) if a.any or not any(c.get("fallbacks", {}).values())]
+    fitted = fitted or list(range(len(clips)))
     k = ([i for i, c in enumerate(clips) if c["name"] == a.clip] if a.clip else
-         [int(np.argmin([c["min_pelvis"] for c in clips]))])
+         [min(fitted, key=lambda i: clips[i]["min_pelvis"])])
     if not k:
         print(f"fit_report: clip {a.clip!r} is not in {a.eval}", file=sys.stderr)
         return 2
@@ -44,7 +52,8 @@ def main(argv=None) -> int:
     truth = piece["joints"]
     seed = clips[k].get("seed", seed0 + k)
     noisy = truth + np.random.default_rng(seed).normal(0.0, eval_noisy.SIGMA, truth.shape)
-    fits = {prior: api.fit_joints3d(noisy, 30.0, prior=prior) for prior in ("humor", "grammar")}
+    options = dict(fallback_ratio=1e9) if a.no_fallback else {}
+    fits = {prior: api.fit_joints3d(noisy, 30.0, prior=prior, options=options) for prior in ("humor", "grammar")}
     err = lambda j: np.linalg.norm(j - truth, axis=2).mean() * 1000  # noqa: E731
     rows = [("ground truth", truth, piece["contacts"]),
             (f"noisy input ({err(noisy):.0f} mm)", noisy, eval_noisy.heuristic_contacts(noisy)),
@@ -61,7 +70,8 @@ def main(argv=None) -> int:
         cts = [np.asarray(contacts[i]) > 0.5 for i in idx]
         figures._draw_view(axes[r, 0], poses, cts, labels, lambda q: q[:, 0], f"{title}: front (x-z)", "x (m)")
         figures._draw_view(axes[r, 1], poses, cts, labels, lambda q: q[:, 1], f"{title}: side (y-z)", "y (m)")
-    fig.suptitle(f"{piece['name']} (minimum pelvis height {truth[:, 0, 2].min():.2f} m), noise sigma 0.04 m; "
+    fig.suptitle(f"{piece['name']} (minimum pelvis height {truth[:, 0, 2].min():.2f} m), noise sigma 0.04 m"
+                 f"{', rollouts without the fallback' if a.no_fallback else ''}; "
                  "each pose is centred on the true pelvis; green rings: contact; black line: the floor", y=0.995)
     fig.tight_layout()
     fig.savefig(a.png, dpi=80)
