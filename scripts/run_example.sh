@@ -12,7 +12,7 @@ grammar data convert examples/cmu_01_01_walk.bvh --out examples/output/walk_smpl
 python3 -m grammar.figures --bvh examples/cmu_01_01_walk.bvh examples/output/walk_smpl22.png
 grammar sample models/grammar.grmw --start examples/output/walk_smpl22.npz --seconds 5 --seed 1 \
   --out examples/output/walk_continued.npz
-# A noisy 3D joint track (the walk's first 10 s with 4 cm of Gaussian noise, seed 0), fitted.
+# A noisy 3D joint track (the walk's joints, at most 300 frames, with 4 cm of Gaussian noise, seed 0), fitted.
 python3 - <<'PY'
 import numpy as np
 with np.load("examples/output/walk_smpl22.npz") as f:
