@@ -15,6 +15,7 @@
 #include "grammar/train.h"
 #include "grammar/weights.h"
 #include "test_util.h"
+#include "test_walk.h"
 
 namespace grammar {
 namespace {
@@ -22,28 +23,7 @@ namespace {
 using namespace grammar::test;
 using namespace grammar::fit_detail;
 
-const std::string kCmu0101 = "/usr/share/assimp/models/BVH/01_01.bvh";
 const std::string kPosePrior = GRAMMAR_MODELS "/pose_prior.grmw";
-
-struct Walk {
-  MotionClip clip;  // 30 Hz, floor at z = 0
-  TransitionSet set;
-};
-
-const Walk* walk() {
-  static const std::unique_ptr<Walk> data = [] {
-    if (!std::ifstream(kCmu0101)) return std::unique_ptr<Walk>();
-    auto w = std::make_unique<Walk>();
-    w->clip = resample(retarget_bvh(read_bvh(kCmu0101)).clip, 30.0);
-    shift_vertically(w->clip, -estimate_floor(w->clip));
-    w->set.add_clip(w->clip, contact_labels(w->clip));
-    return w;
-  }();
-  return data.get();
-}
-
-#define REQUIRE_WALK() \
-  if (!walk()) GTEST_SKIP() << kCmu0101 << " missing (assimp-testmodels)"
 
 RowMatrix noisy(const RowMatrix& joints, double sigma, uint32_t seed) {
   std::mt19937 rng(seed);
@@ -144,19 +124,6 @@ TEST(AxisAngle, GradientFromMatrixGradientMatchesFiniteDifferences) {
     const Eigen::MatrixXd numeric = numeric_jacobian(loss, Eigen::VectorXd(w));
     EXPECT_TRUE(matrices_near(axis_angle_gradient(w, G), Vec3(numeric.row(0).transpose()), 1e-6)) << angle;
   }
-}
-
-ModelConfig tiny(bool interaction) {
-  ModelConfig c;
-  c.interaction = interaction;
-  c.hidden = 16;
-  c.depth = 1;
-  c.decoder_hidden = 16;
-  c.decoder_depth = 2;
-  c.interaction_hidden = 8;
-  c.latent_motion = 4;
-  c.latent_interaction = 3;
-  return c;
 }
 
 // The whole objective: analytic gradient against central differences over every parameter, on

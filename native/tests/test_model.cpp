@@ -15,48 +15,16 @@
 #include "grammar/retarget.h"
 #include "grammar/train.h"
 #include "test_util.h"
+#include "test_walk.h"
 
 namespace grammar {
 namespace {
 
 using nn::Matrix;
-
-const std::string kCmu0101 = "/usr/share/assimp/models/BVH/01_01.bvh";
-
-struct Walk {
-  MotionClip clip;     // 30 Hz, floor at z = 0
-  ContactLabels contacts;
-  TransitionSet set;
-};
-
-const Walk* walk() {
-  static const std::unique_ptr<Walk> data = [] {
-    if (!std::ifstream(kCmu0101)) return std::unique_ptr<Walk>();
-    auto w = std::make_unique<Walk>();
-    w->clip = resample(retarget_bvh(read_bvh(kCmu0101)).clip, 30.0);
-    shift_vertically(w->clip, -estimate_floor(w->clip));
-    w->contacts = contact_labels(w->clip);
-    w->set.add_clip(w->clip, w->contacts);
-    return w;
-  }();
-  return data.get();
-}
-
-#define REQUIRE_WALK()                                             \
-  if (!walk()) GTEST_SKIP() << kCmu0101 << " missing (assimp-testmodels)"
-
-ModelConfig tiny(bool interaction) {
-  ModelConfig c;
-  c.interaction = interaction;
-  c.hidden = 16;
-  c.depth = 1;
-  c.decoder_hidden = 16;
-  c.decoder_depth = 2;
-  c.interaction_hidden = 8;
-  c.latent_motion = 4;
-  c.latent_interaction = 3;
-  return c;
-}
+using test::kCmu0101;
+using test::tiny;
+using test::walk;
+using test::Walk;
 
 // A tiny model for the gradient checks, with output weights larger than init() gives, so that
 // every term has a gradient worth checking.

@@ -22,7 +22,6 @@ from . import _native
 
 FIT_RATE = 30.0
 PRIORS = ("grammar", "humor", "none")
-MAX_FRAMES_WARNING = 30 * 60 * 60  # an hour at 30 Hz: allowed, but said
 
 
 def models_dir() -> str:

@@ -1,0 +1,58 @@
+// The real capture the model and fitter tests share: CMU 01_01 (Debian's assimp-testmodels),
+// retargeted to SMPL-22 at 30 Hz with its floor at z = 0, its contacts and transitions; and the
+// tiny model configuration of the gradient checks.
+#pragma once
+
+#include <fstream>
+#include <memory>
+#include <string>
+
+#include <gtest/gtest.h>
+
+#include "grammar/bvh.h"
+#include "grammar/model.h"
+#include "grammar/retarget.h"
+#include "grammar/train.h"
+
+namespace grammar::test {
+
+inline const std::string kCmu0101 = "/usr/share/assimp/models/BVH/01_01.bvh";
+
+struct Walk {
+  MotionClip clip;  // 30 Hz, floor at z = 0
+  ContactLabels contacts;
+  TransitionSet set;
+};
+
+// The walk, loaded once; null when the file is missing.
+inline const Walk* walk() {
+  static const std::unique_ptr<Walk> data = [] {
+    if (!std::ifstream(kCmu0101)) return std::unique_ptr<Walk>();
+    auto w = std::make_unique<Walk>();
+    w->clip = resample(retarget_bvh(read_bvh(kCmu0101)).clip, 30.0);
+    shift_vertically(w->clip, -estimate_floor(w->clip));
+    w->contacts = contact_labels(w->clip);
+    w->set.add_clip(w->clip, w->contacts);
+    return w;
+  }();
+  return data.get();
+}
+
+#define REQUIRE_WALK() \
+  if (!::grammar::test::walk()) GTEST_SKIP() << ::grammar::test::kCmu0101 << " missing (assimp-testmodels)"
+
+// A model small enough for finite differences over every parameter.
+inline ModelConfig tiny(bool interaction) {
+  ModelConfig c;
+  c.interaction = interaction;
+  c.hidden = 16;
+  c.depth = 1;
+  c.decoder_hidden = 16;
+  c.decoder_depth = 2;
+  c.interaction_hidden = 8;
+  c.latent_motion = 4;
+  c.latent_interaction = 3;
+  return c;
+}
+
+}  // namespace grammar::test
