@@ -157,38 +157,23 @@ void wrap_fit(py::module_& m) {
     expect_shape(ground, {4}, "ground", "4 (nx, ny, nz, d)");
     const Plane plane(ground.data()[0], ground.data()[1], ground.data()[2], ground.data()[3]);
     const FitOptions o = options_from(options);
-    std::exception_ptr error;
-    bool interrupted = false;
+    PythonProgress progress(callback);
     FitResult r;
     {
       py::gil_scoped_release release;
       r = fit_joints3d(model, prior, obs, plane, o, [&](const FitReport& report) {
-        py::gil_scoped_acquire acquire;
-        if (PyErr_CheckSignals() != 0) {
-          PyErr_Clear();
-          interrupted = true;
-          return false;
-        }
-        if (callback.is_none()) return true;
-        try {
+        return progress(report, [](const FitReport& f) {
           py::dict d;
-          d["batch"] = report.batch;
-          d["batches"] = report.batches;
-          d["stage"] = report.stage;
-          d["iteration"] = report.iteration;
-          d["cost"] = report.cost;
-          return callback(d).cast<bool>();
-        } catch (...) {
-          error = std::current_exception();
-          return false;
-        }
+          d["batch"] = f.batch;
+          d["batches"] = f.batches;
+          d["stage"] = f.stage;
+          d["iteration"] = f.iteration;
+          d["cost"] = f.cost;
+          return d;
+        });
       });
     }
-    if (error) std::rethrow_exception(error);
-    if (interrupted) {
-      PyErr_SetNone(PyExc_KeyboardInterrupt);
-      throw py::error_already_set();
-    }
+    progress.finish();
     py::dict d;
     d["clip"] = r.clip;
     d["contacts"] = Eigen::MatrixXd(r.contacts);

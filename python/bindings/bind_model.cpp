@@ -253,19 +253,11 @@ void wrap_model(py::module_& m) {
       .def("resume", [](PyTrainer& t, const std::string& path) { t.trainer->resume(path); }, py::arg("checkpoint"))
       .def("run", [](PyTrainer& t, const py::object& callback) {
         std::vector<EpochReport> reports;
-        std::exception_ptr error;
-        bool interrupted = false;
+        PythonProgress progress(callback);  // Ctrl-C stops cleanly: the trainer saves a checkpoint
         {
           py::gil_scoped_release release;
           reports = t.trainer->run([&](const TrainProgress& p) {
-            py::gil_scoped_acquire acquire;
-            if (PyErr_CheckSignals() != 0) {  // Ctrl-C: stop cleanly, the trainer saves a checkpoint
-              PyErr_Clear();
-              interrupted = true;
-              return false;
-            }
-            if (callback.is_none()) return true;
-            try {
+            return progress(p, [](const TrainProgress& p) {
               py::dict d;
               d["epoch"] = p.epoch;
               d["epochs"] = p.epochs;
@@ -274,18 +266,11 @@ void wrap_model(py::module_& m) {
               d["elapsed"] = p.elapsed;
               d["eta"] = p.eta;
               d["report"] = p.report ? py::object(epoch_report(*p.report)) : py::object(py::none());
-              return callback(d).cast<bool>();
-            } catch (...) {
-              error = std::current_exception();
-              return false;
-            }
+              return d;
+            });
           });
         }
-        if (error) std::rethrow_exception(error);
-        if (interrupted) {
-          PyErr_SetNone(PyExc_KeyboardInterrupt);
-          throw py::error_already_set();
-        }
+        progress.finish();
         py::list out;
         for (const auto& r : reports) out.append(epoch_report(r));
         return out;

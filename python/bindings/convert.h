@@ -1,6 +1,9 @@
 // Shared numpy <-> Eigen conversions for the binding files: shape checks with clear messages.
 #pragma once
 
+#include <exception>
+#include <utility>
+
 #include <cmath>
 #include <string>
 #include <vector>
@@ -50,5 +53,42 @@ inline Array from_rows(const RowMatrix& m, std::vector<py::ssize_t> shape) {
   std::copy(m.data(), m.data() + m.size(), out.mutable_data());
   return out;
 }
+
+// Bridges a native progress callback to Python while the native work runs with the GIL released:
+// each call takes the GIL, stops the work on Ctrl-C, else calls `callback(to_dict(report))` (None:
+// just continue); a Python exception stops the work too. After the work, finish() rethrows that
+// exception or raises KeyboardInterrupt.
+class PythonProgress {
+ public:
+  explicit PythonProgress(py::object callback) : callback_(std::move(callback)) {}
+  template <class Report, class ToDict>
+  bool operator()(const Report& report, ToDict to_dict) {
+    py::gil_scoped_acquire acquire;
+    if (PyErr_CheckSignals() != 0) {
+      PyErr_Clear();
+      interrupted_ = true;
+      return false;
+    }
+    if (callback_.is_none()) return true;
+    try {
+      return callback_(to_dict(report)).template cast<bool>();
+    } catch (...) {
+      error_ = std::current_exception();
+      return false;
+    }
+  }
+  void finish() const {
+    if (error_) std::rethrow_exception(error_);
+    if (interrupted_) {
+      PyErr_SetNone(PyExc_KeyboardInterrupt);
+      throw py::error_already_set();
+    }
+  }
+
+ private:
+  py::object callback_;
+  std::exception_ptr error_;
+  bool interrupted_ = false;
+};
 
 }  // namespace grammar::py_convert
