@@ -859,7 +859,12 @@ FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatr
     }
 
   FitResult result;
-  result.init = fit_initial(obs, 30.0, prior, options.init);
+  result.init = fit_initial(obs, 30.0, prior, options.init, [&](int solve, int solves) {
+    FitReport report;  // stage 0: the initialiser, its solves counted as batches
+    report.batch = solve;
+    report.batches = solves;
+    return !callback || callback(report);
+  });
   result.timings.initialiser = seconds_since(start);
   const MotionClip& init = result.init.clip;
   auto finish = [&](const MotionClip& clip, const RowMatrix& contacts) {
@@ -869,7 +874,8 @@ FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatr
     result.timings.total = seconds_since(start);
     return result;
   };
-  if (!model || T < 2 || options.iterations == 0) return finish(init, heuristic_contacts(init));
+  result.cancelled = result.init.cancelled;
+  if (!model || T < 2 || options.iterations == 0 || result.cancelled) return finish(init, heuristic_contacts(init));
 
   const std::vector<int> starts = window_starts(T, options.window, options.overlap);
   result.windows = static_cast<int>(starts.size());

@@ -172,14 +172,29 @@ std::vector<FramePose> starting_poses(const RowMatrix& obs, const Offsets& rest)
 }
 
 struct Solve {
+  int index = 0, count = 1;    // which solve of how many, for the callback
   std::vector<int> frames;     // the frames whose poses are variables
   bool consecutive = true;     // add smoothness between neighbouring frames
   int anchor = 0;              // frames before frames[0] held constant for smoothness (0 to 2)
   bool skeleton_constant = false;
 };
 
-void solve(const RowMatrix& obs, const PosePrior& prior, const InitOptions& o, const Solve& s,
-           std::vector<FramePose>* poses, double* offsets, InitResult* result) {
+struct Progress : ceres::IterationCallback {
+  const InitCallback* callback = nullptr;
+  int index = 0, count = 1;
+  bool cancelled = false;
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
+    if (*callback && !(*callback)(index, count)) {
+      cancelled = true;
+      return ceres::SOLVER_ABORT;
+    }
+    return ceres::SOLVER_CONTINUE;
+  }
+};
+
+// Returns false when the callback stopped it.
+bool solve(const RowMatrix& obs, const PosePrior& prior, const InitOptions& o, const Solve& s,
+           const InitCallback& callback, std::vector<FramePose>* poses, double* offsets, InitResult* result) {
   ceres::Problem problem;
   for (int t : s.frames) {
     FramePose& f = (*poses)[t];
@@ -238,15 +253,23 @@ void solve(const RowMatrix& obs, const PosePrior& prior, const InitOptions& o, c
   options.num_threads = std::max(1, o.threads);
   options.function_tolerance = o.function_tolerance;
   options.logging_type = ceres::SILENT;
+  Progress progress;
+  progress.callback = &callback;
+  progress.index = s.index;
+  progress.count = s.count;
+  options.callbacks.push_back(&progress);
   ceres::Solver::Summary summary;
   ceres::Solve(options, &problem, &summary);
   result->iterations += static_cast<int>(summary.iterations.size());
   result->final_cost += summary.final_cost;
+  result->cancelled = progress.cancelled;
+  return !progress.cancelled;
 }
 
 }  // namespace
 
-InitResult fit_initial(const RowMatrix& observed, double fps, const PosePrior& prior, const InitOptions& o) {
+InitResult fit_initial(const RowMatrix& observed, double fps, const PosePrior& prior, const InitOptions& o,
+                       const InitCallback& callback) {
   if (observed.cols() != 3 * kNumJoints)
     throw InvalidArgument("observed joints: expected T x 66 (22 joints x 3), got " + std::to_string(observed.cols()) +
                           " columns");
@@ -279,23 +302,27 @@ InitResult fit_initial(const RowMatrix& observed, double fps, const PosePrior& p
   if (T <= o.chunk_frames) {
     Solve s;
     for (int t = 0; t < T; ++t) s.frames.push_back(t);
-    solve(obs, prior, o, s, &poses, offsets, &result);
+    solve(obs, prior, o, s, callback, &poses, offsets, &result);
   } else {
     // The skeleton from frames spread over the track, then the track chunk by chunk with the
     // skeleton fixed, each chunk's smoothness reaching back to the two frames before it.
+    const int chunks = (T + o.chunk_frames - 1) / o.chunk_frames;
     Solve bones;
+    bones.count = 1 + chunks;
     bones.consecutive = false;
     const int n = std::min(o.bone_frames, T);
     for (int k = 0; k < n; ++k) bones.frames.push_back(static_cast<int>((static_cast<int64_t>(k) * (T - 1)) / std::max(1, n - 1)));
     bones.frames.erase(std::unique(bones.frames.begin(), bones.frames.end()), bones.frames.end());
     std::vector<FramePose> sampled = poses;
-    solve(obs, prior, o, bones, &sampled, offsets, &result);
-    for (int begin = 0; begin < T; begin += o.chunk_frames) {
+    bool going = solve(obs, prior, o, bones, callback, &sampled, offsets, &result);
+    for (int begin = 0; going && begin < T; begin += o.chunk_frames) {
       Solve s;
+      s.index = 1 + begin / o.chunk_frames;
+      s.count = 1 + chunks;
       s.skeleton_constant = true;
       s.anchor = std::min(begin, 2);
       for (int t = begin; t < std::min(T, begin + o.chunk_frames); ++t) s.frames.push_back(t);
-      solve(obs, prior, o, s, &poses, offsets, &result);
+      going = solve(obs, prior, o, s, callback, &poses, offsets, &result);
     }
   }
 

@@ -22,6 +22,13 @@ from . import _native
 
 FIT_RATE = 30.0
 PRIORS = ("grammar", "humor", "none")
+# FitOptions per quality preset: "draft" is about 4x faster than "standard" and smoother; "high" runs
+# the rollout optimisation twice as long.
+QUALITY = {
+    "draft": {"iterations": 60, "warmup_iterations": 10, "init": {"max_iterations": 5}},
+    "standard": {},
+    "high": {"iterations": 600, "warmup_iterations": 60, "init": {"max_iterations": 20}},
+}
 
 
 def models_dir() -> str:
@@ -82,6 +89,47 @@ class FitResult:
     def num_frames(self) -> int:
         return len(self.trans)
 
+    @classmethod
+    def load(cls, path: str) -> "FitResult":
+        """Reads a result file written by save() (or by `grammar data convert`)."""
+        from .tracks import read_track
+        track = read_track(path)
+        if track.result is None:
+            raise ValueError(f"{path}: not a result file (it has joints but no trans, root_orient, pose_body, offsets)")
+        return track.result
+
+    @classmethod
+    def from_arrays(cls, data: dict, fps: float) -> "FitResult":
+        """A result from the arrays of a result file; fields older files lack are derived
+        (interaction from the motion and ground, bone lengths from the offsets)."""
+        def field(name, shape):
+            a = np.asarray(data[name], dtype=np.float64)
+            if a.shape[1:] != shape[1:] or (shape[0] is not None and len(a) != shape[0]):
+                want = " x ".join("T" if n is None else str(n) for n in shape)
+                raise ValueError(f"{name!r} must be {want}, got {' x '.join(map(str, a.shape))}")
+            if not np.isfinite(a).all():
+                raise ValueError(f"{name!r} holds NaN or infinite values")
+            return a
+        trans = field("trans", (None, 3))
+        T = len(trans)
+        if T == 0:
+            raise ValueError("the result has no frames")
+        root = field("root_orient", (T, 3))
+        body = field("pose_body", (T, 63))
+        offsets = field("offsets", (22, 3))
+        ground = _check_ground(data["ground"]) if "ground" in data else np.array([0.0, 0.0, 1.0, 0.0])
+        rotations = np.concatenate([root[:, None], body.reshape(T, 21, 3)], axis=1)
+        clip = _native.MotionClip(fps, offsets, trans, rotations)
+        contacts = field("contacts", (T, 9)) if "contacts" in data else np.zeros((T, 9))
+        interaction = (field("interaction", (T, 22, 2)) if "interaction" in data
+                       else _native.interaction_states(clip, ground))
+        initial = field("initial_joints", (T, 22, 3)) if "initial_joints" in data else clip.joints
+        prior = str(data["prior"]) if "prior" in data else "capture"
+        return cls(trans=trans, root_orient=root, pose_body=body, joints=clip.joints, contacts=contacts,
+                   interaction=interaction, ground=ground, offsets=offsets, bone_lengths=np.linalg.norm(offsets, axis=1),
+                   fps=float(fps), prior=prior, initial=initial, timings={},
+                   cancelled=bool(data["cancelled"]) if "cancelled" in data else False)
+
     def save(self, path: str) -> None:
         """Writes the result as .npz with DESIGN.md's fields (atomically)."""
         tmp = path + ".tmp.npz"
@@ -94,7 +142,9 @@ class FitResult:
         os.replace(tmp, path)
 
 
-def _check_joints(joints) -> np.ndarray:
+def check_joints(joints) -> np.ndarray:
+    """joints as a float array, checked: T x 22 x 3, some frames, no infinities, not everything missing,
+    and in metres (a span over 200 units is taken for centimetres or millimetres). Raises ValueError."""
     a = np.asarray(joints, dtype=np.float64)
     if a.ndim != 3 or a.shape[1:] != (22, 3):
         raise ValueError(f"joints must be T x 22 x 3 (SMPL-22 joints, metres), got shape {a.shape}")
@@ -148,21 +198,82 @@ def _resample_track(a: np.ndarray, fps: float) -> np.ndarray:
     return out
 
 
+def estimate_ground(joints, fps: float = 30.0) -> np.ndarray:
+    """A level floor (0, 0, 1, -h) under a track of 3D joints (z up): h is the height the lower toe
+    keeps most of the time (its 20th percentile after 0.3 s of smoothing), less the toe joint's
+    2 cm clearance. Meant for standing, walking and running; a clip that never touches the floor
+    (swimming, lying down) needs the ground given."""
+    a = check_joints(joints)
+    toes = a[:, [_native.JOINT_NAMES.index("left_foot"), _native.JOINT_NAMES.index("right_foot")], 2]
+    ok = ~np.isnan(toes)
+    if not ok.any():
+        raise ValueError("cannot estimate the ground: both toe joints are missing in every frame")
+    width = max(1, int(round(0.3 * fps)))
+    kernel = np.ones(width)
+    smooth = np.full_like(toes, np.nan)
+    for k in range(2):
+        num = np.convolve(np.where(ok[:, k], toes[:, k], 0.0), kernel, mode="same")
+        den = np.convolve(ok[:, k].astype(float), kernel, mode="same")
+        smooth[:, k] = np.where(den > 0, num / np.maximum(den, 1e-12), np.nan)
+    lower = np.nanmin(np.where(np.isnan(smooth), np.inf, smooth), axis=1)
+    lower = lower[np.isfinite(lower)]
+    height = float(np.percentile(lower, 20)) - 0.02
+    return np.array([0.0, 0.0, 1.0, -height])
+
+
+def fit_options(quality: str = "standard", options: dict | None = None) -> dict:
+    """FitOptions for a quality preset (draft, standard, high) with `options` laid over it."""
+    if quality not in QUALITY:
+        raise ValueError(f"unknown quality {quality!r}; expected one of {', '.join(QUALITY)}")
+    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in QUALITY[quality].items()}
+    for k, v in (options or {}).items():
+        merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
+    return merged
+
+
+def describe_progress(report: dict) -> str:
+    """A progress report of fit_joints3d in words, e.g. "initialiser, part 1 of 3"."""
+    if report["stage"] == 0:
+        part = f", part {report['batch'] + 1} of {report['batches']}" if report["batches"] > 1 else ""
+        return f"initialiser{part}"
+    what = "warm-up" if report["stage"] == 1 else "rollout"
+    batch = f"windows batch {report['batch'] + 1}/{report['batches']}, " if report["batches"] > 1 else ""
+    return f"{batch}{what}, iteration {report['iteration']}, cost {report['cost']:.4g}"
+
+
+def progress_fraction(report: dict, options: dict | None = None) -> float:
+    """About how much of a fit is done (0 to 1) at a progress report, for a progress bar: the
+    initialiser counts as its first 30%, the rollout batches share the rest."""
+    o = options or {}
+    if report["stage"] == 0:
+        return 0.3 * report["batch"] / max(1, report["batches"])
+    iterations = max(1, o.get("iterations", 300))
+    warmup = 0.25 if o.get("warmup_frames", 15) > 0 else 0.0
+    if report["stage"] == 1:
+        within = warmup * min(1.0, report["iteration"] / (3.0 * max(1, o.get("warmup_iterations", 30))))
+    else:
+        within = warmup + (1 - warmup) * min(1.0, report["iteration"] / iterations)
+    return min(1.0, 0.3 + 0.7 * (report["batch"] + within) / max(1, report["batches"]))
+
+
 def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: str = "grammar",
                  seed: int = 0, options: dict | None = None,
-                 progress: Callable[[dict], object] | None = None, cancel=None) -> FitResult:
+                 progress: Callable[[dict], object] | None = None, cancel=None,
+                 quality: str = "standard") -> FitResult:
     """Fits clean motion to a track of 3D joints (T x 22 x 3 in metres, z up, NaN where missing).
 
-    ground: the known plane n.p + d = 0 (default z = 0). prior: "grammar" (the ground-aware
-    prior), "humor" (the baseline) or "none" (the initialiser alone). seed: the fit is
-    deterministic; the seed is recorded for the command line's sake. options: FitOptions fields
-    (window, overlap, iterations, warmup_frames, warmup_iterations, batch_windows, weights={...},
-    init={...}). Raises ValueError with what is wrong for bad input."""
+    ground: the known plane n.p + d = 0 (default z = 0), or "estimate" for a level floor found
+    under the track (estimate_ground). prior: "grammar" (the ground-aware prior), "humor" (the
+    baseline) or "none" (the initialiser alone). seed: the fit is deterministic; the seed is
+    recorded for the command line's sake. quality: a preset of QUALITY; options: FitOptions fields
+    laid over it (window, overlap, iterations, warmup_frames, warmup_iterations, batch_windows,
+    weights={...}, init={...}). Raises ValueError with what is wrong for bad input."""
     del seed
-    a = _check_joints(joints)
-    g = _check_ground(ground)
+    a = check_joints(joints)
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be a positive number, got {fps!r}")
+    g = estimate_ground(a, fps) if isinstance(ground, str) and ground == "estimate" else _check_ground(ground)
+    options = fit_options(quality, options)
     model, pose = load_prior(prior)
     T_in = len(a)
     track = a if abs(fps - FIT_RATE) < 1e-9 or T_in < 2 else _resample_track(a, fps)
@@ -174,7 +285,7 @@ def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: 
             return progress(report) is not False
         return True
 
-    r = _native.fit_joints3d(model, pose, track, g, dict(options or {}), callback)  # ValueError on bad input
+    r = _native.fit_joints3d(model, pose, track, g, options, callback)  # ValueError on bad input
     clip, init = r["clip"], r["init_clip"]
     contacts = np.asarray(r["contacts"], np.float64)
     if track is not a:

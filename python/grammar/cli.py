@@ -81,51 +81,39 @@ def _cmd_sample(args) -> int:
     return 0
 
 
-def _read_joints3d(path: str):
-    import numpy as np
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            if "joints" not in f:
-                raise ValueError(f"{path}: no 'joints' array (expected joints T x 22 x 3 in metres, and fps)")
-            joints = np.asarray(f["joints"], np.float64)
-            fps = float(f["fps"]) if "fps" in f else 30.0
-    except (OSError, EOFError) as e:
-        raise ValueError(f"{path}: not a readable .npz file ({e})") from e
-    except ValueError as e:
-        if str(e).startswith(path):
-            raise
-        raise ValueError(f"{path}: not a readable .npz file ({e})") from e
-    return joints, fps
-
-
 def _parse_ground(text: str):
+    if text == "estimate":
+        return text
     try:
         g = [float(v) for v in text.split(",")]
     except ValueError:
         g = []
     if len(g) != 4:
-        raise ValueError(f"--ground must be four numbers nx,ny,nz,d, got {text!r}")
+        raise ValueError(f"--ground must be four numbers nx,ny,nz,d or 'estimate', got {text!r}")
     return g
 
 
 def _cmd_fit(args) -> int:
-    from . import api
-    joints, fps = _read_joints3d(args.joints3d)
+    import time
+    from . import api, tracks
+    track = tracks.read_track(args.joints3d)
     ground = _parse_ground(args.ground)
+    options = api.fit_options(args.quality)
     state = {"last": 0.0}
 
     def progress(r: dict) -> bool:
-        import time
         now = time.time()
         if now - state["last"] > 0.5 and not args.quiet:
             state["last"] = now
-            print(f"fit: windows batch {r['batch'] + 1}/{r['batches']}, stage {r['stage']}, "
-                  f"iteration {r['iteration']}, cost {r['cost']:.4g}", file=sys.stderr, flush=True)
+            print(f"fit: {100 * api.progress_fraction(r, options):3.0f}% {api.describe_progress(r)}",
+                  file=sys.stderr, flush=True)
         return True
 
     if not args.quiet:
-        print(f"fit: {len(joints)} frames at {fps:g} fps, prior {args.prior}", file=sys.stderr, flush=True)
-    result = api.fit_joints3d(joints, fps, ground=ground, prior=args.prior, seed=args.seed, progress=progress)
+        print(f"fit: {track.num_frames} frames at {track.fps:g} fps, prior {args.prior}, quality {args.quality}",
+              file=sys.stderr, flush=True)
+    result = api.fit_joints3d(track.joints, track.fps, ground=ground, prior=args.prior, seed=args.seed,
+                              progress=progress, quality=args.quality)
     result.save(args.out)
     t = result.timings
     print(f"wrote {args.out}: {result.num_frames} frames in {t.get('total', 0):.1f} s "
@@ -180,7 +168,11 @@ def parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_sample)
     f = sub.add_parser("fit", help="fit clean, ground-aware motion to a track of noisy 3D joints")
     f.add_argument("--joints3d", required=True, help=".npz with joints (T x 22 x 3, metres, z up; NaN = missing) and fps")
-    f.add_argument("--ground", default="0,0,1,0", help="the ground plane nx,ny,nz,d with n.p + d = 0 (default z = 0)")
+    f.add_argument("--ground", default="0,0,1,0",
+                   help="the ground plane nx,ny,nz,d with n.p + d = 0 (default z = 0), or 'estimate' for a "
+                        "level floor found under the track")
+    f.add_argument("--quality", choices=("draft", "standard", "high"), default="standard",
+                   help="optimiser effort: draft is about 3x faster, high twice as long (default standard)")
     f.add_argument("--prior", choices=("grammar", "humor", "none"), default="grammar",
                    help="motion prior: GraMMaR, the HuMoR baseline, or none (the initialiser alone)")
     f.add_argument("--seed", type=int, default=0, help="recorded; the fit is deterministic")

@@ -55,7 +55,7 @@ struct FitOptions {
 // What the optimiser reports after each L-BFGS iteration; return false to cancel.
 struct FitReport {
   int batch = 0, batches = 0;  // windows are optimised in batches
-  int stage = 0;               // 1: warm-up, 2: all frames
+  int stage = 0;               // 0: the initialiser (batch: its solve), 1: warm-up, 2: all frames
   int iteration = 0;
   double cost = 0.0;
 };

@@ -9,6 +9,8 @@
 //   init.clip.joints                                         // T x 66 on the fitted skeleton
 #pragma once
 
+#include <functional>
+
 #include "grammar/motion.h"
 #include "grammar/pose_prior.h"
 
@@ -33,7 +35,12 @@ struct InitResult {
   MotionClip clip;          // trans, rotations, joints on the fitted skeleton (offsets)
   int iterations = 0;       // summed over the solves
   double final_cost = 0.0;  // Ceres' 0.5 * sum of squared residuals, summed over the solves
+  bool cancelled = false;   // the callback asked to stop; clip then holds the poses reached so far
 };
+
+// Called after every Levenberg-Marquardt iteration with the solve under way (0-based) and the
+// number of solves (1, or 1 + the chunks of a long track); returning false stops the fit.
+using InitCallback = std::function<bool(int solve, int solves)>;
 
 // Fits the skeleton to observed joints (T x 66 rows of 22 x 3, NaN where missing) at frame rate
 // fps. Throws InvalidArgument for a wrong shape, no frames, infinite values or a track with no
@@ -41,6 +48,6 @@ struct InitResult {
 // pose (PosePrior::bone_directions and mean_bone_lengths), so that a rig that places its joints
 // differently is followed without bending the rotations out of the training distribution.
 InitResult fit_initial(const RowMatrix& observed, double fps, const PosePrior& prior,
-                       const InitOptions& options = {});
+                       const InitOptions& options = {}, const InitCallback& callback = {});
 
 }  // namespace grammar

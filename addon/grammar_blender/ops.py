@@ -1,0 +1,204 @@
+"""Operators: thin wrappers over api.py that turn errors into Blender reports.
+
+GRAMMAR_OT_reconstruct runs the fit on a worker thread when invoked from the UI (progress in the
+status bar and the panel, Esc cancels and leaves the scene as it was) and synchronously when
+called from a script or under `blender -b`. Either way the result is one undo step.
+"""
+from __future__ import annotations
+
+import bpy
+from bpy.props import EnumProperty, IntProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+
+from . import api, props
+from .job import FitJob
+
+_job: FitJob | None = None  # the reconstruction under way; one at a time
+
+
+def job_running() -> bool:
+    return _job is not None and not _job.done
+
+
+def _redraw(context) -> None:
+    for window in context.window_manager.windows:
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+
+
+class GRAMMAR_OT_reconstruct(bpy.types.Operator):
+    """Fit clean, ground-aware motion to the track and add it to the scene"""
+    bl_idname = "grammar.reconstruct"
+    bl_label = "Reconstruct"
+    bl_options = {"UNDO"}
+
+    filepath: StringProperty(name="Track", subtype="FILE_PATH",
+                             description="Track to reconstruct (default: the panel's)")
+    prior: EnumProperty(name="Prior", items=props.PRIOR_ITEMS, default="GRAMMAR")
+    ground: EnumProperty(name="Ground", items=props.GROUND_ITEMS, default="KNOWN")
+    quality: EnumProperty(name="Quality", items=props.QUALITY_ITEMS, default="STANDARD")
+    frame_start: IntProperty(name="Start", default=1, min=1, description="First track frame")
+    frame_end: IntProperty(name="End", default=0, min=0, description="Last track frame (0: the last)")
+    name: StringProperty(name="Name", description="Name of the new collection (default: the file's)")
+
+    @classmethod
+    def poll(cls, context):
+        if job_running():
+            if hasattr(cls, "poll_message_set"):  # Blender 3.0 and later
+                cls.poll_message_set("a reconstruction is already running")
+            return False
+        return context.scene is not None
+
+    def resolved(self, context) -> dict:
+        """The operator's properties, those not set taken from the panel's settings."""
+        s = context.scene.grammar
+        given = self.properties.is_property_set
+        start, end = self.frame_start, self.frame_end
+        if not (given("frame_start") or given("frame_end")) and s.use_frame_range:
+            start, end = s.frame_start, s.frame_end
+        return dict(filepath=self.filepath if given("filepath") else s.input_path,
+                    prior=(self.prior if given("prior") else s.prior).lower(),
+                    ground=(self.ground if given("ground") else s.ground).lower(),
+                    quality=(self.quality if given("quality") else s.quality).lower(),
+                    frame_start=start, frame_end=end, name=self.name)
+
+    def execute(self, context):
+        try:
+            collection = api.reconstruct(**self.resolved(context), context=context)
+        except (ValueError, RuntimeError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"GraMMaR: added {collection.name}")
+        return {"FINISHED"}
+
+    def invoke(self, context, event):
+        global _job
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        o = self.resolved(context)
+        try:
+            track, start, end = api.read_track(o["filepath"], o["frame_start"], o["frame_end"])
+            if track.is_result:
+                return self.execute(context)
+            api.check_choice("prior", o["prior"], api.PRIORS)
+            _job = FitJob(track.joints[start - 1:end], track.fps, prior=o["prior"], quality=o["quality"],
+                          ground=api.ground_argument(o["ground"])).start()
+        except (ValueError, RuntimeError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self._name = o["name"] or api.default_name(o["filepath"])
+        self._start = start
+        wm = context.window_manager
+        wm.progress_begin(0, 100)
+        self._timer = wm.event_timer_add(0.2, window=context.window)
+        wm.modal_handler_add(self)
+        context.scene.grammar.status = "starting"
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if (event.type == "ESC" and event.value == "PRESS") or _job.cancelled:
+            return self.cancel_job(context)
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        fraction, text = _job.poll()
+        s = context.scene.grammar
+        s.progress, s.status = 100 * fraction, text
+        context.window_manager.progress_update(100 * fraction)
+        context.workspace.status_text_set(f"GraMMaR: {text} ({100 * fraction:.0f}%), Esc to cancel")
+        _redraw(context)
+        if not _job.done:
+            return {"PASS_THROUGH"}
+        self.stop(context)
+        if _job.error is not None:
+            self.report({"ERROR"}, f"GraMMaR: {_job.error}")
+            return {"CANCELLED"}
+        try:
+            collection = api.write(_job.result, self._name, self._start, context)
+        except (ValueError, RuntimeError) as e:
+            self.report({"ERROR"}, f"GraMMaR: could not write the result: {e}")
+            return {"CANCELLED"}
+        t = _job.result.timings.get("total", 0.0)
+        self.report({"INFO"}, f"GraMMaR: added {collection.name} ({_job.result.num_frames} frames in {t:.1f} s)")
+        return {"FINISHED"}
+
+    def cancel_job(self, context):
+        _job.cancel()
+        self.stop(context)
+        self.report({"WARNING"}, "GraMMaR: reconstruction cancelled; the scene is unchanged")
+        return {"CANCELLED"}
+
+    def stop(self, context) -> None:
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+        s = context.scene.grammar
+        s.progress, s.status = 0.0, ""
+        _redraw(context)
+
+    def cancel(self, context):  # Blender ends the modal (file loaded, window closed)
+        if _job is not None:
+            _job.cancel()
+        self.stop(context)
+
+
+class GRAMMAR_OT_cancel(bpy.types.Operator):
+    """Stop the reconstruction under way; the scene stays as it was"""
+    bl_idname = "grammar.cancel"
+    bl_label = "Cancel"
+
+    @classmethod
+    def poll(cls, context):
+        return job_running()
+
+    def execute(self, context):
+        _job.cancel()
+        return {"FINISHED"}
+
+
+class GRAMMAR_OT_import_track(bpy.types.Operator, ImportHelper):
+    """Import a 3D joint track (.npz, .csv) to reconstruct, or a GraMMaR result (.npz) as an animated skeleton"""
+    bl_idname = "grammar.import_track"
+    bl_label = "Import GraMMaR Track"
+    bl_options = {"UNDO"}
+
+    filename_ext = ".npz"
+    filter_glob: StringProperty(default="*.npz;*.csv", options={"HIDDEN"})
+
+    def execute(self, context):
+        try:
+            track, _, _ = api.read_track(self.filepath)
+            s = context.scene.grammar
+            s.input_path = self.filepath
+            s.frame_start, s.frame_end = 1, track.num_frames
+            if track.is_result:
+                collection = api.import_result(self.filepath, context=context)
+                self.report({"INFO"}, f"GraMMaR: added {collection.name}")
+            else:
+                collection = api.write_track(track, context=context)
+                self.report({"INFO"}, f"GraMMaR: {track.num_frames} frames at {track.fps:g} fps; "
+                                      "press Reconstruct in the GraMMaR tab")
+        except (ValueError, RuntimeError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+def menu_import(self, context):
+    self.layout.operator(GRAMMAR_OT_import_track.bl_idname, text="GraMMaR Track (.npz, .csv)")
+
+
+classes = (GRAMMAR_OT_reconstruct, GRAMMAR_OT_cancel, GRAMMAR_OT_import_track)
+
+
+def register():
+    for c in classes:
+        bpy.utils.register_class(c)
+    bpy.types.TOPBAR_MT_file_import.append(menu_import)
+
+
+def unregister():
+    bpy.types.TOPBAR_MT_file_import.remove(menu_import)
+    for c in reversed(classes):
+        bpy.utils.unregister_class(c)

@@ -1,0 +1,58 @@
+"""The GraMMaR tab in the 3D View's sidebar."""
+from __future__ import annotations
+
+import bpy
+
+from . import ops
+
+
+class GRAMMAR_PT_reconstruct(bpy.types.Panel):
+    bl_label = "GraMMaR"
+    bl_idname = "GRAMMAR_PT_reconstruct"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "GraMMaR"
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.grammar
+        col = layout.column(align=True)
+        row = col.row(align=True)
+        row.prop(s, "input_path", text="")
+        row.operator(ops.GRAMMAR_OT_import_track.bl_idname, text="", icon="IMPORT")
+        if s.input_info:
+            col.label(text=s.input_info, icon="ERROR" if s.input_info.startswith("Error") else "INFO")
+
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(s, "prior")
+        layout.prop(s, "ground")
+        layout.prop(s, "quality")
+        layout.prop(s, "use_frame_range")
+        if s.use_frame_range:
+            sub = layout.column(align=True)
+            sub.prop(s, "frame_start")
+            sub.prop(s, "frame_end")
+
+        if ops.job_running():
+            col = layout.column()
+            col.use_property_split = False
+            row = col.row()
+            row.enabled = False
+            row.prop(s, "progress", text=s.status or "working", slider=True)
+            col.operator(ops.GRAMMAR_OT_cancel.bl_idname, icon="CANCEL")
+        else:
+            layout.operator(ops.GRAMMAR_OT_reconstruct.bl_idname, icon="ARMATURE_DATA")
+
+
+classes = (GRAMMAR_PT_reconstruct,)
+
+
+def register():
+    for c in classes:
+        bpy.utils.register_class(c)
+
+
+def unregister():
+    for c in reversed(classes):
+        bpy.utils.unregister_class(c)

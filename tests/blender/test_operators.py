@@ -1,0 +1,112 @@
+"""The add-on's operators and functions: registration, import, bad input, cancel, undo."""
+from __future__ import annotations
+
+import threading
+
+import bpy
+import numpy as np
+import pytest
+
+
+from test_scene import bone_heads, grammar_objects
+
+
+def test_the_addon_registers_its_operators_panel_and_settings(addon):
+    for op in ("reconstruct", "import_track", "cancel"):
+        assert hasattr(bpy.ops.grammar, op)
+    assert hasattr(bpy.types, "GRAMMAR_PT_reconstruct")
+    s = bpy.context.scene.grammar
+    assert (s.prior, s.ground, s.quality) == ("GRAMMAR", "KNOWN", "STANDARD")
+
+
+def test_import_reads_npz_and_csv_tracks_alike(empty_scene, walk):
+    assert bpy.ops.grammar.import_track(filepath=walk["csv"]) == {"FINISHED"}
+    s = empty_scene.grammar
+    assert s.input_path == walk["csv"] and s.input_frames == len(walk["noisy"])
+    assert "3D joints, 150 frames at 30 fps" in s.input_info
+    track = bpy.data.collections["walk_track"]
+    assert len(track.objects) == 22
+    empty_scene.frame_set(10)
+    pelvis = track.objects["walk_track_pelvis"]
+    assert np.allclose(np.array(pelvis.matrix_world.translation), walk["noisy"][9, 0], atol=1e-5)
+    import grammar
+    a, b = grammar.read_track(walk["csv"]), grammar.read_track(walk["npz"])
+    assert np.allclose(a.joints, b.joints, atol=1e-6) and a.fps == b.fps == 30.0
+
+
+def test_import_of_a_result_file_builds_it_as_it_is(empty_scene, walk):
+    assert bpy.ops.grammar.import_track(filepath=walk["fit"]) == {"FINISHED"}
+    arm = bpy.data.objects["walk_fit_armature"]
+    heads = bone_heads(arm, [1, 100])
+    assert np.linalg.norm(heads - np.load(walk["fit"])["joints"][[0, 99]], axis=2).max() < 1e-3
+
+
+def test_a_frame_range_lands_on_the_same_scene_frames(empty_scene, addon, walk):
+    collection = addon.reconstruct(walk["fit"], frame_start=41, frame_end=60, name="part")
+    arm = collection.objects["part_armature"]
+    assert (empty_scene.frame_start, empty_scene.frame_end) == (41, 60)
+    heads = bone_heads(arm, [41, 60])
+    joints = np.load(walk["fit"])["joints"]
+    assert np.linalg.norm(heads - joints[[40, 59]], axis=2).max() < 1e-3
+
+
+def test_bad_files_are_reported_and_leave_the_scene_alone(empty_scene, walk, tmp_path):
+    before = grammar_objects()
+    broken = tmp_path / "broken.npz"
+    broken.write_bytes(b"not a zip file")
+    text = tmp_path / "text.csv"
+    text.write_text("pelvis_x,pelvis_y\n1,2\n")
+    for path, message in ((tmp_path / "missing.npz", "no such file"), (broken, "not a readable .npz"),
+                          (text, "no column 'pelvis_z'")):
+        with pytest.raises(RuntimeError, match=message):
+            bpy.ops.grammar.reconstruct(filepath=str(path))
+        assert grammar_objects() == before
+    with pytest.raises(RuntimeError, match="outside the track's frames 1-150"):
+        bpy.ops.grammar.reconstruct(filepath=walk["npz"], frame_start=100, frame_end=200)
+
+
+def test_cancel_leaves_the_scene_as_it_was(empty_scene, addon, walk):
+    before = grammar_objects()
+    stop = threading.Event()
+    reports = []
+
+    def progress(report):
+        reports.append(report)
+        if len(reports) == 3:
+            stop.set()
+
+    assert addon.reconstruct(walk["npz"], quality="draft", progress=progress, cancel=stop) is None
+    assert grammar_objects() == before and len(reports) == 3
+
+
+def test_the_worker_thread_cancels_between_iterations(addon, walk):
+    """What the modal operator runs (modal operators do not run under blender -b)."""
+    job = addon.job.FitJob(walk["noisy"], 30.0, prior="grammar", ground=(0, 0, 1, 0), quality="standard")
+    job.start()
+    while job.poll()[0] < 0.31 and not job.done:  # into the rollout
+        job.wait(0.05)
+    fraction, text = job.poll()
+    assert 0.3 <= fraction < 1.0 and "iteration" in text
+    job.cancel()
+    assert job.wait(10.0)
+    assert job.result is None and job.error is None and job.cancelled
+
+
+def test_one_undo_step_removes_the_whole_reconstruction(empty_scene, walk):
+    """Clicking Reconstruct is one undo step. An operator called from Python pushes none of its
+    own (its caller does), so the test pushes the two steps Blender's window manager pushes
+    around a click: the state before, and the operator's step after it."""
+    assert "UNDO" in bpy.types.GRAMMAR_OT_reconstruct.bl_options
+    before = grammar_objects()
+    window = bpy.context.window_manager.windows[0]
+    with bpy.context.temp_override(window=window, screen=window.screen, area=window.screen.areas[0]):
+        bpy.ops.ed.undo_push(message="before")  # also starts the undo system, off in background mode
+        assert bpy.ops.grammar.reconstruct(filepath=walk["fit"], name="undo_me") == {"FINISHED"}
+        bpy.ops.ed.undo_push(message="Reconstruct")
+        assert "undo_me_armature" in grammar_objects()
+        bpy.ops.ed.undo()
+        assert grammar_objects() == before
+        assert not any(name.startswith("undo_me") for blocks in (bpy.data.collections, bpy.data.actions,
+                       bpy.data.armatures, bpy.data.meshes) for name in blocks.keys())
+        bpy.ops.ed.redo()
+        assert "undo_me_armature" in grammar_objects()
