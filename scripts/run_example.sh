@@ -21,4 +21,9 @@ noisy = joints + np.random.default_rng(0).normal(0.0, 0.04, joints.shape)
 np.savez("examples/output/walk_noisy_joints3d.npz", joints=noisy, fps=30.0)
 PY
 grammar fit --joints3d examples/output/walk_noisy_joints3d.npz --out examples/output/walk_fit.npz
-echo "wrote examples/output/walk_smpl22.npz, walk_smpl22.png, walk_continued.npz, walk_noisy_joints3d.npz and walk_fit.npz"
+# The same track reconstructed inside Blender by the add-on, headless: a .blend and a preview render.
+bash scripts/build_addon.sh
+BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
+  --python scripts/blender_example.py -- examples/output/walk_noisy_joints3d.npz examples/output
+echo "wrote examples/output/walk_smpl22.npz, walk_smpl22.png, walk_continued.npz, walk_noisy_joints3d.npz, walk_fit.npz,"
+echo "      walk_noisy_joints3d.blend and walk_noisy_joints3d_preview.png"

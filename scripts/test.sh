@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Runs every test on a fresh machine: installs what is needed, builds the native library and its
 # GoogleTest suite (gradient checks, weight files, a short training run among them), installs the
-# Python package, then runs pytest (bindings, importers, data, `grammar train` and `sample`).
+# Python package, then runs pytest (bindings, importers, data, `grammar train`, `sample`, `fit`),
+# builds the Blender add-on's packages and runs its tests headless twice: in PyPI's bpy (Blender
+# 5.x, the 4.2+ extension) and inside Debian's Blender 3.4 binary (the legacy add-on).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/install_deps.sh
@@ -13,3 +15,8 @@ ctest --test-dir build/native --output-on-failure -j "$jobs"
 
 python3 -m pip install -q --disable-pip-version-check --no-build-isolation .
 python3 -m pytest -q tests/python
+
+bash scripts/build_addon.sh
+build/bpy-venv/bin/python -m pytest -q -p no:cacheprovider tests/blender
+BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
+  --python tests/blender/run_pytest.py -- -q tests/blender

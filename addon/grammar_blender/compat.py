@@ -44,5 +44,14 @@ def action_fcurves(obj: bpy.types.Object):
     return list(ad.action.fcurves)
 
 
-def temp_override(**kwargs):
-    return bpy.context.temp_override(**kwargs)
+def action_fcurves_of(action):
+    """The F-curves of an action for its first slot (all of them before 4.4)."""
+    if LAYERED_ACTIONS:
+        from bpy_extras import anim_utils
+        if not action.slots:
+            return []
+        channels = anim_utils.action_get_channelbag_for_slot(action, action.slots[0])
+        return list(channels.fcurves) if channels else []
+    return list(action.fcurves)
+
+

@@ -25,8 +25,8 @@ LINEAR = 1  # the KEYFRAME interpolation enum's LINEAR, for foreach_set
 
 # Radius (m) of the body mesh's limb from a joint's parent to it, by the child joint.
 _LIMB_RADIUS = {"left_hip": 0.075, "right_hip": 0.075, "spine1": 0.11, "left_knee": 0.07, "right_knee": 0.07,
-                "spine2": 0.12, "left_ankle": 0.05, "right_ankle": 0.05, "spine3": 0.13, "left_foot": 0.04,
-                "right_foot": 0.04, "neck": 0.06, "left_collar": 0.06, "right_collar": 0.06, "head": 0.05,
+                "spine2": 0.12, "left_ankle": 0.05, "right_ankle": 0.05, "spine3": 0.13, "left_foot": 0.045,
+                "right_foot": 0.045, "neck": 0.06, "left_collar": 0.06, "right_collar": 0.06, "head": 0.05,
                 "left_shoulder": 0.06, "right_shoulder": 0.06, "left_elbow": 0.05, "right_elbow": 0.05,
                 "left_wrist": 0.04, "right_wrist": 0.04}
 
@@ -150,20 +150,25 @@ def _armature(result, collection, name: str, view_layer) -> bpy.types.Object:
     return obj
 
 
-def _animate(obj, result, name: str, frame_start: int) -> None:
-    T = result.num_frames
-    frames = frame_start + np.arange(T, dtype=np.float64)
-    _, fcurves = compat.new_action(obj, f"{name}_action")
-    rest_pelvis = np.asarray(obj["grammar_rest_pelvis"])
-    location = np.asarray(result.trans) - rest_pelvis
+def key_pose(obj, fcurves, trans: np.ndarray, rotations: np.ndarray, frames: np.ndarray) -> None:
+    """Keys the pelvis location (trans T x 3, less its rest head) and the 22 bones' quaternions
+    (from axis-angle rotations T x 22 x 3) on the given frames: 91 F-curves."""
+    location = trans - np.asarray(obj["grammar_rest_pelvis"])
     for i in range(3):
         key_channel(fcurves, 'pose.bones["pelvis"].location', i, "pelvis", frames, location[:, i])
-    rotations = np.concatenate([np.asarray(result.root_orient)[:, None],
-                                np.asarray(result.pose_body).reshape(T, 21, 3)], axis=1)
     for j, joint in enumerate(JOINT_NAMES):
         q = quaternions(rotations[:, j])
         for i in range(4):
             key_channel(fcurves, f'pose.bones["{joint}"].rotation_quaternion', i, joint, frames, q[:, i])
+
+
+def _animate(obj, result, name: str, frame_start: int) -> None:
+    T = result.num_frames
+    frames = frame_start + np.arange(T, dtype=np.float64)
+    _, fcurves = compat.new_action(obj, f"{name}_action")
+    rotations = np.concatenate([np.asarray(result.root_orient)[:, None],
+                                np.asarray(result.pose_body).reshape(T, 21, 3)], axis=1)
+    key_pose(obj, fcurves, np.asarray(result.trans), rotations, frames)
 
     # Per-joint ground interaction as animated custom properties, for drivers (foot locking).
     interaction = np.asarray(result.interaction)
@@ -193,7 +198,9 @@ def _body(armature, result, collection, name: str) -> bpy.types.Object:
         start, end = rest[p], rest[j]
         if JOINT_NAMES[j] in ("left_hip", "right_hip", "left_collar", "right_collar"):
             start = start + 0.3 * (end - start)
-        _tube(verts, faces, start, end, radius, 0.8 * radius, sides)
+        # A toe joint rests 2 cm above the floor (the data's toe clearance): the foot ends that thick.
+        end_radius = 0.02 if JOINT_NAMES[j] in ("left_foot", "right_foot") else 0.8 * radius
+        _tube(verts, faces, start, end, radius, end_radius, sides)
         groups.append((JOINT_NAMES[p], len(verts)))
     head = rest[JOINT_NAMES.index("head")]
     _ball(verts, faces, head + np.array([0.0, 0.0, 0.08]), 0.1)

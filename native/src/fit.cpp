@@ -821,8 +821,9 @@ class ScopedThreads {
   int omp_, eigen_;
 };
 
-// The contact probabilities the initialiser implies: motion.h's labels of its motion.
-RowMatrix heuristic_contacts(const MotionClip& clip) { return contact_labels(clip); }
+// Contact labels of a motion without the model: motion.h's height and speed thresholds, on the
+// motion smoothed over a few frames first (a noisy track's speeds are mostly noise).
+RowMatrix heuristic_contacts(const MotionClip& clip) { return contact_labels(smooth_motion(clip, 3.0)); }
 
 // Mean distance of joints (T x 66) to the observed ones (NaN where missing).
 double observed_distance(const RowMatrix& joints, const RowMatrix& observed) {
@@ -867,7 +868,13 @@ FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatr
   });
   result.timings.initialiser = seconds_since(start);
   const MotionClip& init = result.init.clip;
-  auto finish = [&](const MotionClip& clip, const RowMatrix& contacts) {
+  auto finish = [&](const MotionClip& fitted, const RowMatrix& contacts) {
+    MotionClip clip = fitted;
+    if (options.clean_contacts && !result.cancelled) {
+      const auto cleanup_start = Clock::now();
+      clip = clean_contacts(fitted, contacts, options.cleanup);
+      result.timings.cleanup = seconds_since(cleanup_start);
+    }
     result.clip = moved(clip, to_plane.inverse());
     result.init.clip = moved(result.init.clip, to_plane.inverse());
     result.contacts = contacts;

@@ -115,6 +115,90 @@ class PosePriorResidual : public ceres::CostFunction {
   double scale_;
 };
 
+// The joints whose rotations move `joint` (its ancestors but the pelvis, pelvis side first).
+std::vector<int> ancestors(int joint) {
+  std::vector<int> chain;
+  for (int a = kParents[joint]; a > 0; a = kParents[a]) chain.insert(chain.begin(), a);
+  return chain;
+}
+
+// FK of one joint along its chain on T: blocks are trans, root and the rotations of `chain`;
+// offsets (kBones doubles) are constants.
+template <typename T>
+void chain_position(T const* const* blocks, const std::vector<int>& chain, const double* offsets, int joint,
+                    T* position) {
+  T G[9], R[9], next[9];
+  ceres::AngleAxisToRotationMatrix(blocks[1], ceres::RowMajorAdapter3x3(G));
+  for (int k = 0; k < 3; ++k) position[k] = blocks[0][k];
+  for (size_t i = 0; i <= chain.size(); ++i) {
+    const int child = i < chain.size() ? chain[i] : joint;
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) position[r] += G[3 * r + c] * offsets[3 * (child - 1) + c];
+    if (i == chain.size()) break;
+    ceres::AngleAxisToRotationMatrix(blocks[2 + i], ceres::RowMajorAdapter3x3(R));
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) next[3 * r + c] = G[3 * r] * R[c] + G[3 * r + 1] * R[3 + c] + G[3 * r + 2] * R[6 + c];
+    std::copy(next, next + 9, G);
+  }
+}
+
+// One contact joint's height in one frame kept between low and high, over sigma.
+struct ContactHeightResidual {
+  int joint;
+  std::vector<int> chain;
+  const double* offsets;
+  double low, high, inv_sigma;
+  template <typename T>
+  bool operator()(T const* const* blocks, T* residuals) const {
+    T p[3];
+    chain_position(blocks, chain, offsets, joint, p);
+    residuals[0] = (p[2] < T(low) ? p[2] - low : p[2] > T(high) ? p[2] - high : T(0)) * inv_sigma;
+    return true;
+  }
+};
+
+// One contact joint's displacement from one frame to the next, over sigma: the blocks of the
+// first frame (as ContactHeightResidual), then the same of the second.
+struct ContactSlideResidual {
+  int joint;
+  std::vector<int> chain;
+  const double* offsets;
+  double inv_sigma;
+  template <typename T>
+  bool operator()(T const* const* blocks, T* residuals) const {
+    T a[3], b[3];
+    chain_position(blocks, chain, offsets, joint, a);
+    chain_position(blocks + 2 + chain.size(), chain, offsets, joint, b);
+    for (int k = 0; k < 3; ++k) residuals[k] = (b[k] - a[k]) * inv_sigma;
+    return true;
+  }
+};
+
+// The blocks of one frame that move `joint`: trans, root, the rotations of its chain.
+std::vector<double*> chain_blocks(FramePose& f, const std::vector<int>& chain) {
+  std::vector<double*> blocks = {f.trans, f.root};
+  for (int a : chain) blocks.push_back(f.body + 3 * (a - 1));
+  return blocks;
+}
+
+// The parameter blocks of one frame: trans, root, the 21 body rotations.
+std::vector<double*> frame_blocks(FramePose& f) {
+  std::vector<double*> blocks = {f.trans, f.root};
+  for (int j = 0; j < kNumBodyJoints; ++j) blocks.push_back(f.body + 3 * j);
+  return blocks;
+}
+
+// A cost over `blocks` blocks of 3 numbers (then one of the kBones offsets if with_offsets).
+template <typename Residual>
+ceres::DynamicAutoDiffCostFunction<Residual, 8>* dynamic_cost(Residual* r, int blocks, int residuals,
+                                                               bool with_offsets = false) {
+  auto* cost = new ceres::DynamicAutoDiffCostFunction<Residual, 8>(r);
+  for (int k = 0; k < blocks; ++k) cost->AddParameterBlock(3);
+  if (with_offsets) cost->AddParameterBlock(kBones);
+  cost->SetNumResiduals(residuals);
+  return cost;
+}
+
 bool observed_joint(const RowMatrix& obs, int t, int j) { return !std::isnan(obs(t, 3 * j)); }
 
 // Starting values: the pelvis at the observed pelvis (or the hips' midpoint), the root turned
@@ -340,6 +424,112 @@ InitResult fit_initial(const RowMatrix& observed, double fps, const PosePrior& p
   clip.joints.resize(T, 3 * kNumJoints);
   update_joints(clip);
   return result;
+}
+
+MotionClip clean_contacts(const MotionClip& clip, const RowMatrix& contacts, const ContactCleanupOptions& o) {
+  const int T = clip.num_frames();
+  if (contacts.rows() != T || contacts.cols() != kNumContactJoints)
+    throw InvalidArgument("contact clean-up: contacts must be " + std::to_string(T) + " x 9, got " +
+                          std::to_string(contacts.rows()) + " x " + std::to_string(contacts.cols()));
+  if (!(o.stay_sigma > 0 && o.contact_sigma > 0 && o.slide_sigma > 0 && o.chunk_frames >= 3))
+    throw InvalidArgument("contact clean-up options: sigmas must be positive and chunks at least 3 frames");
+  // Rotations as a continuous path: of the axis-angle vectors of one rotation (w and
+  // w (1 - 2 pi / |w|)), each frame takes the one nearest the last frame's, else the
+  // smoothness terms would see a jump of 2 pi wherever a rotation passes a half-turn.
+  RowMatrix rotations = clip.rotations;
+  for (int t = 1; t < T; ++t)
+    for (int j = 0; j < kNumJoints; ++j) {
+      const Vec3 given = rotations.block<1, 3>(t, 3 * j).transpose();
+      const Vec3 previous = rotations.block<1, 3>(t - 1, 3 * j).transpose();
+      const double angle = given.norm();
+      if (angle < 1e-9) continue;
+      Vec3 w = given;
+      for (int turns = -2; turns <= 2; ++turns) {
+        const Vec3 other = given * (1.0 + 2.0 * M_PI * turns / angle);
+        if ((other - previous).norm() < (w - previous).norm()) w = other;
+      }
+      rotations.block<1, 3>(t, 3 * j) = w.transpose();
+    }
+  std::vector<FramePose> poses(T);
+  for (int t = 0; t < T; ++t) {
+    for (int k = 0; k < 3; ++k) poses[t].trans[k] = clip.trans(t, k), poses[t].root[k] = rotations(t, k);
+    for (int k = 0; k < 3 * kNumBodyJoints; ++k) poses[t].body[k] = rotations(t, 3 + k);
+  }
+  double offsets[kBones];
+  for (int j = 1; j < kNumJoints; ++j)
+    for (int c = 0; c < 3; ++c) offsets[3 * (j - 1) + c] = clip.offsets(j, c);
+  const ContactOptions labels;
+  auto touching = [&](int t, int c) { return contacts(t, c) > o.threshold; };
+
+  for (int begin = 0; begin < T; begin += o.chunk_frames) {
+    const int end = std::min(T, begin + o.chunk_frames), anchor = std::min(begin, 2);
+    ceres::Problem problem;
+    bool any = false;
+    for (int t = begin; t < end; ++t) {
+      std::vector<double*> blocks = frame_blocks(poses[t]);
+      blocks.push_back(offsets);
+      problem.AddResidualBlock(dynamic_cost(new JointsResidual{clip.joints.row(t), 1.0 / o.stay_sigma},
+                                            JointsResidual::kBlocks - 1, 3 * kNumJoints, true),
+                               nullptr, blocks);
+      for (int c = 0; c < kNumContactJoints; ++c) {
+        if (!touching(t, c)) continue;
+        any = true;
+        const int j = kContactJoints[c];
+        const std::vector<int> chain = ancestors(j);
+        const bool toe = j == kLeftFoot || j == kRightFoot;
+        const double high = toe ? o.toe_height
+                            : j == kPelvis ? labels.pelvis_height
+                            : j == kLeftAnkle || j == kRightAnkle ? std::min(o.other_height, labels.other_height)
+                                                                  : labels.other_height;
+        const int n = 2 + static_cast<int>(chain.size());
+        problem.AddResidualBlock(
+            dynamic_cost(new ContactHeightResidual{j, chain, offsets, toe ? o.toe_height : 0.0, high,
+                                                   1.0 / o.contact_sigma},
+                         n, 1),
+            nullptr, chain_blocks(poses[t], chain));
+        if (t > 0 && touching(t - 1, c)) {
+          std::vector<double*> pair = chain_blocks(poses[t - 1], chain);
+          for (double* b : chain_blocks(poses[t], chain)) pair.push_back(b);
+          problem.AddResidualBlock(dynamic_cost(new ContactSlideResidual{j, chain, offsets, 1.0 / o.slide_sigma},
+                                                2 * n, 3),
+                                   nullptr, pair);
+        }
+      }
+    }
+    if (!any) continue;  // nothing in contact: the motion stays as it is
+    for (int t = begin - anchor; t + 2 < end; ++t) {
+      FramePose &a = poses[t], &b = poses[t + 1], &c = poses[t + 2];
+      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
+                                   new AccelerationResidual<3>{1.0 / o.translation_smoothness}),
+                               nullptr, a.trans, b.trans, c.trans);
+      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
+                                   new AccelerationResidual<3>{1.0 / o.rotation_smoothness}),
+                               nullptr, a.root, b.root, c.root);
+      for (int j = 0; j < kNumBodyJoints; ++j)
+        problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
+                                     new AccelerationResidual<3>{1.0 / o.rotation_smoothness}),
+                                 nullptr, a.body + 3 * j, b.body + 3 * j, c.body + 3 * j);
+    }
+    // Frames before the chunk (already cleaned) and the skeleton are held.
+    for (int t = begin - anchor; t < begin; ++t)
+      for (double* b : frame_blocks(poses[t]))
+        if (problem.HasParameterBlock(b)) problem.SetParameterBlockConstant(b);
+    problem.SetParameterBlockConstant(offsets);
+    ceres::Solver::Options options;
+    options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
+    options.max_num_iterations = o.max_iterations;
+    options.logging_type = ceres::SILENT;
+    ceres::Solver::Summary summary;
+    ceres::Solve(options, &problem, &summary);
+  }
+
+  MotionClip out = clip;
+  for (int t = 0; t < T; ++t) {
+    for (int k = 0; k < 3; ++k) out.trans(t, k) = poses[t].trans[k], out.rotations(t, k) = poses[t].root[k];
+    for (int k = 0; k < 3 * kNumBodyJoints; ++k) out.rotations(t, 3 + k) = poses[t].body[k];
+  }
+  update_joints(out);
+  return out;
 }
 
 }  // namespace grammar

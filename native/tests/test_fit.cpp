@@ -4,6 +4,7 @@
 #include "grammar/fit.h"
 
 #include <fstream>
+#include <numeric>
 #include <memory>
 #include <random>
 
@@ -295,6 +296,73 @@ TEST(Initialiser, OneFrameAndBadInput) {
   RowMatrix inf = one;
   inf(0, 4) = std::numeric_limits<double>::infinity();
   EXPECT_THROW(fit_initial(inf, 30.0, PosePrior::standard_normal()), InvalidArgument);
+}
+
+TEST(Initialiser, StopsWhenTheCallbackSaysSo) {
+  REQUIRE_WALK();
+  const RowMatrix obs = noisy(slice(walk()->clip, 0, 400).joints, 0.04, 4);
+  InitOptions o;
+  o.chunk_frames = 100;  // four chunks after the skeleton: five solves
+  int calls = 0, solves = 0;
+  const InitResult init = fit_initial(obs, 30.0, shipped_prior(), o, [&](int, int n) {
+    solves = n;
+    return ++calls < 3;
+  });
+  EXPECT_TRUE(init.cancelled);
+  EXPECT_EQ(calls, 3);
+  EXPECT_EQ(solves, 5);
+  EXPECT_EQ(init.clip.num_frames(), 400);
+}
+
+// The heights (z) of the toes in the frames where they are in contact, and their displacement
+// (m per frame) between consecutive such frames.
+struct Toes {
+  std::vector<double> heights, slides;
+};
+Toes toes(const MotionClip& clip, const RowMatrix& contacts) {
+  Toes out;
+  for (int c = 0; c < kNumContactJoints; ++c) {
+    const int j = kContactJoints[c];
+    if (j != kLeftFoot && j != kRightFoot) continue;
+    for (int t = 0; t < clip.num_frames(); ++t) {
+      if (contacts(t, c) <= 0.5) continue;
+      out.heights.push_back(clip.joints(t, 3 * j + 2));
+      if (t > 0 && contacts(t - 1, c) > 0.5)
+        out.slides.push_back((clip.joints.block<1, 3>(t, 3 * j) - clip.joints.block<1, 3>(t - 1, 3 * j)).norm());
+    }
+  }
+  return out;
+}
+double mean(const std::vector<double>& v) { return std::accumulate(v.begin(), v.end(), 0.0) / v.size(); }
+
+TEST(ContactCleanup, PutsTheFeetOnTheFloorAndStopsTheirSliding) {
+  REQUIRE_WALK();
+  const MotionClip truth = slice(walk()->clip, 100, 190);
+  const RowMatrix contacts = walk()->contacts.middleRows(100, 90);
+  const MotionClip fitted = fit_initial(noisy(truth.joints, 0.04, 1), 30.0, shipped_prior()).clip;
+  const MotionClip clean = clean_contacts(fitted, contacts);
+  const Toes before = toes(fitted, contacts), after = toes(clean, contacts);
+  ASSERT_GT(after.heights.size(), 60u);
+  for (double z : after.heights) EXPECT_NEAR(z, ContactCleanupOptions().toe_height, 0.004);
+  EXPECT_LT(mean(after.slides), 0.2 * mean(before.slides)) << "before " << mean(before.slides) << " m/frame";
+  EXPECT_LT(mean(after.slides), 0.002);
+  // The rest of the motion stays: no further from the truth than before.
+  EXPECT_LT(mean_joint_error(clean.joints, truth.joints), mean_joint_error(fitted.joints, truth.joints) + 0.001);
+  EXPECT_TRUE(clean.offsets == fitted.offsets);
+}
+
+TEST(ContactCleanup, KeepsCleanMotionThroughHalfTurnsAndWithoutContactsLeavesItAlone) {
+  REQUIRE_WALK();
+  // The walk's root turns through a half-turn, where axis-angle jumps by 2 pi.
+  const MotionClip truth = slice(walk()->clip, 0, 150);
+  const MotionClip clean = clean_contacts(truth, walk()->contacts.topRows(150));
+  EXPECT_LT(mean_joint_error(clean.joints, truth.joints), 0.004);
+  const MotionClip same = clean_contacts(truth, RowMatrix::Zero(150, kNumContactJoints));
+  EXPECT_LT((same.joints - truth.joints).cwiseAbs().maxCoeff(), 1e-9);
+  EXPECT_THROW(clean_contacts(truth, RowMatrix::Zero(149, kNumContactJoints)), InvalidArgument);
+  ContactCleanupOptions bad;
+  bad.slide_sigma = 0;
+  EXPECT_THROW(clean_contacts(truth, walk()->contacts.topRows(150), bad), InvalidArgument);
 }
 
 }  // namespace

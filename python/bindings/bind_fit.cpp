@@ -83,6 +83,29 @@ InitOptions init_from(const py::dict& d) {
   return o;
 }
 
+ContactCleanupOptions cleanup_from(const py::dict& d) {
+  static const std::pair<const char*, double ContactCleanupOptions::*> kFields[] = {
+      {"threshold", &ContactCleanupOptions::threshold},
+      {"toe_height", &ContactCleanupOptions::toe_height},
+      {"other_height", &ContactCleanupOptions::other_height},
+      {"stay_sigma", &ContactCleanupOptions::stay_sigma},
+      {"contact_sigma", &ContactCleanupOptions::contact_sigma},
+      {"slide_sigma", &ContactCleanupOptions::slide_sigma},
+      {"translation_smoothness", &ContactCleanupOptions::translation_smoothness},
+      {"rotation_smoothness", &ContactCleanupOptions::rotation_smoothness}};
+  ContactCleanupOptions o;
+  for (auto item : d) {
+    const std::string key = py::str(item.first);
+    bool known = false;
+    for (const auto& [name, field] : kFields)
+      if (key == name) o.*field = item.second.cast<double>(), known = true;
+    if (key == "max_iterations") o.max_iterations = item.second.cast<int>(), known = true;
+    if (key == "chunk_frames") o.chunk_frames = item.second.cast<int>(), known = true;
+    if (!known) throw InvalidArgument("unknown contact clean-up option '" + key + "'");
+  }
+  return o;
+}
+
 FitOptions options_from(const py::dict& d) {
   FitOptions o;
   for (auto item : d) {
@@ -94,6 +117,8 @@ FitOptions options_from(const py::dict& d) {
     if (key == "init") o.init = init_from(item.second.cast<py::dict>()), known = true;
     if (key == "start_smoothing") o.start_smoothing = item.second.cast<double>(), known = true;
     if (key == "fallback_ratio") o.fallback_ratio = item.second.cast<double>(), known = true;
+    if (key == "clean_contacts") o.clean_contacts = item.second.cast<bool>(), known = true;
+    if (key == "cleanup") o.cleanup = cleanup_from(item.second.cast<py::dict>()), known = true;
     if (!known) throw InvalidArgument("unknown fit option '" + key + "'");
   }
   return o;
@@ -111,6 +136,7 @@ py::dict timings_dict(const FitTimings& t) {
   d["forward"] = t.forward;
   d["backward"] = t.backward;
   d["solver"] = t.solver;
+  d["cleanup"] = t.cleanup;
   d["total"] = t.total;
   d["evaluations"] = t.evaluations;
   return d;
@@ -150,6 +176,15 @@ void wrap_fit(py::module_& m) {
   }, py::arg("joints"), py::arg("fps"), py::arg("prior"), py::arg("options") = py::dict(),
      "The initialiser alone: the skeleton fitted to T x 22 x 3 joints (NaN where missing).\n"
      "Returns dict(clip=MotionClip, iterations, final_cost).");
+
+  m.def("clean_contacts", [](const MotionClip& clip, const Eigen::MatrixXd& contacts, const py::dict& options) {
+    const ContactCleanupOptions o = cleanup_from(options);
+    const RowMatrix c = contacts;
+    py::gil_scoped_release release;
+    return clean_contacts(clip, c, o);
+  }, py::arg("clip"), py::arg("contacts"), py::arg("options") = py::dict(),
+     "The contact clean-up alone (floor z = 0): contact joints (T x 9 probabilities) held at their\n"
+     "contact height and still; every joint near the clip's. Returns the cleaned MotionClip.");
 
   m.def("fit_joints3d", [](MotionModel* model, const PosePrior& prior, const Array& joints, const Array& ground,
                            const py::dict& options, const py::object& callback) {

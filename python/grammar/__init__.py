@@ -34,6 +34,7 @@ from ._native import (  # noqa: F401
     contact_labels,
     detect_rig,
     estimate_floor,
+    clean_contacts,
     fit_initial,
     exp_so3,
     forward_kinematics,

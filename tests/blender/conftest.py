@@ -9,9 +9,7 @@ is imported only after the add-on is enabled.
 """
 from __future__ import annotations
 
-import importlib
 import os
-import pathlib
 import sys
 import tempfile
 
@@ -23,32 +21,17 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-VERSION = "0.1.0"
-
-
-def _package() -> pathlib.Path:
-    folder = pathlib.Path(os.environ.get("GRAMMAR_ADDON_DIR", ROOT / "build" / "addon"))
-    legacy = bpy.app.version < (4, 2, 0)
-    path = folder / f"grammar_blender-{VERSION}{'-legacy' if legacy else ''}.zip"
-    if not path.exists():
-        pytest.exit(f"{path} is missing: run scripts/build_addon.sh first", returncode=1)
-    return path
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "scripts"))
+from blender_env import ROOT, install_addon  # noqa: E402
 
 
 @pytest.fixture(scope="session")
 def addon():
     """The add-on, installed from its package and enabled, the way a user does it."""
-    package = _package()
-    if bpy.app.version < (4, 2, 0):
-        bpy.ops.preferences.addon_install(filepath=str(package), overwrite=True)
-        bpy.ops.preferences.addon_enable(module="grammar_blender")
-        module = importlib.import_module("grammar_blender")
-    else:
-        bpy.ops.extensions.package_install_files(filepath=str(package), repo="user_default",
-                                                 enable_on_install=True)
-        module = importlib.import_module("bl_ext.user_default.grammar_blender")
-    yield module
+    try:
+        return install_addon()
+    except FileNotFoundError as e:
+        pytest.exit(str(e), returncode=1)
 
 
 @pytest.fixture(scope="session")

@@ -84,7 +84,12 @@ def test_the_operator_gives_the_api_result_bone_for_bone(reconstructed, walk):
     assert np.linalg.norm(heads - result["joints"], axis=2).max() < 1e-3
 
 
+TOE_CLEARANCE = 0.02  # m: a toe joint rests this far above the floor (the training data's floors)
+
+
 def test_feet_in_contact_are_on_the_ground_mesh(reconstructed, walk, grammar):
+    """Where a toe's contact probability is over 0.5, its sole (the toe joint less its 2 cm
+    clearance) is within 2 cm of the ground mesh."""
     arm = reconstructed.objects["walk_armature"]
     ground = reconstructed.objects["walk_ground"]
     corners = np.array([ground.matrix_world @ v.co for v in ground.data.vertices])
@@ -97,10 +102,10 @@ def test_feet_in_contact_are_on_the_ground_mesh(reconstructed, walk, grammar):
     for side in ("left", "right"):
         j = grammar.JOINT_NAMES.index(f"{side}_foot")
         touching = result["contacts"][:, grammar.CONTACT_JOINT_NAMES.index(f"{side}_foot")] > 0.5
-        distance = (heads[touching, j] - corners[0]) @ normal
+        sole = (heads[touching, j] - corners[0]) @ normal - TOE_CLEARANCE
         checked += touching.sum()
-        assert np.abs(distance).max() < 0.02, f"{side} foot: {np.abs(distance).max():.3f} m from the ground"
-    assert checked > 0.3 * T  # a walk has a foot down most of the time
+        assert np.abs(sole).max() < 0.02, f"{side} foot: {np.abs(sole).max():.3f} m from the ground"
+    assert checked > 0.5 * T  # a walk has a foot down most of the time
 
 
 def test_contacts_and_ground_distances_are_animated_properties(reconstructed, addon, walk, grammar):

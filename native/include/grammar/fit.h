@@ -50,6 +50,10 @@ struct FitOptions {
   // A window whose fitted joints end up further from the observations than this times the
   // initialiser's (on average) ran away; it keeps the initialiser's motion (FitResult::fallbacks).
   double fallback_ratio = 1.1;
+  // The fitted motion is finally cleaned where it touches the ground (clean_contacts in init.h):
+  // feet at their contact height and still while in contact.
+  bool clean_contacts = true;
+  ContactCleanupOptions cleanup;
 };
 
 // What the optimiser reports after each L-BFGS iteration; return false to cancel.
@@ -63,7 +67,7 @@ using FitCallback = std::function<bool(const FitReport&)>;
 
 // Seconds spent, summed over all batches.
 struct FitTimings {
-  double initialiser = 0, forward = 0, backward = 0, solver = 0, total = 0;
+  double initialiser = 0, forward = 0, backward = 0, solver = 0, cleanup = 0, total = 0;
   int evaluations = 0;
 };
 

@@ -50,4 +50,28 @@ using InitCallback = std::function<bool(int solve, int solves)>;
 InitResult fit_initial(const RowMatrix& observed, double fps, const PosePrior& prior,
                        const InitOptions& options = {}, const InitCallback& callback = {});
 
+// The contact clean-up that ends a fit, with the initialiser's per-frame parametrisation and
+// skeleton: where a contact joint's probability is over `threshold` it is held at its contact
+// height and still from frame to frame (no sinking, floating or sliding), while every joint stays
+// near the motion being cleaned and accelerations stay small. The floor is z = 0.
+struct ContactCleanupOptions {
+  double threshold = 0.5;              // a joint is in contact where its probability exceeds this
+  double toe_height = 0.02;            // m: a resting toe joint's height (the floor's toe clearance,
+                                       // the training data's median toe height in contact)
+  double other_height = 0.08;          // m: other contact joints are held between 0 and their label
+                                       // height (ContactOptions), the ankles at most this
+  double stay_sigma = 0.02;            // m: how far a joint may move from the motion being cleaned
+  double contact_sigma = 0.002;        // m: how closely contact heights are kept
+  double slide_sigma = 0.002;          // m per frame: how still a joint in contact is kept
+  double translation_smoothness = 0.01;  // as InitOptions
+  double rotation_smoothness = 0.05;
+  int max_iterations = 10;             // Levenberg-Marquardt iterations per chunk
+  int chunk_frames = 300;              // solved in chunks of this many frames
+};
+
+// The cleaned motion (clip's skeleton and frame rate); contacts is T x 9 (kContactJoints order).
+// Throws InvalidArgument for mismatched sizes.
+MotionClip clean_contacts(const MotionClip& clip, const RowMatrix& contacts,
+                          const ContactCleanupOptions& options = {});
+
 }  // namespace grammar

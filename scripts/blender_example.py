@@ -1,0 +1,27 @@
+"""The main job's Blender part, run headless by scripts/run_example.sh:
+
+    blender -b --factory-startup --python-exit-code 1 --python scripts/blender_example.py -- TRACK OUT_DIR
+
+Installs the built add-on, reconstructs TRACK with the Reconstruct operator (as the button does,
+synchronously here), then writes OUT_DIR/<name>.blend and OUT_DIR/<name>_preview.png (front and
+side views on the ground)."""
+import os
+import sys
+
+import bpy
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from blender_env import install_addon  # noqa: E402
+
+track, out = sys.argv[sys.argv.index("--") + 1:][:2]
+addon = install_addon()
+bpy.ops.wm.read_homefile(use_empty=True)  # an empty scene; the add-on stays enabled
+name = os.path.splitext(os.path.basename(track))[0]
+if bpy.ops.grammar.reconstruct(filepath=os.path.abspath(track), name=name) != {"FINISHED"}:
+    sys.exit(f"blender_example: reconstructing {track} failed")
+collection = bpy.data.collections[name]
+os.makedirs(out, exist_ok=True)
+preview = addon.render_preview(collection, os.path.join(out, f"{name}_preview.png"))
+blend = os.path.abspath(os.path.join(out, f"{name}.blend"))
+bpy.ops.wm.save_as_mainfile(filepath=blend)
+print(f"wrote {blend} and {preview}")
