@@ -14,9 +14,8 @@ cmake --build build/native -j "$jobs"
 ctest --test-dir build/native --output-on-failure -j "$jobs"
 
 python3 -m pip install -q --disable-pip-version-check --no-build-isolation .
-python3 -m pytest -q tests/python
-
 bash scripts/build_addon.sh
+python3 -m pytest -q tests/python
 build/bpy-venv/bin/python -m pytest -q -p no:cacheprovider tests/blender
 BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
   --python tests/blender/run_pytest.py -- -q tests/blender

@@ -69,7 +69,8 @@ def key_channel(fcurves, data_path: str, index: int, group: str, frames: np.ndar
 def write_result(result, scene: bpy.types.Scene, name: str, frame_start: int = 1,
                  view_layer: bpy.types.ViewLayer | None = None) -> bpy.types.Collection:
     """Adds a collection `name` to the scene with the armature `<name>_armature` (action
-    `<name>_action`), the body `<name>_body` and the ground `<name>_ground`; result frame k is
+    `<name>_action`, bone shapes in the hidden `<name>_widgets`), the body `<name>_body` and the
+    ground `<name>_ground`; result frame k is
     scene frame frame_start + k. Sets the scene's frame rate and range. Returns the collection."""
     T = result.num_frames
     collection = bpy.data.collections.new(name)
@@ -119,7 +120,6 @@ def write_track(joints: np.ndarray, fps: float, scene: bpy.types.Scene, name: st
 
 def _armature(result, collection, name: str, view_layer) -> bpy.types.Object:
     data = bpy.data.armatures.new(f"{name}_skeleton")
-    data.display_type = "STICK"
     obj = bpy.data.objects.new(f"{name}_armature", data)
     obj.show_in_front = True
     collection.objects.link(obj)
@@ -144,8 +144,11 @@ def _armature(result, collection, name: str, view_layer) -> bpy.types.Object:
     finally:
         bpy.ops.object.mode_set(mode="OBJECT")
     view_layer.objects.active = previous_active if previous_active is not None else obj
+    widgets = _widgets(rest, children, collection, name)
     for pb in obj.pose.bones:
         pb.rotation_mode = "QUATERNION"
+        pb.custom_shape = widgets[pb.name]
+        pb.use_custom_shape_bone_size = False
     obj["grammar_rest_pelvis"] = [float(v) for v in rest[0]]
     return obj
 
@@ -160,6 +163,28 @@ def key_pose(obj, fcurves, trans: np.ndarray, rotations: np.ndarray, frames: np.
         q = quaternions(rotations[:, j])
         for i in range(4):
             key_channel(fcurves, f'pose.bones["{joint}"].rotation_quaternion', i, joint, frames, q[:, i])
+
+
+def _widgets(rest: np.ndarray, children: dict, collection, name: str) -> dict:
+    """A custom bone shape per bone (a line from its joint to each child joint, or on past a
+    leaf joint), so the identity-oriented bones are drawn along the limbs. They live in the
+    hidden collection `<name>_widgets`."""
+    holder = bpy.data.collections.new(f"{name}_widgets")
+    collection.children.link(holder)
+    holder.hide_viewport = holder.hide_render = True
+    shapes = {}
+    for j, joint in enumerate(JOINT_NAMES):
+        if children[j]:
+            ends = [rest[c] - rest[j] for c in children[j]]
+        else:
+            along = rest[j] - rest[PARENTS[j]]
+            ends = [0.5 * along if joint != "head" else np.array([0.0, 0.0, 0.18])]
+        mesh = bpy.data.meshes.new(f"{name}_widget_{joint}")
+        mesh.from_pydata([(0.0, 0.0, 0.0)] + [tuple(e) for e in ends], [(0, k + 1) for k in range(len(ends))], [])
+        obj = bpy.data.objects.new(f"{name}_widget_{joint}", mesh)
+        holder.objects.link(obj)
+        shapes[joint] = obj
+    return shapes
 
 
 def _animate(obj, result, name: str, frame_start: int) -> None:

@@ -110,3 +110,22 @@ def test_one_undo_step_removes_the_whole_reconstruction(empty_scene, walk):
                        bpy.data.armatures, bpy.data.meshes) for name in blocks.keys())
         bpy.ops.ed.redo()
         assert "undo_me_armature" in grammar_objects()
+
+
+def test_one_frame_and_missing_joints_still_reconstruct(empty_scene, addon, walk, tmp_path):
+    one = tmp_path / "one.npz"
+    np.savez(one, joints=walk["noisy"][:1], fps=30.0)
+    collection = addon.reconstruct(str(one), quality="draft")
+    curves = addon.compat.action_fcurves(collection.objects["one_armature"])
+    assert curves and all(len(c.keyframe_points) == 1 for c in curves)
+    assert (empty_scene.frame_start, empty_scene.frame_end) == (1, 1)
+
+    gaps = walk["noisy"][:40].copy()
+    gaps[:, 20] = np.nan             # the left wrist never seen
+    gaps[10:20, 4] = np.nan          # the left knee lost for a third of a second
+    holes = tmp_path / "holes.npz"
+    np.savez(holes, joints=gaps, fps=30.0)
+    collection = addon.reconstruct(str(holes), quality="draft")
+    heads = bone_heads(collection.objects["holes_armature"], [15])
+    assert np.isfinite(heads).all()
+    assert np.linalg.norm(heads[0, 4] - walk["noisy"][14, 4]) < 0.15  # the knee is where a knee would be
