@@ -65,6 +65,7 @@ from ._native import (  # noqa: F401
 from .mocap import CaptureClip, convert_bvh  # noqa: F401
 from .api import QUALITY, FitResult, estimate_ground, fit_joints3d, models_dir  # noqa: F401
 from .tracks import Track, TrackFormatError, read_track  # noqa: F401
+from .keypoints import KeypointFormatError, Keypoints2D, read_keypoints  # noqa: F401
 
 __version__ = "0.1.0"
 CONTACT_JOINT_NAMES = tuple(JOINT_NAMES[j] for j in CONTACT_JOINTS)
