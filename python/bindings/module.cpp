@@ -14,6 +14,7 @@ void wrap_state(py::module_& m);
 void wrap_weights(py::module_& m);
 void wrap_model(py::module_& m);
 void wrap_fit(py::module_& m);
+void wrap_init2d(py::module_& m);
 
 PYBIND11_MODULE(_native, m) {
   m.doc() = "Native core of GraMMaR for Blender (see the grammar package for documentation).";
@@ -28,4 +29,5 @@ PYBIND11_MODULE(_native, m) {
   wrap_weights(m);
   wrap_model(m);
   wrap_fit(m);
+  wrap_init2d(m);
 }

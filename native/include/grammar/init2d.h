@@ -1,0 +1,41 @@
+// The initialiser for 2D keypoints: a per-frame fit of the body to a static camera's view, in the
+// camera's frame (OpenCV axes, camera.h). Robust (Geman-McClure) reprojection weighted by each
+// keypoint's confidence and by how well its SMPL joint matches the detector's, the pose prior,
+// smoothness of the root and of every rotation; Ceres, sparse over frames.
+//
+// The monocular scale is fixed by the body's size: the skeleton is the training data's mean
+// rest pose scaled to the person's height (Init2DOptions::height), and the root's depth follows
+// from it. Starting values put the body upright (the camera's -y) at the depth where its torso
+// has its observed length in pixels, facing the camera or away from it as the shoulders say.
+//
+//   InitResult init = fit_initial_2d(points, confidence, weights, K, 30.0, prior);  // camera frame
+#pragma once
+
+#include "grammar/init.h"
+
+namespace grammar {
+
+struct Init2DOptions {
+  double pixel_sigma = 100.0;            // px: Geman-McClure scale of the reprojection error (DESIGN.md)
+  double pose_prior_weight = 1.0;        // on the pose prior's negative log-likelihood
+  double translation_smoothness = 0.01;  // m per frame^2: sigma of the root's acceleration
+  double rotation_smoothness = 0.05;     // rad per frame^2: sigma of each rotation's acceleration
+  double height = 0.0;                   // m: the person's height; 0 takes kDefaultHeight
+  int max_iterations = 30;               // Levenberg-Marquardt iterations per chunk
+  int chunk_frames = 300;                // longer tracks are solved in chunks of this many frames
+};
+
+// The height the training data's mean skeleton stands for: its head joint's height above the
+// toe joints in the rest pose, plus 0.17 m for the crown above the head joint and the toe
+// joint's height above the floor.
+double skeleton_height(const Offsets& offsets);
+constexpr double kDefaultHeight = 1.70;  // m, when the user gives none
+
+// points: T x 44 (22 joints x (u, v) pixels, NaN where none); confidence: T x 22 in [0, 1];
+// weights: 22 (per joint, 0 for none). The result's clip is in the camera's frame, on the
+// scaled mean skeleton. Throws InvalidArgument for wrong shapes, a bad K or no usable frame.
+InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights,
+                          const Mat3& K, double fps, const PosePrior& prior, const Init2DOptions& options = {},
+                          const InitCallback& callback = {});
+
+}  // namespace grammar

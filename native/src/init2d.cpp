@@ -1,0 +1,285 @@
+#include "grammar/init2d.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <string>
+
+#include "grammar/camera.h"
+#include "grammar/errors.h"
+#include "init_terms.h"
+
+namespace grammar {
+
+Camera Camera::from_image_size(int width, int height) {
+  if (width < 1 || height < 1)
+    throw InvalidArgument("image size must be positive, got " + std::to_string(width) + " x " + std::to_string(height));
+  Camera c;
+  const double f = std::max(width, height);
+  c.K << f, 0, 0.5 * width, 0, f, 0.5 * height, 0, 0, 1;
+  return c;
+}
+
+Eigen::Vector2d Camera::project(const Vec3& world) const {
+  const Vec3 q = K * (R * world + t);
+  return q.head<2>() / q(2);
+}
+
+double skeleton_height(const Offsets& offsets) {
+  const JointPositions p = forward_kinematics(Vec3::Zero(), JointRotations::Zero(), offsets).positions;
+  return p(kHead, 2) - std::min(p(kLeftFoot, 2), p(kRightFoot, 2)) + 0.17;
+}
+
+namespace {
+
+using namespace init_terms;
+
+// Geman-McClure on the squared norm s of a residual block: rho(s) = s sigma^2 / (s + sigma^2),
+// about s for small errors and at most sigma^2 for outliers.
+class GemanMcClure : public ceres::LossFunction {
+ public:
+  explicit GemanMcClure(double sigma) : s2_(sigma * sigma) {}
+  void Evaluate(double s, double rho[3]) const override {
+    const double d = s + s2_;
+    rho[0] = s * s2_ / d;
+    rho[1] = s2_ * s2_ / (d * d);
+    rho[2] = -2.0 * s2_ * s2_ / (d * d * d);
+  }
+
+ private:
+  double s2_;
+};
+
+// One joint's pixel position against the keypoint: blocks are trans, root and its chain's
+// rotations (chain_position), the skeleton is constant.
+struct ReprojectionResidual {
+  int joint;
+  std::vector<int> chain;
+  const double* offsets;
+  double fx, fy, cx, cy, u, v;
+  template <typename T>
+  bool operator()(T const* const* blocks, T* residuals) const {
+    T p[3];
+    chain_position(blocks, chain, offsets, joint, p);
+    const T z = p[2] > T(0.05) ? p[2] : T(0.05);  // keeps the projection finite behind the lens
+    residuals[0] = fx * p[0] / z + cx - u;
+    residuals[1] = fy * p[1] / z + cy - v;
+    return true;
+  }
+};
+
+bool seen(const RowMatrix& confidence, int t, int j) { return confidence(t, j) > 0; }
+
+Eigen::Vector2d pixel(const RowMatrix& points, int t, int j) { return points.block<1, 2>(t, 2 * j).transpose(); }
+
+// Upright in the camera (up is -y), facing it (forward -z, the person's left towards +x), or
+// facing away from it.
+Mat3 upright(bool facing_camera) {
+  Mat3 R;
+  R << -1, 0, 0, 0, 0, -1, 0, -1, 0;
+  if (!facing_camera) R = Eigen::Vector3d(-1, 1, -1).asDiagonal() * R;
+  return R;
+}
+
+std::vector<FramePose> starting_poses_2d(const RowMatrix& points, const RowMatrix& confidence, const Mat3& K,
+                                         const Offsets& offsets) {
+  const int T = static_cast<int>(points.rows());
+  const JointPositions rest = forward_kinematics(Vec3::Zero(), JointRotations::Zero(), offsets).positions;
+  const double torso = (0.5 * (rest.row(kLeftShoulder) + rest.row(kRightShoulder)) -
+                        0.5 * (rest.row(kLeftHip) + rest.row(kRightHip))).norm();
+  std::vector<FramePose> poses(T);
+  std::vector<bool> known(T, false);
+  for (int t = 0; t < T; ++t) {
+    FramePose& f = poses[t];
+    std::fill(std::begin(f.body), std::end(f.body), 0.0);
+    const bool shoulders = seen(confidence, t, kLeftShoulder) && seen(confidence, t, kRightShoulder);
+    const bool hips = seen(confidence, t, kLeftHip) && seen(confidence, t, kRightHip);
+    if (!shoulders || !(hips || seen(confidence, t, kPelvis))) continue;
+    const Eigen::Vector2d top = 0.5 * (pixel(points, t, kLeftShoulder) + pixel(points, t, kRightShoulder));
+    const Eigen::Vector2d bottom = hips ? Eigen::Vector2d(0.5 * (pixel(points, t, kLeftHip) + pixel(points, t, kRightHip)))
+                                        : pixel(points, t, kPelvis);
+    const Eigen::Vector2d root = seen(confidence, t, kPelvis) ? pixel(points, t, kPelvis) : bottom;
+    const double length = (top - bottom).norm();
+    if (length < 1.0) continue;
+    const double z = 0.5 * (K(0, 0) + K(1, 1)) * torso / length;
+    f.trans[0] = (root(0) - K(0, 2)) * z / K(0, 0);
+    f.trans[1] = (root(1) - K(1, 2)) * z / K(1, 1);
+    f.trans[2] = z;
+    const bool facing = pixel(points, t, kLeftShoulder)(0) > pixel(points, t, kRightShoulder)(0);
+    const Vec3 aa = log_so3(upright(facing));
+    for (int k = 0; k < 3; ++k) f.root[k] = aa(k);
+    known[t] = true;
+  }
+  const auto first = std::find(known.begin(), known.end(), true);
+  if (first == known.end())
+    throw InvalidArgument("2D keypoints: no frame shows both shoulders and the hips (or pelvis)");
+  int last = -1;
+  for (int t = 0; t < T; ++t)
+    if (known[t]) last = t;
+    else if (last >= 0) poses[t] = poses[last];
+  for (int t = 0; t < first - known.begin(); ++t) poses[t] = poses[first - known.begin()];
+  return poses;
+}
+
+// Each frame's root (translation and orientation) fitted to the torso keypoints with the body
+// in the rest pose, from four headings a quarter-turn apart; the best fit is kept. This finds
+// which way the person faces (monocular 2D cannot rotate far from a bad start) and how far away
+// they are, given the skeleton's size.
+void fit_roots(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights, const Mat3& K,
+               const double* bones, double pixel_sigma, std::vector<FramePose>* poses) {
+  static const int torso[] = {kPelvis, kLeftHip, kRightHip, kSpine1, kSpine2, kSpine3, kNeck,
+                              kLeftCollar, kRightCollar, kLeftShoulder, kRightShoulder, kHead};
+  bool tracked = false;
+  for (size_t t = 0; t < poses->size(); ++t) {
+    FramePose best = (*poses)[t];
+    double best_cost = std::numeric_limits<double>::infinity();
+    // Four headings, and where the last frame ended (which wins ties, so that the root follows
+    // the person rather than flipping between mirror-image fits).
+    const int starts = tracked ? 5 : 4;
+    for (int start = 0; start < starts; ++start) {
+      FramePose f = (*poses)[t];
+      const bool previous = start == 4;
+      const Vec3 aa = previous ? Vec3(Eigen::Map<const Vec3>((*poses)[t - 1].root))
+                               : log_so3(exp_so3(Vec3(0.0, -0.5 * M_PI * start, 0.0)) * upright(true));
+      for (int k = 0; k < 3; ++k) f.root[k] = aa(k);
+      if (previous)
+        for (int k = 0; k < 3; ++k) f.trans[k] = (*poses)[t - 1].trans[k];
+      ceres::Problem problem;
+      int terms = 0;
+      for (int j : torso) {
+        const double w = confidence(t, j) * weights(j);
+        if (!(w > 0)) continue;
+        const std::vector<int> chain = ancestors(j);
+        problem.AddResidualBlock(
+            dynamic_cost(new ReprojectionResidual{j, chain, bones, K(0, 0), K(1, 1), K(0, 2), K(1, 2),
+                                                  points(t, 2 * j), points(t, 2 * j + 1)},
+                         2 + static_cast<int>(chain.size()), 2),
+            new ceres::ScaledLoss(new GemanMcClure(pixel_sigma), w, ceres::TAKE_OWNERSHIP), chain_blocks(f, chain));
+        ++terms;
+      }
+      if (terms < 4) break;  // too little to say: keep the starting pose
+      for (int b = 0; b < kNumBodyJoints; ++b)
+        if (problem.HasParameterBlock(f.body + 3 * b)) problem.SetParameterBlockConstant(f.body + 3 * b);
+      ceres::Solver::Options options;
+      options.max_num_iterations = 20;
+      options.logging_type = ceres::SILENT;
+      ceres::Solver::Summary summary;
+      ceres::Solve(options, &problem, &summary);
+      const double cost = previous ? 0.95 * summary.final_cost : summary.final_cost;
+      if (f.trans[2] > 0 && cost < best_cost) best_cost = cost, best = f;
+    }
+    tracked = std::isfinite(best_cost);
+    (*poses)[t] = best;
+  }
+}
+
+}  // namespace
+
+InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights,
+                          const Mat3& K, double fps, const PosePrior& prior, const Init2DOptions& o,
+                          const InitCallback& callback) {
+  const int T = static_cast<int>(points.rows());
+  if (points.cols() != 2 * kNumJoints)
+    throw InvalidArgument("2D keypoints: expected T x 44 (22 joints x 2), got " + std::to_string(points.cols()) + " columns");
+  if (T < 1) throw InvalidArgument("2D keypoints: no frames");
+  if (confidence.rows() != T || confidence.cols() != kNumJoints)
+    throw InvalidArgument("2D keypoints: confidence must be " + std::to_string(T) + " x 22, got " +
+                          std::to_string(confidence.rows()) + " x " + std::to_string(confidence.cols()));
+  if (weights.size() != kNumJoints) throw InvalidArgument("2D keypoints: expected 22 joint weights");
+  if (!(K(0, 0) > 0 && K(1, 1) > 0 && K(2, 2) == 1 && K(2, 0) == 0 && K(2, 1) == 0 && K.allFinite()))
+    throw InvalidArgument("camera: K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with positive focal lengths");
+  if (!(fps > 0) || !std::isfinite(fps)) throw InvalidArgument("frame rate must be positive, got " + std::to_string(fps));
+  if (!(o.pixel_sigma > 0 && o.translation_smoothness > 0 && o.rotation_smoothness > 0 && o.chunk_frames >= 3 &&
+        o.height >= 0))
+    throw InvalidArgument("2D initialiser options: sigmas must be positive, the height not negative, chunks >= 3");
+  RowMatrix conf = confidence;
+  for (int t = 0; t < T; ++t)
+    for (int j = 0; j < kNumJoints; ++j) {
+      const bool finite = points.block<1, 2>(t, 2 * j).allFinite();
+      if (!(std::isfinite(conf(t, j)) && conf(t, j) >= 0) || !finite) conf(t, j) = 0.0;
+    }
+
+  Offsets offsets = prior.bone_directions();
+  for (int j = 1; j < kNumJoints; ++j) offsets.row(j) *= prior.mean_bone_lengths()(j);
+  offsets *= (o.height > 0 ? o.height : kDefaultHeight) / skeleton_height(offsets);
+  double bones[kBones];
+  for (int j = 1; j < kNumJoints; ++j)
+    for (int c = 0; c < 3; ++c) bones[3 * (j - 1) + c] = offsets(j, c);
+  std::vector<FramePose> poses = starting_poses_2d(points, conf, K, offsets);
+  fit_roots(points, conf, weights, K, bones, o.pixel_sigma, &poses);
+  std::vector<std::vector<int>> chains(kNumJoints);
+  for (int j = 0; j < kNumJoints; ++j) chains[j] = ancestors(j);
+
+  InitResult result;
+  const int chunks = (T + o.chunk_frames - 1) / o.chunk_frames;
+  for (int begin = 0; begin < T; begin += o.chunk_frames) {
+    const int end = std::min(T, begin + o.chunk_frames), anchor = std::min(begin, 2);
+    ceres::Problem problem;
+    for (int t = begin; t < end; ++t) {
+      for (int j = 0; j < kNumJoints; ++j) {
+        const double w = conf(t, j) * weights(j);
+        if (!(w > 0)) continue;
+        const int n = 2 + static_cast<int>(chains[j].size());
+        auto* cost = dynamic_cost(new ReprojectionResidual{j, chains[j], bones, K(0, 0), K(1, 1), K(0, 2), K(1, 2),
+                                                           points(t, 2 * j), points(t, 2 * j + 1)},
+                                  n, 2);
+        problem.AddResidualBlock(cost, new ceres::ScaledLoss(new GemanMcClure(o.pixel_sigma), w, ceres::TAKE_OWNERSHIP),
+                                 chain_blocks(poses[t], chains[j]));
+      }
+      std::vector<double*> body;
+      for (int j = 0; j < kNumBodyJoints; ++j) body.push_back(poses[t].body + 3 * j);
+      if (o.pose_prior_weight > 0)
+        problem.AddResidualBlock(new PosePriorResidual(prior, o.pose_prior_weight), nullptr, body);
+      for (double* b : frame_blocks(poses[t]))
+        if (!problem.HasParameterBlock(b)) problem.AddParameterBlock(b, 3);
+    }
+    for (int t = begin - anchor; t + 2 < end; ++t) {
+      FramePose &a = poses[t], &b = poses[t + 1], &c = poses[t + 2];
+      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
+                                   new AccelerationResidual<3>{1.0 / o.translation_smoothness}),
+                               nullptr, a.trans, b.trans, c.trans);
+      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
+                                   new AccelerationResidual<3>{1.0 / o.rotation_smoothness}),
+                               nullptr, a.root, b.root, c.root);
+      for (int j = 0; j < kNumBodyJoints; ++j)
+        problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
+                                     new AccelerationResidual<3>{1.0 / o.rotation_smoothness}),
+                                 nullptr, a.body + 3 * j, b.body + 3 * j, c.body + 3 * j);
+    }
+    for (int t = begin - anchor; t < begin; ++t)
+      for (double* b : frame_blocks(poses[t]))
+        if (problem.HasParameterBlock(b)) problem.SetParameterBlockConstant(b);
+    ceres::Solver::Options options;
+    options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
+    options.max_num_iterations = o.max_iterations;
+    options.logging_type = ceres::SILENT;
+    Progress progress;
+    progress.callback = &callback;
+    progress.index = begin / o.chunk_frames;
+    progress.count = chunks;
+    options.callbacks.push_back(&progress);
+    ceres::Solver::Summary summary;
+    ceres::Solve(options, &problem, &summary);
+    result.iterations += static_cast<int>(summary.iterations.size());
+    result.final_cost += summary.final_cost;
+    if (progress.cancelled) {
+      result.cancelled = true;
+      break;
+    }
+  }
+
+  MotionClip& clip = result.clip;
+  clip.fps = fps;
+  clip.offsets = offsets;
+  clip.trans.resize(T, 3);
+  clip.rotations.resize(T, 3 * kNumJoints);
+  for (int t = 0; t < T; ++t) {
+    for (int k = 0; k < 3; ++k) clip.trans(t, k) = poses[t].trans[k], clip.rotations(t, k) = poses[t].root[k];
+    for (int k = 0; k < 3 * kNumBodyJoints; ++k) clip.rotations(t, 3 + k) = poses[t].body[k];
+  }
+  clip.joints.resize(T, 3 * kNumJoints);
+  update_joints(clip);
+  return result;
+}
+
+}  // namespace grammar

@@ -1,0 +1,217 @@
+// The per-frame parametrisation and least-squares terms the initialisers share (init.cpp for 3D
+// joints, init2d.cpp for 2D keypoints): poses as Ceres parameter blocks, forward kinematics on
+// Jets, data, smoothness, pose prior and contact terms. Internal to the library.
+#pragma once
+
+#include <cmath>
+#include <vector>
+
+#include <ceres/ceres.h>
+#include <ceres/rotation.h>
+
+#include "grammar/init.h"
+
+namespace grammar::init_terms {
+
+constexpr int kBones = 3 * kNumBodyJoints;  // one rest offset (x, y, z) per joint but the pelvis
+
+// The per-frame variables, laid out as Ceres parameter blocks.
+struct FramePose {
+  double trans[3];
+  double root[3];
+  double body[3 * kNumBodyJoints];
+};
+
+// Forward kinematics of one frame on T (double or a Ceres Jet): 22 joint positions, row-major.
+template <typename T>
+void frame_joints(const T* trans, const T* root, const T* const* body, const T* offsets, T* positions) {
+  T G[kNumJoints][9];
+  ceres::AngleAxisToRotationMatrix(root, ceres::RowMajorAdapter3x3(G[0]));
+  for (int k = 0; k < 3; ++k) positions[k] = trans[k];
+  for (int j = 1; j < kNumJoints; ++j) {
+    const int p = kParents[j];
+    T R[9];
+    ceres::AngleAxisToRotationMatrix(body[j - 1], ceres::RowMajorAdapter3x3(R));
+    for (int r = 0; r < 3; ++r) {
+      T offset = T(0);
+      for (int c = 0; c < 3; ++c) offset += G[p][3 * r + c] * offsets[3 * (j - 1) + c];
+      positions[3 * j + r] = positions[3 * p + r] + offset;
+      for (int c = 0; c < 3; ++c)
+        G[j][3 * r + c] = G[p][3 * r + 0] * R[0 + c] + G[p][3 * r + 1] * R[3 + c] + G[p][3 * r + 2] * R[6 + c];
+    }
+  }
+}
+
+// Observed joints of one frame: (p_j - observed_j) / sigma, zero for a missing joint. Parameter
+// blocks: trans, root, the 21 body rotations one by one (so that smoothness stays sparse), offsets.
+struct JointsResidual {
+  static constexpr int kBlocks = 3 + kNumBodyJoints;
+  Eigen::Matrix<double, 1, 3 * kNumJoints> observed;
+  double inv_sigma;
+  template <typename T>
+  bool operator()(T const* const* blocks, T* residuals) const {
+    T p[3 * kNumJoints];
+    frame_joints(blocks[0], blocks[1], blocks + 2, blocks[kBlocks - 1], p);
+    for (int k = 0; k < 3 * kNumJoints; ++k)
+      residuals[k] = std::isnan(observed(k)) ? T(0) : (p[k] - observed(k)) * inv_sigma;
+    return true;
+  }
+};
+
+// The skeleton's rest offsets against the training data's rest pose, per coordinate, over sigma:
+// they may follow a rig that places its joints differently, but only as far as the data demands.
+struct RestPoseResidual {
+  Eigen::Matrix<double, kBones, 1> mean;
+  double inv_sigma;
+  RestPoseResidual(const PosePrior& prior, double sigma) : inv_sigma(1.0 / sigma) {
+    for (int j = 1; j < kNumJoints; ++j)
+      for (int c = 0; c < 3; ++c) mean(3 * (j - 1) + c) = prior.bone_directions()(j, c) * prior.mean_bone_lengths()(j);
+  }
+  template <typename T>
+  bool operator()(const T* offsets, T* residuals) const {
+    for (int k = 0; k < kBones; ++k) residuals[k] = (offsets[k] - mean(k)) * inv_sigma;
+    return true;
+  }
+};
+
+// Second differences of N numbers over three consecutive frames, over sigma.
+template <int N>
+struct AccelerationResidual {
+  double inv_sigma;
+  template <typename T>
+  bool operator()(const T* a, const T* b, const T* c, T* residuals) const {
+    for (int k = 0; k < N; ++k) residuals[k] = (a[k] - 2.0 * b[k] + c[k]) * inv_sigma;
+    return true;
+  }
+};
+
+// The pose prior as least squares over the 21 body rotations (21 blocks of 3): the nearest
+// component's whitened residual, plus a constant residual that makes 0.5 |r|^2 equal
+// weight * (c_k - min_k log_norm_k).
+class PosePriorResidual : public ceres::CostFunction {
+ public:
+  PosePriorResidual(const PosePrior& prior, double weight) : prior_(prior), scale_(std::sqrt(weight)) {
+    set_num_residuals(3 * kNumBodyJoints + 1);
+    for (int j = 0; j < kNumBodyJoints; ++j) mutable_parameter_block_sizes()->push_back(3);
+  }
+  bool Evaluate(double const* const* parameters, double* residuals, double** jacobians) const override {
+    Eigen::VectorXd x(3 * kNumBodyJoints);
+    for (int j = 0; j < kNumBodyJoints; ++j) x.segment<3>(3 * j) = Eigen::Map<const Vec3>(parameters[j]);
+    const int k = prior_.nearest(x);
+    Eigen::Map<Eigen::VectorXd>(residuals, 3 * kNumBodyJoints) = scale_ * prior_.residual(k, x);
+    residuals[3 * kNumBodyJoints] = scale_ * std::sqrt(2.0 * std::max(0.0, prior_.log_norm(k) - prior_.min_log_norm()));
+    if (jacobians)
+      for (int j = 0; j < kNumBodyJoints; ++j) {
+        if (!jacobians[j]) continue;
+        Eigen::Map<Eigen::Matrix<double, 3 * kNumBodyJoints + 1, 3, Eigen::RowMajor>> J(jacobians[j]);
+        J.topRows(3 * kNumBodyJoints) = scale_ * prior_.residual_jacobian(k).middleCols<3>(3 * j);
+        J.bottomRows(1).setZero();
+      }
+    return true;
+  }
+
+ private:
+  const PosePrior& prior_;
+  double scale_;
+};
+
+// The joints whose rotations move `joint` (its ancestors but the pelvis, pelvis side first).
+inline std::vector<int> ancestors(int joint) {
+  std::vector<int> chain;
+  for (int a = kParents[joint]; a > 0; a = kParents[a]) chain.insert(chain.begin(), a);
+  return chain;
+}
+
+// FK of one joint along its chain on T: blocks are trans, root and the rotations of `chain`;
+// offsets (kBones doubles) are constants.
+template <typename T>
+void chain_position(T const* const* blocks, const std::vector<int>& chain, const double* offsets, int joint,
+                    T* position) {
+  T G[9], R[9], next[9];
+  for (int k = 0; k < 3; ++k) position[k] = blocks[0][k];
+  if (joint == kPelvis) return;  // the pelvis is the root's translation
+  ceres::AngleAxisToRotationMatrix(blocks[1], ceres::RowMajorAdapter3x3(G));
+  for (size_t i = 0; i <= chain.size(); ++i) {
+    const int child = i < chain.size() ? chain[i] : joint;
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) position[r] += G[3 * r + c] * offsets[3 * (child - 1) + c];
+    if (i == chain.size()) break;
+    ceres::AngleAxisToRotationMatrix(blocks[2 + i], ceres::RowMajorAdapter3x3(R));
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) next[3 * r + c] = G[3 * r] * R[c] + G[3 * r + 1] * R[3 + c] + G[3 * r + 2] * R[6 + c];
+    std::copy(next, next + 9, G);
+  }
+}
+
+// One contact joint's height in one frame kept between low and high, over sigma.
+struct ContactHeightResidual {
+  int joint;
+  std::vector<int> chain;
+  const double* offsets;
+  double low, high, inv_sigma;
+  template <typename T>
+  bool operator()(T const* const* blocks, T* residuals) const {
+    T p[3];
+    chain_position(blocks, chain, offsets, joint, p);
+    residuals[0] = (p[2] < T(low) ? p[2] - low : p[2] > T(high) ? p[2] - high : T(0)) * inv_sigma;
+    return true;
+  }
+};
+
+// One contact joint's displacement from one frame to the next, over sigma: the blocks of the
+// first frame (as ContactHeightResidual), then the same of the second.
+struct ContactSlideResidual {
+  int joint;
+  std::vector<int> chain;
+  const double* offsets;
+  double inv_sigma;
+  template <typename T>
+  bool operator()(T const* const* blocks, T* residuals) const {
+    T a[3], b[3];
+    chain_position(blocks, chain, offsets, joint, a);
+    chain_position(blocks + 2 + chain.size(), chain, offsets, joint, b);
+    for (int k = 0; k < 3; ++k) residuals[k] = (b[k] - a[k]) * inv_sigma;
+    return true;
+  }
+};
+
+// The blocks of one frame that move `joint`: trans, root, the rotations of its chain.
+inline std::vector<double*> chain_blocks(FramePose& f, const std::vector<int>& chain) {
+  std::vector<double*> blocks = {f.trans, f.root};
+  for (int a : chain) blocks.push_back(f.body + 3 * (a - 1));
+  return blocks;
+}
+
+// The parameter blocks of one frame: trans, root, the 21 body rotations.
+inline std::vector<double*> frame_blocks(FramePose& f) {
+  std::vector<double*> blocks = {f.trans, f.root};
+  for (int j = 0; j < kNumBodyJoints; ++j) blocks.push_back(f.body + 3 * j);
+  return blocks;
+}
+
+// A cost over `blocks` blocks of 3 numbers (then one of the kBones offsets if with_offsets).
+template <typename Residual>
+ceres::DynamicAutoDiffCostFunction<Residual, 8>* dynamic_cost(Residual* r, int blocks, int residuals,
+                                                               bool with_offsets = false) {
+  auto* cost = new ceres::DynamicAutoDiffCostFunction<Residual, 8>(r);
+  for (int k = 0; k < blocks; ++k) cost->AddParameterBlock(3);
+  if (with_offsets) cost->AddParameterBlock(kBones);
+  cost->SetNumResiduals(residuals);
+  return cost;
+}
+
+// Forwards Levenberg-Marquardt iterations to an InitCallback (solve `index` of `count`).
+struct Progress : ceres::IterationCallback {
+  const InitCallback* callback = nullptr;
+  int index = 0, count = 1;
+  bool cancelled = false;
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
+    if (*callback && !(*callback)(index, count)) {
+      cancelled = true;
+      return ceres::SOLVER_ABORT;
+    }
+    return ceres::SOLVER_CONTINUE;
+  }
+};
+
+}  // namespace grammar::init_terms

@@ -1,0 +1,186 @@
+// The 2D initialiser on the CMU walk seen by a synthetic camera: accuracy in the camera's frame,
+// robustness to outliers and missing keypoints, the camera model, bad input.
+#include "grammar/init2d.h"
+
+#include <random>
+
+#include <gtest/gtest.h>
+
+#include "grammar/camera.h"
+#include "grammar/errors.h"
+#include "grammar/weights.h"
+#include "test_walk.h"
+
+namespace grammar {
+namespace {
+
+using test::walk;
+
+const std::string kPosePrior = GRAMMAR_MODELS "/pose_prior.grmw";
+
+const PosePrior& shipped_prior() {
+  static const PosePrior prior = PosePrior::from_weight_file(read_weight_file(kPosePrior), kPosePrior);
+  return prior;
+}
+
+// A camera 1.4 m up, 5 m from the walk's middle, pitched down a little, 1920 x 1080, f = 1400.
+Camera test_camera(const MotionClip& clip) {
+  Camera c;
+  c.K << 1400, 0, 960, 0, 1400, 540, 0, 0, 1;
+  Vec3 centre = clip.trans.colwise().mean().transpose();
+  centre(2) = 0.9;
+  const Vec3 eye = centre + Vec3(0.0, -5.0, 0.5);
+  const Vec3 forward = (centre - eye).normalized(), right = forward.cross(Vec3::UnitZ()).normalized();
+  const Vec3 down = forward.cross(right);
+  c.R.row(0) = right.transpose();
+  c.R.row(1) = down.transpose();
+  c.R.row(2) = forward.transpose();
+  c.t = -c.R * eye;
+  return c;
+}
+
+// The walk's motion on the training data's mean skeleton (the one the 2D initialiser assumes), so
+// that the tests measure the fit, not the difference between skeletons.
+MotionClip on_mean_skeleton(MotionClip clip) {
+  Offsets off = shipped_prior().bone_directions();
+  for (int j = 1; j < kNumJoints; ++j) off.row(j) *= shipped_prior().mean_bone_lengths()(j);
+  clip.offsets = off;
+  update_joints(clip);
+  return clip;
+}
+
+struct View {
+  RowMatrix points, confidence, camera_joints;  // T x 44, T x 22, T x 66 (truth in the camera frame)
+};
+
+View view(const MotionClip& clip, const Camera& cam, double noise, uint32_t seed) {
+  const int T = clip.num_frames();
+  View v{RowMatrix(T, 44), RowMatrix::Ones(T, 22), RowMatrix(T, 66)};
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> n(0.0, noise);
+  for (int t = 0; t < T; ++t)
+    for (int j = 0; j < kNumJoints; ++j) {
+      const Vec3 p = clip.joints.block<1, 3>(t, 3 * j).transpose();
+      v.camera_joints.block<1, 3>(t, 3 * j) = (cam.R * p + cam.t).transpose();
+      const Eigen::Vector2d uv = cam.project(p);
+      v.points(t, 2 * j) = uv(0) + n(rng);
+      v.points(t, 2 * j + 1) = uv(1) + n(rng);
+    }
+  return v;
+}
+
+Eigen::VectorXd all_weights() { return Eigen::VectorXd::Ones(22); }
+
+// What a detector gives (grammar.keypoints' OpenPose BODY_25 mapping): no spine or collars; the
+// hips, pelvis, neck, head and toes at half weight.
+Eigen::VectorXd detector_weights() {
+  Eigen::VectorXd w = Eigen::VectorXd::Ones(22);
+  for (int j : {kSpine1, kSpine2, kSpine3, kLeftCollar, kRightCollar}) w(j) = 0.0;
+  for (int j : {kPelvis, kLeftHip, kRightHip, kNeck, kHead, kLeftFoot, kRightFoot}) w(j) = 0.5;
+  return w;
+}
+
+double mean_error(const RowMatrix& a, const RowMatrix& b) {
+  double sum = 0;
+  for (int t = 0; t < a.rows(); ++t)
+    for (int j = 0; j < kNumJoints; ++j) sum += (a.block<1, 3>(t, 3 * j) - b.block<1, 3>(t, 3 * j)).norm();
+  return sum / (a.rows() * kNumJoints);
+}
+
+// Pelvis-centred error: the shape of the pose, without the depth.
+double centred_error(const RowMatrix& a, const RowMatrix& b) {
+  RowMatrix ca = a, cb = b;
+  for (int t = 0; t < a.rows(); ++t)
+    for (int j = 0; j < kNumJoints; ++j) {
+      ca.block<1, 3>(t, 3 * j) -= a.block<1, 3>(t, 0);
+      cb.block<1, 3>(t, 3 * j) -= b.block<1, 3>(t, 0);
+    }
+  return mean_error(ca, cb);
+}
+
+TEST(Camera, DefaultIntrinsicsAndProjection) {
+  const Camera c = Camera::from_image_size(1920, 1080);
+  EXPECT_EQ(c.K(0, 0), 1920);
+  EXPECT_EQ(c.K(0, 2), 960);
+  EXPECT_EQ(c.K(1, 2), 540);
+  const Eigen::Vector2d uv = c.project(Vec3(0.5, -0.25, 2.0));
+  EXPECT_NEAR(uv(0), 960 + 1920 * 0.25, 1e-9);
+  EXPECT_NEAR(uv(1), 540 - 1920 * 0.125, 1e-9);
+  EXPECT_THROW(Camera::from_image_size(0, 10), InvalidArgument);
+}
+
+TEST(Initialiser2D, RecoversTheMotionInTheCameraFrameAtTheRightDepth) {
+  REQUIRE_WALK();
+  const MotionClip truth = on_mean_skeleton(slice(walk()->clip, 100, 190));
+  const Camera cam = test_camera(truth);
+  const View v = view(truth, cam, 3.0, 1);
+  Init2DOptions o;
+  o.height = skeleton_height(truth.offsets);  // the person's height is known
+  const InitResult init = fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), o);
+  ASSERT_TRUE(init.clip.joints.allFinite());
+  // Monocular: limbs' depths are ambiguous, the body's distance follows from its size.
+  EXPECT_LT(centred_error(init.clip.joints, v.camera_joints), 0.15);
+  double depth = 0;
+  for (int t = 0; t < 90; ++t) depth += std::abs(init.clip.trans(t, 2) / v.camera_joints(t, 2) - 1.0) / 90;
+  EXPECT_LT(depth, 0.08);
+  // Reprojected, the fit lies on the keypoints.
+  double pixels = 0;
+  for (int t = 0; t < 90; ++t)
+    for (int j = 0; j < kNumJoints; ++j) {
+      const Vec3 p = init.clip.joints.block<1, 3>(t, 3 * j).transpose();
+      pixels += (Eigen::Vector2d(cam.K(0, 0) * p(0) / p(2) + cam.K(0, 2), cam.K(1, 1) * p(1) / p(2) + cam.K(1, 2)) -
+                 v.points.block<1, 2>(t, 2 * j).transpose()).norm();
+    }
+  EXPECT_LT(pixels / (90 * 22), 8.0);
+}
+
+TEST(Initialiser2D, OutliersAndGapsAreBorneRobustly) {
+  REQUIRE_WALK();
+  const MotionClip truth = on_mean_skeleton(slice(walk()->clip, 100, 190));
+  const Camera cam = test_camera(truth);
+  View v = view(truth, cam, 3.0, 2);
+  Init2DOptions o;
+  o.height = skeleton_height(truth.offsets);
+  const double clean = centred_error(
+      fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), o).clip.joints,
+      v.camera_joints);
+  std::mt19937 rng(3);
+  std::uniform_int_distribution<int> frame(0, 89), joint(0, 21);
+  std::uniform_real_distribution<double> far(-400, 400);
+  for (int k = 0; k < 100; ++k) {  // 5% outliers, hundreds of pixels off, with full confidence
+    const int t = frame(rng), j = joint(rng);
+    v.points(t, 2 * j) += far(rng);
+    v.points(t, 2 * j + 1) += far(rng);
+  }
+  const InitResult outliers = fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), o);
+  Init2DOptions plain = o;
+  plain.pixel_sigma = 1e6;  // Geman-McClure this wide is plain least squares
+  const InitResult squares = fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), plain);
+  const double robust = centred_error(outliers.clip.joints, v.camera_joints);
+  EXPECT_LT(robust, clean + 0.05) << "clean " << clean;
+  EXPECT_LT(robust, centred_error(squares.clip.joints, v.camera_joints) - 0.02);
+  v.confidence.block(20, 0, 10, 22).setZero();  // a third of a second with nobody detected
+  v.confidence.col(kLeftWrist).setZero();        // a joint never seen
+  const InitResult gaps = fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), o);
+  ASSERT_TRUE(gaps.clip.joints.allFinite());
+  // Where the person was seen, the fit is as good; the gap is bridged by smoothness.
+  RowMatrix fitted = gaps.clip.joints.bottomRows(60), truth_seen = v.camera_joints.bottomRows(60);
+  EXPECT_LT(centred_error(fitted, truth_seen), clean + 0.03) << "clean " << clean;
+}
+
+TEST(Initialiser2D, BadInputIsRefused) {
+  const PosePrior& prior = PosePrior::standard_normal();
+  const Mat3 K = Camera::from_image_size(640, 480).K;
+  EXPECT_THROW(fit_initial_2d(RowMatrix(5, 40), RowMatrix::Ones(5, 22), all_weights(), K, 30, prior), InvalidArgument);
+  EXPECT_THROW(fit_initial_2d(RowMatrix(5, 44), RowMatrix::Ones(4, 22), all_weights(), K, 30, prior), InvalidArgument);
+  Mat3 bad = K;
+  bad(0, 0) = -1;
+  EXPECT_THROW(fit_initial_2d(RowMatrix::Zero(5, 44), RowMatrix::Ones(5, 22), all_weights(), bad, 30, prior),
+               InvalidArgument);
+  // Nobody seen at all.
+  EXPECT_THROW(fit_initial_2d(RowMatrix::Zero(5, 44), RowMatrix::Zero(5, 22), all_weights(), K, 30, prior),
+               InvalidArgument);
+}
+
+}  // namespace
+}  // namespace grammar

@@ -1,0 +1,85 @@
+// Bindings for grammar/camera.h and grammar/init2d.h: default intrinsics and the 2D initialiser.
+// Keypoints are T x 22 x 2 pixel arrays (NaN where none) with T x 22 confidences.
+#include <pybind11/eigen.h>
+#include <pybind11/functional.h>
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include "convert.h"
+#include "grammar/camera.h"
+#include "grammar/init2d.h"
+
+namespace py = pybind11;
+using namespace grammar;
+using namespace grammar::py_convert;
+
+namespace {
+
+Init2DOptions init2d_from(const py::dict& d) {
+  static const std::pair<const char*, double Init2DOptions::*> kFields[] = {
+      {"pixel_sigma", &Init2DOptions::pixel_sigma},
+      {"pose_prior_weight", &Init2DOptions::pose_prior_weight},
+      {"translation_smoothness", &Init2DOptions::translation_smoothness},
+      {"rotation_smoothness", &Init2DOptions::rotation_smoothness},
+      {"height", &Init2DOptions::height}};
+  Init2DOptions o;
+  for (auto item : d) {
+    const std::string key = py::str(item.first);
+    bool known = false;
+    for (const auto& [name, field] : kFields)
+      if (key == name) o.*field = item.second.cast<double>(), known = true;
+    if (key == "max_iterations") o.max_iterations = item.second.cast<int>(), known = true;
+    if (key == "chunk_frames") o.chunk_frames = item.second.cast<int>(), known = true;
+    if (!known) throw InvalidArgument("unknown 2D initialiser option '" + key + "'");
+  }
+  return o;
+}
+
+}  // namespace
+
+void wrap_init2d(py::module_& m) {
+  m.def("default_intrinsics", [](int width, int height) { return Camera::from_image_size(width, height).K; },
+        py::arg("width"), py::arg("height"),
+        "K for an image of width x height pixels: focal length the larger side, principal point the centre.");
+  m.attr("DEFAULT_HEIGHT") = kDefaultHeight;
+  m.def("skeleton_height", [](const Offsets& offsets) { return skeleton_height(offsets); }, py::arg("offsets"),
+        "The standing height (m) a skeleton's rest offsets (22 x 3) stand for.");
+  m.def(
+      "fit_initial_2d",
+      [](const Array& points, const Array& confidence, const Eigen::VectorXd& weights, const Mat3& K, double fps,
+         const PosePrior& prior, const py::dict& options, const py::object& callback) {
+        if (points.ndim() != 3 || points.shape(1) != kNumJoints || points.shape(2) != 2)
+          throw InvalidArgument("fit_initial_2d: expected T x 22 x 2 keypoints, got " + shape_string(points));
+        expect_shape(confidence, {points.shape(0), kNumJoints}, "fit_initial_2d: confidence", "T x 22");
+        const RowMatrix p = to_rows(points), c = to_rows(confidence);
+        const Init2DOptions o = init2d_from(options);
+        PythonProgress progress(callback);
+        InitResult r;
+        {
+          py::gil_scoped_release release;
+          r = fit_initial_2d(p, c, weights, K, fps, prior, o, [&](int solve, int solves) {
+            return progress(std::make_pair(solve, solves), [](const std::pair<int, int>& s) {
+              py::dict d;
+              d["stage"] = 0;
+              d["batch"] = s.first;
+              d["batches"] = s.second;
+              d["iteration"] = 0;
+              d["cost"] = 0.0;
+              return d;
+            });
+          });
+        }
+        progress.finish();
+        py::dict d;
+        d["clip"] = r.clip;
+        d["iterations"] = r.iterations;
+        d["final_cost"] = r.final_cost;
+        d["cancelled"] = r.cancelled;
+        return d;
+      },
+      py::arg("points"), py::arg("confidence"), py::arg("weights"), py::arg("K"), py::arg("fps"), py::arg("prior"),
+      py::arg("options") = py::dict(), py::arg("callback") = py::none(),
+      "The 2D initialiser: the body fitted to keypoints (T x 22 x 2 pixels) seen by a camera with\n"
+      "intrinsics K, in the camera's frame (x right, y down, z forward). Returns dict(clip, iterations,\n"
+      "final_cost, cancelled). callback(dict) after every iteration; False cancels. Releases the GIL.");
+}
