@@ -65,7 +65,8 @@ struct ContactCleanupOptions {
   double slide_sigma = 0.002;          // m per frame: how still a joint in contact is kept
   double translation_smoothness = 0.01;  // as InitOptions
   double rotation_smoothness = 0.05;
-  int max_iterations = 10;             // Levenberg-Marquardt iterations per chunk
+  int max_iterations = 4;              // Levenberg-Marquardt iterations per chunk (3 reach what 10
+                                       // do on the example walk, to 0.1 mm and 0.1 cm/s)
   int chunk_frames = 300;              // solved in chunks of this many frames
 };
 
