@@ -7,6 +7,7 @@ import os
 import pathlib
 import shutil
 import subprocess
+import sys
 import tempfile
 
 import numpy as np
@@ -26,7 +27,10 @@ def test_reconstruct_button_shows_progress_cancels_finishes_and_undoes(tmp_path)
     track = tmp_path / "track.npz"
     np.savez(track, joints=joints + np.random.default_rng(0).normal(0, 0.04, joints.shape), fps=30.0)
     report = tmp_path / "report.json"
-    env = dict(os.environ, BLENDER_USER_SCRIPTS=tempfile.mkdtemp(dir=tmp_path))
+    # Debian's Blender embeds the system Python but takes its prefix from the first python3 on
+    # PATH: drop this interpreter's own bin folder (pyenv puts it first), or Blender finds no numpy.
+    path = os.pathsep.join(p for p in os.environ.get("PATH", "").split(os.pathsep) if not p.startswith(sys.prefix))
+    env = dict(os.environ, PATH=path, BLENDER_USER_SCRIPTS=tempfile.mkdtemp(dir=tmp_path))
     run = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1280x720x24", "blender", "--factory-startup",
                           "--python", str(ROOT / "tests" / "blender" / "modal_in_window.py"), "--", str(track),
                           str(report)], env=env, capture_output=True, text=True, timeout=300)
