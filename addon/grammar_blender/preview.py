@@ -37,6 +37,10 @@ def render_preview(collection: bpy.types.Collection, filepath: str, frame: int |
              scene.render.image_settings.file_format)
     scene.frame_set(frame)
     pelvis, forward, left = _views(armature)
+    world = None
+    if scene.world is None:  # an empty scene renders on black; a grey sky separates the horizon
+        world = scene.world = bpy.data.worlds.new("grammar_preview")
+        world.color = (0.32, 0.34, 0.38)
     cam_data = bpy.data.cameras.new("grammar_preview")
     cam_data.lens = 40
     cam = bpy.data.objects.new("grammar_preview", cam_data)
@@ -67,6 +71,9 @@ def render_preview(collection: bpy.types.Collection, filepath: str, frame: int |
         finally:
             bpy.data.objects.remove(cam)
             bpy.data.cameras.remove(cam_data)
+            if world is not None:
+                scene.world = None
+                bpy.data.worlds.remove(world)
             (scene.camera, scene.render.engine, scene.render.resolution_x, scene.render.resolution_y,
              scene.render.resolution_percentage, scene.render.filepath, frame_now,
              scene.render.image_settings.file_format) = saved
