@@ -108,19 +108,7 @@ bool solve(const RowMatrix& obs, const PosePrior& prior, const InitOptions& o, c
   }
   if (s.consecutive) {
     const int begin = s.frames.front() - s.anchor, end = s.frames.back() + 1;
-    for (int t = begin; t + 2 < end; ++t) {
-      FramePose &a = (*poses)[t], &b = (*poses)[t + 1], &c = (*poses)[t + 2];
-      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
-                                   new AccelerationResidual<3>{1.0 / o.translation_smoothness}),
-                               nullptr, a.trans, b.trans, c.trans);
-      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
-                                   new AccelerationResidual<3>{1.0 / o.rotation_smoothness}),
-                               nullptr, a.root, b.root, c.root);
-      for (int j = 0; j < kNumBodyJoints; ++j)
-        problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
-                                     new AccelerationResidual<3>{1.0 / o.rotation_smoothness}),
-                                 nullptr, a.body + 3 * j, b.body + 3 * j, c.body + 3 * j);
-    }
+    add_smoothness(&problem, poses, begin, end, o.translation_smoothness, o.rotation_smoothness);
     for (int t = begin; t < s.frames.front(); ++t) {
       FramePose& f = (*poses)[t];
       std::vector<double*> blocks = {f.trans, f.root};
@@ -302,19 +290,7 @@ MotionClip clean_contacts(const MotionClip& clip, const RowMatrix& contacts, con
       }
     }
     if (!any) continue;  // nothing in contact: the motion stays as it is
-    for (int t = begin - anchor; t + 2 < end; ++t) {
-      FramePose &a = poses[t], &b = poses[t + 1], &c = poses[t + 2];
-      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
-                                   new AccelerationResidual<3>{1.0 / o.translation_smoothness}),
-                               nullptr, a.trans, b.trans, c.trans);
-      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
-                                   new AccelerationResidual<3>{1.0 / o.rotation_smoothness}),
-                               nullptr, a.root, b.root, c.root);
-      for (int j = 0; j < kNumBodyJoints; ++j)
-        problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
-                                     new AccelerationResidual<3>{1.0 / o.rotation_smoothness}),
-                                 nullptr, a.body + 3 * j, b.body + 3 * j, c.body + 3 * j);
-    }
+    add_smoothness(&problem, &poses, begin - anchor, end, o.translation_smoothness, o.rotation_smoothness);
     // Frames before the chunk (already cleaned) and the skeleton are held.
     for (int t = begin - anchor; t < begin; ++t)
       for (double* b : frame_blocks(poses[t]))

@@ -233,19 +233,7 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
       for (double* b : frame_blocks(poses[t]))
         if (!problem.HasParameterBlock(b)) problem.AddParameterBlock(b, 3);
     }
-    for (int t = begin - anchor; t + 2 < end; ++t) {
-      FramePose &a = poses[t], &b = poses[t + 1], &c = poses[t + 2];
-      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
-                                   new AccelerationResidual<3>{1.0 / o.translation_smoothness}),
-                               nullptr, a.trans, b.trans, c.trans);
-      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
-                                   new AccelerationResidual<3>{1.0 / o.rotation_smoothness}),
-                               nullptr, a.root, b.root, c.root);
-      for (int j = 0; j < kNumBodyJoints; ++j)
-        problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>(
-                                     new AccelerationResidual<3>{1.0 / o.rotation_smoothness}),
-                                 nullptr, a.body + 3 * j, b.body + 3 * j, c.body + 3 * j);
-    }
+    add_smoothness(&problem, &poses, begin - anchor, end, o.translation_smoothness, o.rotation_smoothness);
     for (int t = begin - anchor; t < begin; ++t)
       for (double* b : frame_blocks(poses[t]))
         if (problem.HasParameterBlock(b)) problem.SetParameterBlockConstant(b);

@@ -200,6 +200,23 @@ ceres::DynamicAutoDiffCostFunction<Residual, 8>* dynamic_cost(Residual* r, int b
   return cost;
 }
 
+// Smoothness of frames begin..end-1: the second differences of the root's translation (over
+// translation_sigma) and of every rotation (over rotation_sigma) for each three consecutive frames.
+inline void add_smoothness(ceres::Problem* problem, std::vector<FramePose>* poses, int begin, int end,
+                           double translation_sigma, double rotation_sigma) {
+  using Cost = ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>;
+  for (int t = begin; t + 2 < end; ++t) {
+    FramePose &a = (*poses)[t], &b = (*poses)[t + 1], &c = (*poses)[t + 2];
+    problem->AddResidualBlock(new Cost(new AccelerationResidual<3>{1.0 / translation_sigma}), nullptr, a.trans,
+                              b.trans, c.trans);
+    problem->AddResidualBlock(new Cost(new AccelerationResidual<3>{1.0 / rotation_sigma}), nullptr, a.root, b.root,
+                              c.root);
+    for (int j = 0; j < kNumBodyJoints; ++j)
+      problem->AddResidualBlock(new Cost(new AccelerationResidual<3>{1.0 / rotation_sigma}), nullptr,
+                                a.body + 3 * j, b.body + 3 * j, c.body + 3 * j);
+  }
+}
+
 // Forwards Levenberg-Marquardt iterations to an InitCallback (solve `index` of `count`).
 struct Progress : ceres::IterationCallback {
   const InitCallback* callback = nullptr;
