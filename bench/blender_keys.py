@@ -6,7 +6,7 @@ time: keyframe_points.add + foreach_set) against keyframe_insert in a loop, in t
     build/bpy-venv/bin/python bench/blender_keys.py [--frames 10000]        # PyPI's bpy (Blender 5.x)
 
 Both write 10,000 frames x 22 bones (quaternions, 4 channels each) plus the pelvis location:
-910,000 keys. The add-on's complete scene write (armature, 153 F-curves with the contact and
+910,000 keys. The add-on's complete scene write (armature, 144 F-curves with the contact and
 ground-distance properties, body and ground meshes) is timed too. Prints one row per method and the ratio.
 """
 from __future__ import annotations
@@ -123,7 +123,7 @@ def main(argv=None) -> int:
     print(f"{'method':<44} {'seconds':>9} {'keys/s':>12}")
     print(f"{'keyframe_points.add + foreach_set (add-on)':<44} {fast:9.3f} {keys / fast:12.0f}")
     print(f"{'keyframe_insert in a loop (baseline)':<44} {slow:9.3f} {keys / slow:12.0f}")
-    print(f"{'add-on scene write (all 153 curves, meshes)':<44} {full:9.3f}")
+    print(f"{'add-on scene write (all 144 curves, meshes)':<44} {full:9.3f}")
     print(f"ratio: foreach_set is {slow / fast:.0f}x faster than keyframe_insert "
           f"(target: at most 1 s and at least 50x)")
     return 0

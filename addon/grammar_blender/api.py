@@ -62,9 +62,22 @@ def default_name(filepath: str) -> str:
     return os.path.splitext(os.path.basename(bpy.path.abspath(filepath)))[0] or "grammar"
 
 
+def unique_name(name: str) -> str:
+    """name, or name_2, name_3... so that a second reconstruction of a file gets its own names."""
+    taken = lambda n: n in bpy.data.collections or f"{n}_armature" in bpy.data.objects  # noqa: E731
+    if not taken(name):
+        return name
+    k = 2
+    while taken(f"{name}_{k}"):
+        k += 1
+    return f"{name}_{k}"
+
+
 def write(result, name: str, frame_start: int, context=None) -> bpy.types.Collection:
-    """Writes a FitResult into the context's scene (see scene.write_result)."""
+    """Writes a FitResult into the context's scene (see scene.write_result) under a name not
+    yet taken (unique_name)."""
     context = context or bpy.context
+    name = unique_name(name)
     if context.mode != "OBJECT" and context.view_layer.objects.active is not None:
         bpy.ops.object.mode_set(mode="OBJECT")
     collection = scene_writer.write_result(result, context.scene, name, frame_start, context.view_layer)
@@ -104,7 +117,7 @@ def write_track(track: grammar.Track, name: str = "", context=None) -> bpy.types
     reconstruction with."""
     context = context or bpy.context
     return scene_writer.write_track(track.joints, track.fps, context.scene,
-                                    (name or default_name(track.path)) + "_track")
+                                    unique_name((name or default_name(track.path)) + "_track"))
 
 
 def import_result(filepath: str, name: str = "", context=None) -> bpy.types.Collection:

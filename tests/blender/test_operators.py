@@ -129,3 +129,18 @@ def test_one_frame_and_missing_joints_still_reconstruct(empty_scene, addon, walk
     heads = bone_heads(collection.objects["holes_armature"], [15])
     assert np.isfinite(heads).all()
     assert np.linalg.norm(heads[0, 4] - walk["noisy"][14, 4]) < 0.15  # the knee is where a knee would be
+
+
+def test_a_second_reconstruction_gets_its_own_names_and_edit_mode_is_left(empty_scene, addon, walk):
+    first = addon.reconstruct(walk["fit"])
+    mesh = bpy.data.meshes.new("edited")
+    edited = bpy.data.objects.new("edited", mesh)
+    empty_scene.collection.objects.link(edited)
+    bpy.context.view_layer.objects.active = edited
+    bpy.ops.object.mode_set(mode="EDIT")  # the user is editing a mesh when the result comes in
+    second = addon.reconstruct(walk["fit"])
+    assert (first.name, second.name) == ("walk_fit", "walk_fit_2")
+    assert sorted(o.name for o in second.objects) == ["walk_fit_2_armature", "walk_fit_2_body", "walk_fit_2_ground"]
+    assert bpy.context.view_layer.objects.active.name == "walk_fit_2_armature"
+    assert bpy.context.mode == "OBJECT"
+    assert len(addon.compat.action_fcurves(first.objects["walk_fit_armature"])) == 3 + 22 * 4 + 22 * 2 + 9
