@@ -375,8 +375,7 @@ void RolloutObjective::first_step(const double* params, std::vector<FitTerms>* p
     s0.world[b] = fk.positions;
     FitTerms& f = (*per)[b];
     for (int j = 0; j < kNumJoints; ++j) {
-      const auto o = observed_[b].block<1, 3>(0, 3 * j);
-      if (!std::isnan(o(0))) f.data += (fk.positions.row(j) - o).squaredNorm();
+      f.data += data_term(b, 0, j, fk.positions.row(j).transpose(), nullptr);
     }
     const Eigen::VectorXd body = Eigen::Map<const Eigen::VectorXd>(p + 6, 63);
     f.initial_prior = prior_.cost(body);
@@ -430,8 +429,7 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
     FitTerms& f = (*per)[b];
     f.motion_prior += s.prior.nll(b);
     for (int j = 0; j < kNumJoints; ++j) {
-      const auto o = observed_[b].block<1, 3>(t, 3 * j);
-      if (!std::isnan(o(0))) f.data += (world.row(j) - o).squaredNorm();
+      f.data += data_term(b, t, j, world.row(j).transpose(), nullptr);
       const Vec3 dec = read3(xh + kXJoints + 3 * j);
       f.joint_consistency += (dec - fk.positions.row(j).transpose()).squaredNorm();
       if (j > 0) {
@@ -453,6 +451,47 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
       f.contact_height += pc * (above * above + below * below);
     }
   }
+}
+
+void RolloutObjective::set_keypoints(const std::vector<RowMatrix>& points, const std::vector<RowMatrix>& weights,
+                                     const Camera& camera, double pixel_sigma) {
+  if (static_cast<int>(points.size()) != windows() || static_cast<int>(weights.size()) != windows())
+    throw InvalidArgument("keypoints: expected " + std::to_string(windows()) + " windows of points and weights");
+  for (int b = 0; b < windows(); ++b)
+    if (points[b].rows() != frames_ || points[b].cols() != 2 * kNumJoints || weights[b].rows() != frames_ ||
+        weights[b].cols() != kNumJoints)
+      throw InvalidArgument("keypoints: window " + std::to_string(b) + " must be " + std::to_string(frames_) +
+                            " x 44 points and " + std::to_string(frames_) + " x 22 weights");
+  if (!(pixel_sigma > 0)) throw InvalidArgument("keypoints: pixel_sigma must be positive");
+  keypoints_ = points;
+  keypoint_weights_ = weights;
+  camera_ = camera;
+  pixel_sigma_ = pixel_sigma;
+}
+
+double RolloutObjective::data_term(int b, int t, int j, const Vec3& p, Vec3* gradient) const {
+  if (keypoints_.empty()) {
+    const Vec3 o = observed_[b].block<1, 3>(t, 3 * j).transpose();
+    if (std::isnan(o(0))) return 0.0;
+    if (gradient) *gradient = 2.0 * (p - o);
+    return (p - o).squaredNorm();
+  }
+  const double w = keypoint_weights_[b](t, j);
+  if (!(w > 0)) return 0.0;
+  const Vec3 c = camera_.R * p + camera_.t;
+  const bool clamped = c(2) < 0.05;  // behind the lens: held at 5 cm, no gradient through depth
+  const double z = clamped ? 0.05 : c(2);
+  const Mat3& K = camera_.K;
+  const Eigen::Vector2d e(K(0, 0) * c(0) / z + K(0, 2) - keypoints_[b](t, 2 * j),
+                          K(1, 1) * c(1) / z + K(1, 2) - keypoints_[b](t, 2 * j + 1));
+  const double s = e.squaredNorm(), s2 = pixel_sigma_ * pixel_sigma_, d = s + s2;
+  if (gradient) {
+    const Eigen::Vector2d de = w * 2.0 * s2 * s2 / (d * d) * e;  // d(w rho)/de, rho' = sigma^4 / d^2
+    Vec3 dc(de(0) * K(0, 0) / z, de(1) * K(1, 1) / z,
+            clamped ? 0.0 : -(de(0) * K(0, 0) * c(0) + de(1) * K(1, 1) * c(1)) / (z * z));
+    *gradient = camera_.R.transpose() * dc;
+  }
+  return w * s * s2 / d;
 }
 
 void RolloutObjective::forward(const double* params, int T) {
@@ -519,8 +558,8 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
       // dL/d(world joints): data, contact velocity (this step's and the next one's), contact height.
       JointPositions dworld = dworld_next[b];
       for (int j = 0; j < kNumJoints; ++j) {
-        const auto o = observed_[b].block<1, 3>(t, 3 * j);
-        if (!std::isnan(o(0))) dworld.row(j) += 2.0 * w.data * (world.row(j) - o);
+        Vec3 g;
+        if (data_term(b, t, j, world.row(j).transpose(), &g) != 0.0) dworld.row(j) += w.data * g.transpose();
       }
       dworld_next[b].setZero();
       if (t >= 1) {

@@ -130,7 +130,7 @@ TEST(AxisAngle, GradientFromMatrixGradientMatchesFiniteDifferences) {
 // The whole objective: analytic gradient against central differences over every parameter, on
 // two windows of real motion with noise, some joints missing, and the initialiser's motion moved
 // off the truth so that every term is active.
-void check_objective_gradient(bool interaction) {
+void check_objective_gradient(bool interaction, bool keypoints = false) {
   MotionModel model(tiny(interaction), compute_normalization(walk()->set.all()));
   model.init(11);
   for (nn::Parameter* p : model.parameters())
@@ -152,7 +152,35 @@ void check_objective_gradient(bool interaction) {
   FitWeights w;
   w.motion_prior = 0.05;  // large enough to matter against the data term in this check
   w.initial_prior = 0.01;
+  // Squared pixels are large: DESIGN.md's 2D weight keeps the value where float rounding in the
+  // networks does not swamp the finite differences.
+  if (keypoints) w.data = 1e-3;
   RolloutObjective objective(&model, prior, windows, w);
+  if (keypoints) {
+    // The windows seen by a camera 4 m away (world to camera: x right, y down, z forward), with
+    // a keypoint missing, one at half weight and one far off (where Geman-McClure flattens).
+    Camera cam;
+    cam.K << 1000, 0, 640, 0, 1000, 360, 0, 0, 1;
+    cam.R << 1, 0, 0, 0, 0, -1, 0, 1, 0;
+    cam.t = Vec3(-0.5, 1.0, 4.0);
+    std::vector<RowMatrix> points, weights;
+    for (const RowMatrix& win : windows) {
+      RowMatrix uv(T, 44), wt = RowMatrix::Ones(T, 22);
+      for (int t = 0; t < T; ++t)
+        for (int j = 0; j < kNumJoints; ++j) {
+          const Vec3 p = win.block<1, 3>(t, 3 * j).transpose();
+          const Eigen::Vector2d q = std::isnan(p(0)) ? Eigen::Vector2d(640, 360) : cam.project(p);
+          uv(t, 2 * j) = q(0);
+          uv(t, 2 * j + 1) = q(1);
+        }
+      wt(1, kLeftKnee) = 0.0;
+      wt(2, kRightElbow) = 0.5;
+      uv(3, 2 * kHead) += 500.0;
+      points.push_back(uv);
+      weights.push_back(wt);
+    }
+    objective.set_keypoints(points, weights, cam, 100.0);
+  }
   Eigen::VectorXd params = objective.initial_parameters(inits);
   std::mt19937 rng(13);
   std::normal_distribution<double> n(0.0, 0.05);
@@ -182,7 +210,10 @@ void check_objective_gradient(bool interaction) {
   }
  // The networks run in float: central differences of step 2e-3 agree to about 3e-3 (smaller
   // steps are noisier, larger ones less exact); a wrong term gives errors of order 1.
-  EXPECT_LT(worst, 1e-2) << "parameter " << where << " of " << params.size() << " (per window "
+  // With pixels the value is larger and so is its float rounding: derivatives near 1 scatter by
+  // up to 0.06 with the step (0.79 to 0.91 against an analytic 0.85) while those near 300 agree
+  // to 1e-4; 0.05 still tells a wrong term apart.
+  EXPECT_LT(worst, keypoints ? 5e-2 : 1e-2) << "parameter " << where << " of " << params.size() << " (per window "
                          << objective.parameters_per_window() << ")";
   // Only the first frames: later latents get no gradient.
   Eigen::VectorXd partial(params.size());
@@ -201,6 +232,11 @@ TEST(RolloutObjective, GradientMatchesFiniteDifferences) {
 TEST(RolloutObjective, BaselineGradientMatchesFiniteDifferences) {
   REQUIRE_WALK();
   check_objective_gradient(false);
+}
+
+TEST(RolloutObjective, KeypointGradientMatchesFiniteDifferences) {
+  REQUIRE_WALK();
+  check_objective_gradient(true, true);
 }
 
 TEST(Windows, CoverTheTrackWithTheGivenOverlap) {

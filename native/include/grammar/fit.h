@@ -16,6 +16,7 @@
 #include <functional>
 #include <vector>
 
+#include "grammar/camera.h"
 #include "grammar/init.h"
 #include "grammar/model.h"
 
@@ -127,6 +128,14 @@ class RolloutObjective {
   const FitTerms& last_terms() const { return terms_; }
   const FitTimings& timings() const { return timings_; }
 
+  // Makes 2D keypoints the data term in place of the 3D joints: per window T x 44 pixels and
+  // T x 22 weights (confidence x joint weight; 0 where none), seen by `camera` (world to camera,
+  // the world being the objective's, ground z = 0), each joint's squared pixel error under
+  // Geman-McClure of scale pixel_sigma: w sigma^2 e^2 / (e^2 + sigma^2). Throws InvalidArgument
+  // for sizes that do not match the windows.
+  void set_keypoints(const std::vector<RowMatrix>& points, const std::vector<RowMatrix>& weights,
+                     const Camera& camera, double pixel_sigma);
+
   // The rolled-out motion of every window (trans, rotations, FK joints in the window's world) and
   // the contact probabilities (T x 9; frame 0 copies frame 1's).
   void motions(const double* parameters, std::vector<MotionClip>* clips, std::vector<RowMatrix>* contacts);
@@ -138,10 +147,15 @@ class RolloutObjective {
   void rollout_step(const double* parameters, int t, std::vector<FitTerms>* per_window);
   double weighted_total(const FitTerms& terms) const;
   void backward(const double* parameters, int frames, double* gradient);
+  // The data term of joint j at step t of window b at world position p, and its gradient.
+  double data_term(int b, int t, int j, const Vec3& p, Vec3* gradient) const;
 
   MotionModel* model_;
   const PosePrior& prior_;
   std::vector<RowMatrix> observed_;
+  std::vector<RowMatrix> keypoints_, keypoint_weights_;  // empty: 3D data
+  Camera camera_;
+  double pixel_sigma_ = 100.0;
   FitWeights weights_;
   bool optimise_bones_;
   int frames_ = 0, latent_ = 0;
