@@ -21,15 +21,6 @@ RowMatrix joints_argument(const Array& a, const char* what) {
   return to_rows(a);
 }
 
-constexpr std::pair<const char*, double FitWeights::*> kWeightFields[] = {
-    {"data", &FitWeights::data},
-    {"motion_prior", &FitWeights::motion_prior},
-    {"initial_prior", &FitWeights::initial_prior},
-    {"joint_consistency", &FitWeights::joint_consistency},
-    {"bone_length", &FitWeights::bone_length},
-    {"contact_velocity", &FitWeights::contact_velocity},
-    {"contact_height", &FitWeights::contact_height},
-    {"prior_consistency", &FitWeights::prior_consistency}};
 constexpr std::pair<const char*, double FitTerms::*> kTermFields[] = {
     {"data", &FitTerms::data},
     {"motion_prior", &FitTerms::motion_prior},
@@ -40,88 +31,66 @@ constexpr std::pair<const char*, double FitTerms::*> kTermFields[] = {
     {"contact_height", &FitTerms::contact_height},
     {"prior_consistency", &FitTerms::prior_consistency},
     {"total", &FitTerms::total}};
-constexpr std::pair<const char*, int FitOptions::*> kFitIntFields[] = {
-    {"window", &FitOptions::window},
-    {"overlap", &FitOptions::overlap},
-    {"warmup_frames", &FitOptions::warmup_frames},
-    {"warmup_iterations", &FitOptions::warmup_iterations},
-    {"iterations", &FitOptions::iterations},
-    {"batch_windows", &FitOptions::batch_windows}};
-constexpr std::pair<const char*, double InitOptions::*> kInitFields[] = {
-    {"joint_sigma", &InitOptions::joint_sigma},
-    {"pose_prior_weight", &InitOptions::pose_prior_weight},
-    {"translation_smoothness", &InitOptions::translation_smoothness},
-    {"rotation_smoothness", &InitOptions::rotation_smoothness},
-    {"function_tolerance", &InitOptions::function_tolerance},
-    {"rest_pose_sigma", &InitOptions::rest_pose_sigma}};
-
 FitWeights weights_from(const py::dict& d) {
-  FitWeights w;
-  for (auto item : d) {
-    const std::string key = py::str(item.first);
-    bool known = false;
-    for (const auto& [name, field] : kWeightFields)
-      if (key == name) w.*field = item.second.cast<double>(), known = true;
-    if (!known) throw InvalidArgument("unknown fit weight '" + key + "'");
-  }
-  return w;
+  return options_from_dict<FitWeights>(d,
+                                       {{"data", &FitWeights::data},
+                                        {"motion_prior", &FitWeights::motion_prior},
+                                        {"initial_prior", &FitWeights::initial_prior},
+                                        {"joint_consistency", &FitWeights::joint_consistency},
+                                        {"bone_length", &FitWeights::bone_length},
+                                        {"contact_velocity", &FitWeights::contact_velocity},
+                                        {"contact_height", &FitWeights::contact_height},
+                                        {"prior_consistency", &FitWeights::prior_consistency}},
+                                       {}, "fit weight");
 }
 
 InitOptions init_from(const py::dict& d) {
-  InitOptions o;
-  for (auto item : d) {
-    const std::string key = py::str(item.first);
-    bool known = false;
-    for (const auto& [name, field] : kInitFields)
-      if (key == name) o.*field = item.second.cast<double>(), known = true;
-    if (key == "max_iterations") o.max_iterations = item.second.cast<int>(), known = true;
-    if (key == "chunk_frames") o.chunk_frames = item.second.cast<int>(), known = true;
-    if (key == "bone_frames") o.bone_frames = item.second.cast<int>(), known = true;
-    if (key == "threads") o.threads = item.second.cast<int>(), known = true;
-    if (!known) throw InvalidArgument("unknown initialiser option '" + key + "'");
-  }
-  return o;
+  return options_from_dict<InitOptions>(d,
+                                        {{"joint_sigma", &InitOptions::joint_sigma},
+                                         {"pose_prior_weight", &InitOptions::pose_prior_weight},
+                                         {"translation_smoothness", &InitOptions::translation_smoothness},
+                                         {"rotation_smoothness", &InitOptions::rotation_smoothness},
+                                         {"function_tolerance", &InitOptions::function_tolerance},
+                                         {"rest_pose_sigma", &InitOptions::rest_pose_sigma}},
+                                        {{"max_iterations", &InitOptions::max_iterations},
+                                         {"chunk_frames", &InitOptions::chunk_frames},
+                                         {"bone_frames", &InitOptions::bone_frames},
+                                         {"threads", &InitOptions::threads}},
+                                        "initialiser option");
 }
 
 ContactCleanupOptions cleanup_from(const py::dict& d) {
-  static const std::pair<const char*, double ContactCleanupOptions::*> kFields[] = {
-      {"threshold", &ContactCleanupOptions::threshold},
-      {"toe_height", &ContactCleanupOptions::toe_height},
-      {"other_height", &ContactCleanupOptions::other_height},
-      {"stay_sigma", &ContactCleanupOptions::stay_sigma},
-      {"contact_sigma", &ContactCleanupOptions::contact_sigma},
-      {"slide_sigma", &ContactCleanupOptions::slide_sigma},
-      {"translation_smoothness", &ContactCleanupOptions::translation_smoothness},
-      {"rotation_smoothness", &ContactCleanupOptions::rotation_smoothness}};
-  ContactCleanupOptions o;
-  for (auto item : d) {
-    const std::string key = py::str(item.first);
-    bool known = false;
-    for (const auto& [name, field] : kFields)
-      if (key == name) o.*field = item.second.cast<double>(), known = true;
-    if (key == "max_iterations") o.max_iterations = item.second.cast<int>(), known = true;
-    if (key == "chunk_frames") o.chunk_frames = item.second.cast<int>(), known = true;
-    if (!known) throw InvalidArgument("unknown contact clean-up option '" + key + "'");
-  }
-  return o;
+  using C = ContactCleanupOptions;
+  return options_from_dict<C>(d,
+                              {{"threshold", &C::threshold},
+                               {"toe_height", &C::toe_height},
+                               {"other_height", &C::other_height},
+                               {"stay_sigma", &C::stay_sigma},
+                               {"contact_sigma", &C::contact_sigma},
+                               {"slide_sigma", &C::slide_sigma},
+                               {"translation_smoothness", &C::translation_smoothness},
+                               {"rotation_smoothness", &C::rotation_smoothness}},
+                              {{"max_iterations", &C::max_iterations}, {"chunk_frames", &C::chunk_frames}},
+                              "contact clean-up option");
 }
 
 FitOptions options_from(const py::dict& d) {
-  FitOptions o;
-  for (auto item : d) {
-    const std::string key = py::str(item.first);
-    bool known = false;
-    for (const auto& [name, field] : kFitIntFields)
-      if (key == name) o.*field = item.second.cast<int>(), known = true;
-    if (key == "weights") o.weights = weights_from(item.second.cast<py::dict>()), known = true;
-    if (key == "init") o.init = init_from(item.second.cast<py::dict>()), known = true;
-    if (key == "start_smoothing") o.start_smoothing = item.second.cast<double>(), known = true;
-    if (key == "fallback_ratio") o.fallback_ratio = item.second.cast<double>(), known = true;
-    if (key == "clean_contacts") o.clean_contacts = item.second.cast<bool>(), known = true;
-    if (key == "cleanup") o.cleanup = cleanup_from(item.second.cast<py::dict>()), known = true;
-    if (!known) throw InvalidArgument("unknown fit option '" + key + "'");
-  }
-  return o;
+  return options_from_dict<FitOptions>(
+      d, {{"start_smoothing", &FitOptions::start_smoothing}, {"fallback_ratio", &FitOptions::fallback_ratio}},
+      {{"window", &FitOptions::window},
+       {"overlap", &FitOptions::overlap},
+       {"warmup_frames", &FitOptions::warmup_frames},
+       {"warmup_iterations", &FitOptions::warmup_iterations},
+       {"iterations", &FitOptions::iterations},
+       {"batch_windows", &FitOptions::batch_windows}},
+      "fit option", [](FitOptions& o, const std::string& key, py::handle value) {
+        if (key == "weights") o.weights = weights_from(value.cast<py::dict>());
+        else if (key == "init") o.init = init_from(value.cast<py::dict>());
+        else if (key == "cleanup") o.cleanup = cleanup_from(value.cast<py::dict>());
+        else if (key == "clean_contacts") o.clean_contacts = value.cast<bool>();
+        else return false;
+        return true;
+      });
 }
 
 py::dict terms_dict(const FitTerms& t) {

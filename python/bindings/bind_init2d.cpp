@@ -16,23 +16,15 @@ using namespace grammar::py_convert;
 namespace {
 
 Init2DOptions init2d_from(const py::dict& d) {
-  static const std::pair<const char*, double Init2DOptions::*> kFields[] = {
-      {"pixel_sigma", &Init2DOptions::pixel_sigma},
-      {"pose_prior_weight", &Init2DOptions::pose_prior_weight},
-      {"translation_smoothness", &Init2DOptions::translation_smoothness},
-      {"rotation_smoothness", &Init2DOptions::rotation_smoothness},
-      {"height", &Init2DOptions::height}};
-  Init2DOptions o;
-  for (auto item : d) {
-    const std::string key = py::str(item.first);
-    bool known = false;
-    for (const auto& [name, field] : kFields)
-      if (key == name) o.*field = item.second.cast<double>(), known = true;
-    if (key == "max_iterations") o.max_iterations = item.second.cast<int>(), known = true;
-    if (key == "chunk_frames") o.chunk_frames = item.second.cast<int>(), known = true;
-    if (!known) throw InvalidArgument("unknown 2D initialiser option '" + key + "'");
-  }
-  return o;
+  using O = Init2DOptions;
+  return options_from_dict<O>(d,
+                              {{"pixel_sigma", &O::pixel_sigma},
+                               {"pose_prior_weight", &O::pose_prior_weight},
+                               {"translation_smoothness", &O::translation_smoothness},
+                               {"rotation_smoothness", &O::rotation_smoothness},
+                               {"height", &O::height}},
+                              {{"max_iterations", &O::max_iterations}, {"chunk_frames", &O::chunk_frames}},
+                              "2D initialiser option");
 }
 
 }  // namespace

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <exception>
+#include <initializer_list>
 #include <utility>
 
 #include <cmath>
@@ -90,5 +91,33 @@ class PythonProgress {
   std::exception_ptr error_;
   bool interrupted_ = false;
 };
+
+// An options struct from a dict of its fields: each key names a double field in `doubles`, an int
+// field in `ints`, or is taken by `other(options, key, value)` (for nested and odd fields); any
+// other key throws "unknown <what> '<key>'". Fields not in the dict keep their defaults.
+template <class T>
+using DoubleFields = std::initializer_list<std::pair<const char*, double T::*>>;
+template <class T>
+using IntFields = std::initializer_list<std::pair<const char*, int T::*>>;
+
+template <class T, class Other>
+T options_from_dict(const py::dict& d, DoubleFields<T> doubles, IntFields<T> ints, const char* what, Other other) {
+  T o;
+  for (auto item : d) {
+    const std::string key = py::str(item.first);
+    bool known = other(o, key, item.second);
+    for (const auto& [name, field] : doubles)
+      if (key == name) o.*field = item.second.template cast<double>(), known = true;
+    for (const auto& [name, field] : ints)
+      if (key == name) o.*field = item.second.template cast<int>(), known = true;
+    if (!known) throw InvalidArgument(std::string("unknown ") + what + " '" + key + "'");
+  }
+  return o;
+}
+
+template <class T>
+T options_from_dict(const py::dict& d, DoubleFields<T> doubles, IntFields<T> ints, const char* what) {
+  return options_from_dict<T>(d, doubles, ints, what, [](T&, const std::string&, py::handle) { return false; });
+}
 
 }  // namespace grammar::py_convert
