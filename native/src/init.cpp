@@ -171,9 +171,7 @@ InitResult fit_initial(const RowMatrix& observed, double fps, const PosePrior& p
   for (int j = 1; j < kNumJoints; ++j) rest.row(j) *= prior.mean_bone_lengths()(j);
   std::vector<FramePose> poses = starting_poses(obs, rest);
   double offsets[kBones];
-  for (int j = 1; j < kNumJoints; ++j)
-    for (int c = 0; c < 3; ++c)
-      offsets[3 * (j - 1) + c] = prior.bone_directions()(j, c) * prior.mean_bone_lengths()(j);
+  to_bones(rest, offsets);
 
   InitResult result;
   if (T <= o.chunk_frames) {
@@ -203,19 +201,7 @@ InitResult fit_initial(const RowMatrix& observed, double fps, const PosePrior& p
     }
   }
 
-  MotionClip& clip = result.clip;
-  clip.fps = fps;
-  clip.offsets.setZero();
-  for (int j = 1; j < kNumJoints; ++j)
-    for (int c = 0; c < 3; ++c) clip.offsets(j, c) = offsets[3 * (j - 1) + c];
-  clip.trans.resize(T, 3);
-  clip.rotations.resize(T, 3 * kNumJoints);
-  for (int t = 0; t < T; ++t) {
-    for (int k = 0; k < 3; ++k) clip.trans(t, k) = poses[t].trans[k], clip.rotations(t, k) = poses[t].root[k];
-    for (int k = 0; k < 3 * kNumBodyJoints; ++k) clip.rotations(t, 3 + k) = poses[t].body[k];
-  }
-  clip.joints.resize(T, 3 * kNumJoints);
-  update_joints(clip);
+  result.clip = clip_from_poses(poses, from_bones(offsets), fps);
   return result;
 }
 
@@ -249,8 +235,7 @@ MotionClip clean_contacts(const MotionClip& clip, const RowMatrix& contacts, con
     for (int k = 0; k < 3 * kNumBodyJoints; ++k) poses[t].body[k] = rotations(t, 3 + k);
   }
   double offsets[kBones];
-  for (int j = 1; j < kNumJoints; ++j)
-    for (int c = 0; c < 3; ++c) offsets[3 * (j - 1) + c] = clip.offsets(j, c);
+  to_bones(clip.offsets, offsets);
   const ContactOptions labels;
   auto touching = [&](int t, int c) { return contacts(t, c) > o.threshold; };
 
@@ -304,13 +289,7 @@ MotionClip clean_contacts(const MotionClip& clip, const RowMatrix& contacts, con
     ceres::Solve(options, &problem, &summary);
   }
 
-  MotionClip out = clip;
-  for (int t = 0; t < T; ++t) {
-    for (int k = 0; k < 3; ++k) out.trans(t, k) = poses[t].trans[k], out.rotations(t, k) = poses[t].root[k];
-    for (int k = 0; k < 3 * kNumBodyJoints; ++k) out.rotations(t, 3 + k) = poses[t].body[k];
-  }
-  update_joints(out);
-  return out;
+  return clip_from_poses(poses, clip.offsets, clip.fps);
 }
 
 }  // namespace grammar

@@ -203,8 +203,7 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
   for (int j = 1; j < kNumJoints; ++j) offsets.row(j) *= prior.mean_bone_lengths()(j);
   offsets *= (o.height > 0 ? o.height : kDefaultHeight) / skeleton_height(offsets);
   double bones[kBones];
-  for (int j = 1; j < kNumJoints; ++j)
-    for (int c = 0; c < 3; ++c) bones[3 * (j - 1) + c] = offsets(j, c);
+  to_bones(offsets, bones);
   std::vector<FramePose> poses = starting_poses_2d(points, conf, K, offsets);
   fit_roots(points, conf, weights, K, bones, o.pixel_sigma, &poses);
   std::vector<std::vector<int>> chains(kNumJoints);
@@ -256,17 +255,7 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
     }
   }
 
-  MotionClip& clip = result.clip;
-  clip.fps = fps;
-  clip.offsets = offsets;
-  clip.trans.resize(T, 3);
-  clip.rotations.resize(T, 3 * kNumJoints);
-  for (int t = 0; t < T; ++t) {
-    for (int k = 0; k < 3; ++k) clip.trans(t, k) = poses[t].trans[k], clip.rotations(t, k) = poses[t].root[k];
-    for (int k = 0; k < 3 * kNumBodyJoints; ++k) clip.rotations(t, 3 + k) = poses[t].body[k];
-  }
-  clip.joints.resize(T, 3 * kNumJoints);
-  update_joints(clip);
+  result.clip = clip_from_poses(poses, offsets, fps);
   return result;
 }
 

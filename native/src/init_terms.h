@@ -22,6 +22,36 @@ struct FramePose {
   double body[3 * kNumBodyJoints];
 };
 
+// A skeleton's rest offsets as the kBones numbers of a parameter block (the pelvis's, always
+// zero, left out), and back.
+inline void to_bones(const Offsets& offsets, double* bones) {
+  for (int j = 1; j < kNumJoints; ++j)
+    for (int c = 0; c < 3; ++c) bones[3 * (j - 1) + c] = offsets(j, c);
+}
+inline Offsets from_bones(const double* bones) {
+  Offsets offsets = Offsets::Zero();
+  for (int j = 1; j < kNumJoints; ++j)
+    for (int c = 0; c < 3; ++c) offsets(j, c) = bones[3 * (j - 1) + c];
+  return offsets;
+}
+
+// The motion of per-frame poses on a skeleton, its joints by forward kinematics.
+inline MotionClip clip_from_poses(const std::vector<FramePose>& poses, const Offsets& offsets, double fps) {
+  const int T = static_cast<int>(poses.size());
+  MotionClip clip;
+  clip.fps = fps;
+  clip.offsets = offsets;
+  clip.trans.resize(T, 3);
+  clip.rotations.resize(T, 3 * kNumJoints);
+  for (int t = 0; t < T; ++t) {
+    for (int k = 0; k < 3; ++k) clip.trans(t, k) = poses[t].trans[k], clip.rotations(t, k) = poses[t].root[k];
+    for (int k = 0; k < 3 * kNumBodyJoints; ++k) clip.rotations(t, 3 + k) = poses[t].body[k];
+  }
+  clip.joints.resize(T, 3 * kNumJoints);
+  update_joints(clip);
+  return clip;
+}
+
 // Forward kinematics of one frame on T (double or a Ceres Jet): 22 joint positions, row-major.
 template <typename T>
 void frame_joints(const T* trans, const T* root, const T* const* body, const T* offsets, T* positions) {
