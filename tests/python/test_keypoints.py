@@ -82,7 +82,7 @@ def test_coco17_in_both_json_kinds(tmp_path):
     assert np.allclose(a.points[ok], b.points[ok], equal_nan=True)
 
 
-def test_mediapipe_json_normalised_and_caliscope_csv(tmp_path):
+def test_mediapipe_json_in_image_normalised_coordinates(tmp_path):
     raw = detector_track("mediapipe")
     frames = [[{"x": x / 1920, "y": y / 1080, "visibility": c} for x, y, c in f] for f in raw]
     (tmp_path / "mp.json").write_text(json.dumps(frames))
