@@ -212,23 +212,13 @@ MotionClip clean_contacts(const MotionClip& clip, const RowMatrix& contacts, con
                           std::to_string(contacts.rows()) + " x " + std::to_string(contacts.cols()));
   if (!(o.stay_sigma > 0 && o.contact_sigma > 0 && o.slide_sigma > 0 && o.chunk_frames >= 3))
     throw InvalidArgument("contact clean-up options: sigmas must be positive and chunks at least 3 frames");
-  // Rotations as a continuous path: of the axis-angle vectors of one rotation (w and
-  // w (1 - 2 pi / |w|)), each frame takes the one nearest the last frame's, else the
-  // smoothness terms would see a jump of 2 pi wherever a rotation passes a half-turn.
+  // Rotations as a continuous path (nearest_axis_angle).
   RowMatrix rotations = clip.rotations;
   for (int t = 1; t < T; ++t)
-    for (int j = 0; j < kNumJoints; ++j) {
-      const Vec3 given = rotations.block<1, 3>(t, 3 * j).transpose();
-      const Vec3 previous = rotations.block<1, 3>(t - 1, 3 * j).transpose();
-      const double angle = given.norm();
-      if (angle < 1e-9) continue;
-      Vec3 w = given;
-      for (int turns = -2; turns <= 2; ++turns) {
-        const Vec3 other = given * (1.0 + 2.0 * M_PI * turns / angle);
-        if ((other - previous).norm() < (w - previous).norm()) w = other;
-      }
-      rotations.block<1, 3>(t, 3 * j) = w.transpose();
-    }
+    for (int j = 0; j < kNumJoints; ++j)
+      rotations.block<1, 3>(t, 3 * j) = nearest_axis_angle(rotations.block<1, 3>(t, 3 * j).transpose(),
+                                                           rotations.block<1, 3>(t - 1, 3 * j).transpose())
+                                            .transpose();
   std::vector<FramePose> poses(T);
   for (int t = 0; t < T; ++t) {
     for (int k = 0; k < 3; ++k) poses[t].trans[k] = clip.trans(t, k), poses[t].root[k] = rotations(t, k);

@@ -30,6 +30,12 @@ double skeleton_height(const Offsets& offsets) {
   return p(kHead, 2) - std::min(p(kLeftFoot, 2), p(kRightFoot, 2)) + 0.17;
 }
 
+Offsets mean_skeleton(const PosePrior& prior) {
+  Offsets offsets = prior.bone_directions();
+  for (int j = 1; j < kNumJoints; ++j) offsets.row(j) *= prior.mean_bone_lengths()(j);
+  return offsets;
+}
+
 namespace {
 
 using namespace init_terms;
@@ -122,28 +128,35 @@ std::vector<FramePose> starting_poses_2d(const RowMatrix& points, const RowMatri
 }
 
 // Each frame's root (translation and orientation) fitted to the torso keypoints with the body
-// in the rest pose, from four headings a quarter-turn apart; the best fit is kept. This finds
-// which way the person faces (monocular 2D cannot rotate far from a bad start) and how far away
-// they are, given the skeleton's size.
+// in the rest pose, from four headings a quarter-turn apart. This finds which way the person
+// faces (monocular 2D cannot rotate far from a bad start) and how far away they are, given the
+// skeleton's size. Of each frame's four fits, the track keeps the sequence with the lowest
+// reprojection cost plus a cost on turning and moving between frames (dynamic programming), so
+// that the root follows the person instead of flipping between mirror-image fits; the root's
+// axis-angle vectors are then made a continuous path.
 void fit_roots(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights, const Mat3& K,
                const double* bones, double pixel_sigma, std::vector<FramePose>* poses) {
   static const int torso[] = {kPelvis, kLeftHip, kRightHip, kSpine1, kSpine2, kSpine3, kNeck,
                               kLeftCollar, kRightCollar, kLeftShoulder, kRightShoulder, kHead};
-  bool tracked = false;
-  for (size_t t = 0; t < poses->size(); ++t) {
-    FramePose best = (*poses)[t];
-    double best_cost = std::numeric_limits<double>::infinity();
-    // Four headings, and where the last frame ended (which wins ties, so that the root follows
-    // the person rather than flipping between mirror-image fits).
-    const int starts = tracked ? 5 : 4;
+  constexpr int kHeadings = 4;
+  constexpr double kTurnCost = 500.0;  // per rad^2 between frames (a half-turn: about 5000 px^2)
+  constexpr double kMoveCost = 500.0;  // per m^2 between frames
+  const int T = static_cast<int>(poses->size());
+  std::vector<std::vector<FramePose>> fits(T);
+  std::vector<std::vector<double>> costs(T);
+  for (int t = 0; t < T; ++t) {
+    // The four headings, and the last frame's best fit carried on (the root's usual case).
+    const int starts = t > 0 ? kHeadings + 1 : kHeadings;
     for (int start = 0; start < starts; ++start) {
       FramePose f = (*poses)[t];
-      const bool previous = start == 4;
-      const Vec3 aa = previous ? Vec3(Eigen::Map<const Vec3>((*poses)[t - 1].root))
-                               : log_so3(exp_so3(Vec3(0.0, -0.5 * M_PI * start, 0.0)) * upright(true));
-      for (int k = 0; k < 3; ++k) f.root[k] = aa(k);
-      if (previous)
-        for (int k = 0; k < 3; ++k) f.trans[k] = (*poses)[t - 1].trans[k];
+      if (start == kHeadings) {
+        const size_t best = std::min_element(costs[t - 1].begin(), costs[t - 1].end()) - costs[t - 1].begin();
+        f = fits[t - 1][best];
+        std::copy(std::begin((*poses)[t].body), std::end((*poses)[t].body), f.body);
+      } else {
+        const Vec3 aa = log_so3(exp_so3(Vec3(0.0, -0.5 * M_PI * start, 0.0)) * upright(true));
+        for (int k = 0; k < 3; ++k) f.root[k] = aa(k);
+      }
       ceres::Problem problem;
       int terms = 0;
       for (int j : torso) {
@@ -157,7 +170,7 @@ void fit_roots(const RowMatrix& points, const RowMatrix& confidence, const Eigen
             new ceres::ScaledLoss(new GemanMcClure(pixel_sigma), w, ceres::TAKE_OWNERSHIP), chain_blocks(f, chain));
         ++terms;
       }
-      if (terms < 4) break;  // too little to say: keep the starting pose
+      if (terms < 4) break;  // too little to say: the frame keeps its starting pose
       for (int b = 0; b < kNumBodyJoints; ++b)
         if (problem.HasParameterBlock(f.body + 3 * b)) problem.SetParameterBlockConstant(f.body + 3 * b);
       ceres::Solver::Options options;
@@ -165,11 +178,48 @@ void fit_roots(const RowMatrix& points, const RowMatrix& confidence, const Eigen
       options.logging_type = ceres::SILENT;
       ceres::Solver::Summary summary;
       ceres::Solve(options, &problem, &summary);
-      const double cost = previous ? 0.95 * summary.final_cost : summary.final_cost;
-      if (f.trans[2] > 0 && cost < best_cost) best_cost = cost, best = f;
+      if (f.trans[2] > 0) {
+        fits[t].push_back(f);
+        costs[t].push_back(summary.final_cost);
+      }
     }
-    tracked = std::isfinite(best_cost);
-    (*poses)[t] = best;
+    if (fits[t].empty()) {
+      fits[t].push_back((*poses)[t]);
+      costs[t].push_back(0.0);
+    }
+  }
+  // Viterbi over the fits.
+  auto transition = [&](const FramePose& a, const FramePose& b) {
+    const Mat3 Ra = exp_so3(Eigen::Map<const Vec3>(a.root)), Rb = exp_so3(Eigen::Map<const Vec3>(b.root));
+    const double turn = log_so3(Ra.transpose() * Rb).squaredNorm();
+    const double move = (Eigen::Map<const Vec3>(a.trans) - Eigen::Map<const Vec3>(b.trans)).squaredNorm();
+    return kTurnCost * turn + kMoveCost * move;
+  };
+  std::vector<std::vector<double>> total(T);
+  std::vector<std::vector<int>> from(T);
+  total[0] = costs[0];
+  from[0].assign(fits[0].size(), -1);
+  for (int t = 1; t < T; ++t) {
+    for (size_t b = 0; b < fits[t].size(); ++b) {
+      double best = std::numeric_limits<double>::infinity();
+      int arg = 0;
+      for (size_t a = 0; a < fits[t - 1].size(); ++a) {
+        const double c = total[t - 1][a] + transition(fits[t - 1][a], fits[t][b]);
+        if (c < best) best = c, arg = static_cast<int>(a);
+      }
+      total[t].push_back(best + costs[t][b]);
+      from[t].push_back(arg);
+    }
+  }
+  int k = static_cast<int>(std::min_element(total[T - 1].begin(), total[T - 1].end()) - total[T - 1].begin());
+  for (int t = T - 1; t >= 0; --t) {
+    (*poses)[t] = fits[t][k];
+    k = from[t][k];
+  }
+  for (int t = 1; t < T; ++t) {
+    const Vec3 previous = Eigen::Map<const Vec3>((*poses)[t - 1].root);
+    Eigen::Map<Vec3> root((*poses)[t].root);
+    root = nearest_axis_angle(root, previous);
   }
 }
 
@@ -189,7 +239,7 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
   if (!(K(0, 0) > 0 && K(1, 1) > 0 && K(2, 2) == 1 && K(2, 0) == 0 && K(2, 1) == 0 && K.allFinite()))
     throw InvalidArgument("camera: K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with positive focal lengths");
   if (!(fps > 0) || !std::isfinite(fps)) throw InvalidArgument("frame rate must be positive, got " + std::to_string(fps));
-  if (!(o.pixel_sigma > 0 && o.translation_smoothness > 0 && o.rotation_smoothness > 0 && o.chunk_frames >= 3 &&
+  if (!(o.pixel_sigma > 0 && o.refine_sigma >= 0 && o.translation_smoothness > 0 && o.rotation_smoothness > 0 && o.chunk_frames >= 3 &&
         o.height >= 0))
     throw InvalidArgument("2D initialiser options: sigmas must be positive, the height not negative, chunks >= 3");
   RowMatrix conf = confidence;
@@ -199,9 +249,8 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
       if (!(std::isfinite(conf(t, j)) && conf(t, j) >= 0) || !finite) conf(t, j) = 0.0;
     }
 
-  Offsets offsets = prior.bone_directions();
-  for (int j = 1; j < kNumJoints; ++j) offsets.row(j) *= prior.mean_bone_lengths()(j);
-  offsets *= (o.height > 0 ? o.height : kDefaultHeight) / skeleton_height(offsets);
+  Offsets offsets = mean_skeleton(prior);
+  if (o.height > 0) offsets *= o.height / skeleton_height(offsets);
   double bones[kBones];
   to_bones(offsets, bones);
   std::vector<FramePose> poses = starting_poses_2d(points, conf, K, offsets);
@@ -211,7 +260,12 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
 
   InitResult result;
   const int chunks = (T + o.chunk_frames - 1) / o.chunk_frames;
-  for (int begin = 0; begin < T; begin += o.chunk_frames) {
+  // Graduated robustness: the first pass at pixel_sigma, where the rest-pose start is far off;
+  // the second at refine_sigma, where detector outliers stop pulling.
+  std::vector<double> sigmas = {o.pixel_sigma};
+  if (o.refine_sigma > 0 && o.refine_sigma < o.pixel_sigma) sigmas.push_back(o.refine_sigma);
+  for (int begin = 0; begin < T && !result.cancelled; begin += o.chunk_frames)
+  for (const double sigma : sigmas) {
     const int end = std::min(T, begin + o.chunk_frames), anchor = std::min(begin, 2);
     ceres::Problem problem;
     for (int t = begin; t < end; ++t) {
@@ -222,7 +276,7 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
         auto* cost = dynamic_cost(new ReprojectionResidual{j, chains[j], bones, K(0, 0), K(1, 1), K(0, 2), K(1, 2),
                                                            points(t, 2 * j), points(t, 2 * j + 1)},
                                   n, 2);
-        problem.AddResidualBlock(cost, new ceres::ScaledLoss(new GemanMcClure(o.pixel_sigma), w, ceres::TAKE_OWNERSHIP),
+        problem.AddResidualBlock(cost, new ceres::ScaledLoss(new GemanMcClure(sigma), w, ceres::TAKE_OWNERSHIP),
                                  chain_blocks(poses[t], chains[j]));
       }
       std::vector<double*> body;

@@ -232,6 +232,20 @@ ceres::DynamicAutoDiffCostFunction<Residual, 8>* dynamic_cost(Residual* r, int b
 
 // Smoothness of frames begin..end-1: the second differences of the root's translation (over
 // translation_sigma) and of every rotation (over rotation_sigma) for each three consecutive frames.
+// Of the axis-angle vectors of one rotation (w, and w (1 + 2 pi k / |w|) for k = -2 .. 2), the
+// one nearest `previous`: a sequence made of these is a continuous path, where the smoothness
+// terms would otherwise see a jump of 2 pi wherever a rotation passes a half-turn.
+inline Vec3 nearest_axis_angle(const Vec3& given, const Vec3& previous) {
+  const double angle = given.norm();
+  if (angle < 1e-9) return given;
+  Vec3 w = given;
+  for (int turns = -2; turns <= 2; ++turns) {
+    const Vec3 other = given * (1.0 + 2.0 * M_PI * turns / angle);
+    if ((other - previous).norm() < (w - previous).norm()) w = other;
+  }
+  return w;
+}
+
 inline void add_smoothness(ceres::Problem* problem, std::vector<FramePose>* poses, int begin, int end,
                            double translation_sigma, double rotation_sigma) {
   using Cost = ceres::AutoDiffCostFunction<AccelerationResidual<3>, 3, 3, 3, 3>;

@@ -109,12 +109,21 @@ TEST(Camera, DefaultIntrinsicsAndProjection) {
   EXPECT_THROW(Camera::from_image_size(0, 10), InvalidArgument);
 }
 
+// The walk clip (CMU 01_01) is forward jumps: its accelerations are well beyond the defaults'
+// smoothness, which suit everyday motion (the benchmark's, eval_video.py), so these tests loosen it.
+Init2DOptions jumping() {
+  Init2DOptions o;
+  o.translation_smoothness = 0.003;
+  o.rotation_smoothness = 0.015;
+  return o;
+}
+
 TEST(Initialiser2D, RecoversTheMotionInTheCameraFrameAtTheRightDepth) {
   REQUIRE_WALK();
   const MotionClip truth = on_mean_skeleton(slice(walk()->clip, 100, 190));
   const Camera cam = test_camera(truth);
   const View v = view(truth, cam, 3.0, 1);
-  Init2DOptions o;
+  Init2DOptions o = jumping();
   o.height = skeleton_height(truth.offsets);  // the person's height is known
   const InitResult init = fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), o);
   ASSERT_TRUE(init.clip.joints.allFinite());
@@ -139,7 +148,7 @@ TEST(Initialiser2D, OutliersAndGapsAreBorneRobustly) {
   const MotionClip truth = on_mean_skeleton(slice(walk()->clip, 100, 190));
   const Camera cam = test_camera(truth);
   View v = view(truth, cam, 3.0, 2);
-  Init2DOptions o;
+  Init2DOptions o = jumping();
   o.height = skeleton_height(truth.offsets);
   const double clean = centred_error(
       fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), o).clip.joints,
@@ -163,9 +172,15 @@ TEST(Initialiser2D, OutliersAndGapsAreBorneRobustly) {
   v.confidence.col(kLeftWrist).setZero();        // a joint never seen
   const InitResult gaps = fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), o);
   ASSERT_TRUE(gaps.clip.joints.allFinite());
-  // Where the person was seen, the fit is as good; the gap is bridged by smoothness.
-  RowMatrix fitted = gaps.clip.joints.bottomRows(60), truth_seen = v.camera_joints.bottomRows(60);
-  EXPECT_LT(centred_error(fitted, truth_seen), clean + 0.03) << "clean " << clean;
+  // Where the person was seen, the fit is about as good as with no gap (the left wrist, never
+  // seen now, is left out of both); the gap is bridged by smoothness.
+  auto seen_error = [&](const RowMatrix& joints) {
+    RowMatrix a = joints.bottomRows(60), b = v.camera_joints.bottomRows(60);
+    a.middleCols(3 * kLeftWrist, 3).setZero();
+    b.middleCols(3 * kLeftWrist, 3).setZero();
+    return centred_error(a, b);
+  };
+  EXPECT_LT(seen_error(gaps.clip.joints), seen_error(outliers.clip.joints) + 0.03) << "robust " << robust;
 }
 
 TEST(Initialiser2D, BadInputIsRefused) {

@@ -4,8 +4,8 @@
 // smoothness of the root and of every rotation; Ceres, sparse over frames.
 //
 // The monocular scale is fixed by the body's size: the skeleton is the training data's mean
-// rest pose scaled to the person's height (Init2DOptions::height), and the root's depth follows
-// from it. Starting values put the body upright (the camera's -y) at the depth where its torso
+// rest pose (mean_skeleton), scaled to the person's height where one is given
+// (Init2DOptions::height), and the root's depth follows from it. Starting values put the body upright (the camera's -y) at the depth where its torso
 // has its observed length in pixels, facing the camera or away from it as the shoulders say.
 //
 //   InitResult init = fit_initial_2d(points, confidence, weights, K, 30.0, prior);  // camera frame
@@ -17,10 +17,14 @@ namespace grammar {
 
 struct Init2DOptions {
   double pixel_sigma = 100.0;            // px: Geman-McClure scale of the reprojection error (DESIGN.md)
+  double refine_sigma = 15.0;            // px: the same for a second pass (0: none)
   double pose_prior_weight = 1.0;        // on the pose prior's negative log-likelihood
-  double translation_smoothness = 0.01;  // m per frame^2: sigma of the root's acceleration
-  double rotation_smoothness = 0.05;     // rad per frame^2: sigma of each rotation's acceleration
-  double height = 0.0;                   // m: the person's height; 0 takes kDefaultHeight
+  // Sigmas of the root's and every rotation's acceleration. Pixels leave depth free, so these
+  // are tight: at 0.01 m and 0.05 rad the legs swing in depth from frame to frame (joint
+  // accelerations 10x the truth's on the benchmark clips, eval_video.py).
+  double translation_smoothness = 0.001;  // m per frame^2
+  double rotation_smoothness = 0.005;     // rad per frame^2
+  double height = 0.0;                   // m: the person's height; 0 keeps the mean skeleton's
   int max_iterations = 30;               // Levenberg-Marquardt iterations per chunk
   int chunk_frames = 300;                // longer tracks are solved in chunks of this many frames
 };
@@ -29,7 +33,10 @@ struct Init2DOptions {
 // toe joints in the rest pose, plus 0.17 m for the crown above the head joint and the toe
 // joint's height above the floor.
 double skeleton_height(const Offsets& offsets);
-constexpr double kDefaultHeight = 1.70;  // m, when the user gives none
+
+// The training data's mean skeleton (the prior's rest directions and mean bone lengths). It
+// stands 1.48 m tall by skeleton_height: the motion model knows bodies of about this size best.
+Offsets mean_skeleton(const PosePrior& prior);
 
 // points: T x 44 (22 joints x (u, v) pixels, NaN where none); confidence: T x 22 in [0, 1];
 // weights: 22 (per joint, 0 for none). The result's clip is in the camera's frame, on the
