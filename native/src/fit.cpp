@@ -11,6 +11,7 @@
 
 #include "grammar/errors.h"
 #include "grammar/state.h"
+#include "fit_windows.h"
 
 namespace grammar {
 namespace {
@@ -40,6 +41,20 @@ Mat3 rot_z_derivative(double a) {
   R << -std::sin(a), -std::cos(a), 0, std::cos(a), -std::sin(a), 0, 0, 0, 0;
   return R;
 }
+
+Mat3 rot_x(double a) { return Eigen::AngleAxisd(a, Vec3::UnitX()).toRotationMatrix(); }
+Mat3 rot_y(double a) { return Eigen::AngleAxisd(a, Vec3::UnitY()).toRotationMatrix(); }
+Mat3 rot_x_derivative(double a) {
+  Mat3 d;
+  d << 0, 0, 0, 0, -std::sin(a), -std::cos(a), 0, std::cos(a), -std::sin(a);
+  return d;
+}
+Mat3 rot_y_derivative(double a) {
+  Mat3 d;
+  d << -std::sin(a), 0, std::cos(a), 0, 0, 0, -std::cos(a), 0, -std::sin(a);
+  return d;
+}
+Vec3 camera_centre(const Camera& c) { return -c.R.transpose() * c.t; }
 
 Mat3 read_matrix(const double* p) { return Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(p); }
 void write_matrix(const Mat3& R, double* out) {
@@ -274,6 +289,7 @@ Eigen::VectorXd RolloutObjective::initial_parameters(const std::vector<MotionCli
       for (int k = 0; k < latent_; ++k)
         params[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters + t * latent_ + k] =
             z(k, static_cast<Eigen::Index>(b) * (T - 1) + t);
+  if (optimise_camera_) params(static_cast<Eigen::Index>(B) * P + 2) = camera_centre(camera0_).z();
   reencode(params.data(), init, 1, T);
   return params;
 }
@@ -454,7 +470,7 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
 }
 
 void RolloutObjective::set_keypoints(const std::vector<RowMatrix>& points, const std::vector<RowMatrix>& weights,
-                                     const Camera& camera, double pixel_sigma) {
+                                     const Camera& camera, double pixel_sigma, bool optimise_camera) {
   if (static_cast<int>(points.size()) != windows() || static_cast<int>(weights.size()) != windows())
     throw InvalidArgument("keypoints: expected " + std::to_string(windows()) + " windows of points and weights");
   for (int b = 0; b < windows(); ++b)
@@ -465,11 +481,23 @@ void RolloutObjective::set_keypoints(const std::vector<RowMatrix>& points, const
   if (!(pixel_sigma > 0)) throw InvalidArgument("keypoints: pixel_sigma must be positive");
   keypoints_ = points;
   keypoint_weights_ = weights;
-  camera_ = camera;
+  camera_ = camera0_ = camera;
   pixel_sigma_ = pixel_sigma;
+  optimise_camera_ = optimise_camera;
 }
 
-double RolloutObjective::data_term(int b, int t, int j, const Vec3& p, Vec3* gradient) const {
+Camera RolloutObjective::camera(const double* params) const {
+  if (!optimise_camera_) return camera_;
+  const double* q = params + static_cast<Eigen::Index>(windows()) * parameters_per_window();
+  Camera c = camera0_;
+  c.R = camera0_.R * rot_x(q[0]) * rot_y(q[1]);
+  Vec3 centre = camera_centre(camera0_);
+  centre.z() = q[2];
+  c.t = -c.R * centre;
+  return c;
+}
+
+double RolloutObjective::data_term(int b, int t, int j, const Vec3& p, Vec3* gradient, Vec3* camera_gradient) const {
   if (keypoints_.empty()) {
     const Vec3 o = observed_[b].block<1, 3>(t, 3 * j).transpose();
     if (std::isnan(o(0))) return 0.0;
@@ -477,25 +505,50 @@ double RolloutObjective::data_term(int b, int t, int j, const Vec3& p, Vec3* gra
     return (p - o).squaredNorm();
   }
   const double w = keypoint_weights_[b](t, j);
-  if (!(w > 0)) return 0.0;
+  const bool anchored = !anchors_.empty() && !std::isnan(anchors_[b](t, 3 * j));
+  if (!(w > 0) && !anchored) return 0.0;
   const Vec3 c = camera_.R * p + camera_.t;
-  const bool clamped = c(2) < 0.05;  // behind the lens: held at 5 cm, no gradient through depth
-  const double z = clamped ? 0.05 : c(2);
-  const Mat3& K = camera_.K;
-  const Eigen::Vector2d e(K(0, 0) * c(0) / z + K(0, 2) - keypoints_[b](t, 2 * j),
-                          K(1, 1) * c(1) / z + K(1, 2) - keypoints_[b](t, 2 * j + 1));
-  const double s = e.squaredNorm(), s2 = pixel_sigma_ * pixel_sigma_, d = s + s2;
-  if (gradient) {
+  double value = 0.0;
+  Vec3 dc = Vec3::Zero();  // d value / d c
+  if (w > 0) {
+    const bool clamped = c(2) < 0.05;  // behind the lens: held at 5 cm, no gradient through depth
+    const double z = clamped ? 0.05 : c(2);
+    const Mat3& K = camera_.K;
+    const Eigen::Vector2d e(K(0, 0) * c(0) / z + K(0, 2) - keypoints_[b](t, 2 * j),
+                            K(1, 1) * c(1) / z + K(1, 2) - keypoints_[b](t, 2 * j + 1));
+    const double s = e.squaredNorm(), s2 = pixel_sigma_ * pixel_sigma_, d = s + s2;
+    value += w * s * s2 / d;
     const Eigen::Vector2d de = w * 2.0 * s2 * s2 / (d * d) * e;  // d(w rho)/de, rho' = sigma^4 / d^2
-    Vec3 dc(de(0) * K(0, 0) / z, de(1) * K(1, 1) / z,
-            clamped ? 0.0 : -(de(0) * K(0, 0) * c(0) + de(1) * K(1, 1) * c(1)) / (z * z));
-    *gradient = camera_.R.transpose() * dc;
+    dc += Vec3(de(0) * K(0, 0) / z, de(1) * K(1, 1) / z,
+               clamped ? 0.0 : -(de(0) * K(0, 0) * c(0) + de(1) * K(1, 1) * c(1)) / (z * z));
   }
-  return w * s * s2 / d;
+  if (anchored) {
+    const Vec3 r = c - anchors_[b].block<1, 3>(t, 3 * j).transpose();
+    value += anchor_weight_ * r.squaredNorm();
+    dc += 2.0 * anchor_weight_ * r;
+  }
+  if (gradient) {
+    *gradient = camera_.R.transpose() * dc;
+    if (camera_gradient) *camera_gradient = dc;
+  }
+  return value;
+}
+
+void RolloutObjective::set_anchors(const std::vector<RowMatrix>& joints, double weight) {
+  if (keypoints_.empty()) throw InvalidArgument("anchors: set the keypoints first");
+  if (static_cast<int>(joints.size()) != windows())
+    throw InvalidArgument("anchors: expected " + std::to_string(windows()) + " windows of joints");
+  for (const RowMatrix& a : joints)
+    if (a.rows() != frames_ || a.cols() != 3 * kNumJoints)
+      throw InvalidArgument("anchors: every window must be " + std::to_string(frames_) + " x 66");
+  if (!(weight >= 0)) throw InvalidArgument("anchors: the weight must not be negative");
+  anchors_ = weight > 0 ? joints : std::vector<RowMatrix>();
+  anchor_weight_ = weight;
 }
 
 void RolloutObjective::forward(const double* params, int T) {
   const auto start = Clock::now();
+  if (optimise_camera_) camera_ = camera(params);
   terms_ = FitTerms();
   std::vector<FitTerms> per(windows());
   first_step(params, &per);
@@ -537,6 +590,10 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
   std::vector<Vec3> dorigin(B, Vec3::Zero());
   std::vector<JointPositions> dworld_next(B, JointPositions::Zero());
   Matrix dx_hat(kMotionStateSize, B), dg_hat(kInteractionStateSize, B), dlogits(kNumContactJoints, B);
+  // With an optimised camera: each window's dL/dR (R the camera's rotation) and dL/d(centre).
+  const Vec3 centre = camera_centre(camera_);
+  std::vector<Mat3> dcamera_R(B, Mat3::Zero());
+  std::vector<Vec3> dcamera_centre(B, Vec3::Zero());
 
   for (int t = T - 1; t >= 0; --t) {
     Step& s = steps_[t];
@@ -558,8 +615,14 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
       // dL/d(world joints): data, contact velocity (this step's and the next one's), contact height.
       JointPositions dworld = dworld_next[b];
       for (int j = 0; j < kNumJoints; ++j) {
-        Vec3 g;
-        if (data_term(b, t, j, world.row(j).transpose(), &g) != 0.0) dworld.row(j) += w.data * g.transpose();
+        Vec3 g, gc;
+        if (data_term(b, t, j, world.row(j).transpose(), &g, &gc) != 0.0) {
+          dworld.row(j) += w.data * g.transpose();
+          if (optimise_camera_) {
+            dcamera_R[b] += w.data * gc * (world.row(j).transpose() - centre).transpose();
+            dcamera_centre[b] -= w.data * g;
+          }
+        }
       }
       dworld_next[b].setZero();
       if (t >= 1) {
@@ -685,6 +748,16 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
         gradient[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters + (t - 1) * latent_ + k] =
             dz(k, b);
   }
+  if (optimise_camera_) {
+    Mat3 dR = Mat3::Zero();
+    Vec3 dc = Vec3::Zero();
+    for (int b = 0; b < B; ++b) dR += dcamera_R[b], dc += dcamera_centre[b];
+    const Eigen::Index at = static_cast<Eigen::Index>(B) * P;
+    const double a = params[at], c = params[at + 1];
+    gradient[at] = (dR.array() * (camera0_.R * rot_x_derivative(a) * rot_y(c)).array()).sum();
+    gradient[at + 1] = (dR.array() * (camera0_.R * rot_x(a) * rot_y_derivative(c)).array()).sum();
+    gradient[at + 2] = dc.z();
+  }
   timings_.backward += seconds_since(start);
 }
 
@@ -751,19 +824,6 @@ Eigen::Isometry3d plane_frame(const Plane& ground) {
 }
 
 namespace {
-
-// A motion moved rigidly by A (trans, root orientation and joints; the body is unchanged).
-MotionClip moved(const MotionClip& clip, const Eigen::Isometry3d& A) {
-  MotionClip c = clip;
-  for (int t = 0; t < c.num_frames(); ++t) {
-    c.trans.row(t) = (A * Vec3(clip.trans.row(t).transpose())).transpose();
-    c.rotations.block<1, 3>(t, 0) =
-        log_so3(A.linear() * exp_so3(clip.rotations.block<1, 3>(t, 0).transpose())).transpose();
-    for (int j = 0; j < kNumJoints; ++j)
-      c.joints.block<1, 3>(t, 3 * j) = (A * Vec3(clip.joints.block<1, 3>(t, 3 * j).transpose())).transpose();
-  }
-  return c;
-}
 
 // Cross-fades window motions into one track: weights ramp linearly over each overlap; root
 // translation and contacts are blended linearly, rotations as sign-aligned quaternions; joints
@@ -879,73 +939,89 @@ double observed_distance(const RowMatrix& joints, const RowMatrix& observed) {
 
 }  // namespace
 
-FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatrix& observed, const Plane& ground,
-                       const FitOptions& options, const FitCallback& callback) {
-  const auto start = Clock::now();
-  if (observed.cols() != 3 * kNumJoints)
-    throw InvalidArgument("observed joints: expected T x 66 (22 joints x 3), got " + std::to_string(observed.cols()) +
-                          " columns");
-  if (observed.rows() < 1) throw InvalidArgument("observed joints: no frames");
+namespace fit_internal {
+
+MotionClip moved(const MotionClip& clip, const Eigen::Isometry3d& A) {
+  MotionClip c = clip;
+  for (int t = 0; t < c.num_frames(); ++t) {
+    c.trans.row(t) = (A * Vec3(clip.trans.row(t).transpose())).transpose();
+    c.rotations.block<1, 3>(t, 0) =
+        log_so3(A.linear() * exp_so3(clip.rotations.block<1, 3>(t, 0).transpose())).transpose();
+    for (int j = 0; j < kNumJoints; ++j)
+      c.joints.block<1, 3>(t, 3 * j) = (A * Vec3(clip.joints.block<1, 3>(t, 3 * j).transpose())).transpose();
+  }
+  return c;
+}
+
+void check_fit_options(const FitOptions& options) {
   if (options.iterations < 0 || options.warmup_iterations < 0 || options.batch_windows < 1)
     throw InvalidArgument("fit options: iterations must be >= 0 and batch_windows >= 1");
-  const Eigen::Isometry3d to_plane = plane_frame(ground);
-  const int T = static_cast<int>(observed.rows());
-  RowMatrix obs(T, 3 * kNumJoints);
-  for (int t = 0; t < T; ++t)
-    for (int j = 0; j < kNumJoints; ++j) {
-      const Vec3 p = observed.block<1, 3>(t, 3 * j).transpose();
-      const Vec3 q = p.array().isNaN().any() ? Vec3::Constant(std::nan("")) : Vec3(to_plane * p);
-      obs.block<1, 3>(t, 3 * j) = q.transpose();
-    }
+}
 
-  FitResult result;
-  result.init = fit_initial(obs, 30.0, prior, options.init, [&](int solve, int solves) {
-    FitReport report;  // stage 0: the initialiser, its solves counted as batches
-    report.batch = solve;
-    report.batches = solves;
-    return !callback || callback(report);
-  });
-  result.timings.initialiser = seconds_since(start);
-  const MotionClip& init = result.init.clip;
-  auto finish = [&](const MotionClip& fitted, const RowMatrix& contacts) {
-    MotionClip clip = fitted;
-    if (options.clean_contacts && !result.cancelled) {
-      const auto cleanup_start = Clock::now();
-      clip = clean_contacts(fitted, contacts, options.cleanup);
-      result.timings.cleanup = seconds_since(cleanup_start);
+double pixel_distance(const RowMatrix& joints, const WindowData& data, int first) {
+  double sum = 0, total = 0;
+  for (Eigen::Index t = 0; t < joints.rows(); ++t)
+    for (int j = 0; j < kNumJoints; ++j) {
+      const double w = data.weights(first + t, j);
+      if (!(w > 0)) continue;
+      const Eigen::Vector2d uv = data.camera.project(joints.block<1, 3>(t, 3 * j).transpose());
+      sum += w * (uv - data.points.block<1, 2>(first + t, 2 * j).transpose()).norm();
+      total += w;
     }
-    result.clip = moved(clip, to_plane.inverse());
-    result.init.clip = moved(result.init.clip, to_plane.inverse());
-    result.contacts = contacts;
-    result.timings.total = seconds_since(start);
-    return result;
+  return total > 0 ? sum / total : 0.0;
+}
+
+void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, MotionClip* init,
+                 const FitOptions& options, const FitCallback& callback, FitResult* result) {
+  const bool keypoints = data->points.size() > 0;
+  const int T = init->num_frames();
+  auto finish = [&](const MotionClip& fitted, const RowMatrix& contacts) {
+    result->clip = fitted;
+    if (options.clean_contacts && !result->cancelled) {
+      const auto cleanup_start = Clock::now();
+      result->clip = clean_contacts(fitted, contacts, options.cleanup);
+      result->timings.cleanup = seconds_since(cleanup_start);
+    }
+    result->contacts = contacts;
   };
-  result.cancelled = result.init.cancelled;
-  if (!model || T < 2 || options.iterations == 0 || result.cancelled) return finish(init, heuristic_contacts(init));
+  if (!model || T < 2 || options.iterations == 0 || result->cancelled) return finish(*init, heuristic_contacts(*init));
 
   const std::vector<int> starts = window_starts(T, options.window, options.overlap);
-  result.windows = static_cast<int>(starts.size());
+  result->windows = static_cast<int>(starts.size());
   const int W = std::min(T, options.window);
   const bool single = starts.size() == 1;
   std::vector<MotionClip> window_clips;
   std::vector<RowMatrix> window_contacts;
   const int batches = static_cast<int>((starts.size() + options.batch_windows - 1) / options.batch_windows);
-  const MotionClip start_motion = smooth_motion(init, options.start_smoothing);
   for (int batch = 0; batch < batches; ++batch) {
     const int first = batch * options.batch_windows;
     const int last = std::min<int>(static_cast<int>(starts.size()), first + options.batch_windows);
-    std::vector<RowMatrix> windows;
+    const MotionClip start_motion = smooth_motion(*init, options.start_smoothing);
+    std::vector<RowMatrix> windows, points, weights;
     std::vector<MotionClip> inits;
     for (int k = first; k < last; ++k) {
-      windows.push_back(obs.middleRows(starts[k], W));
+      windows.push_back(data->joints.middleRows(starts[k], W));
       inits.push_back(slice(start_motion, starts[k], starts[k] + W));
+      if (keypoints) {
+        points.push_back(data->points.middleRows(starts[k], W));
+        weights.push_back(data->weights.middleRows(starts[k], W));
+      }
     }
     // A few windows are a chain of matrix-vector products: a second thread only waits (and
     // slows everything down whenever another process wants the core).
     const ScopedThreads threads(last - first < 8 ? 1 : Eigen::nbThreads());
     RolloutObjective objective(model, prior, windows, options.weights, single);
+    // The camera is fitted with the first batch and held for the others.
+    const bool optimise_camera = keypoints && data->optimise_camera && batch == 0;
+    if (keypoints) {
+      objective.set_keypoints(points, weights, data->camera, data->pixel_sigma, optimise_camera);
+      if (data->anchors.size() > 0) {
+        std::vector<RowMatrix> anchors;
+        for (int k = first; k < last; ++k) anchors.push_back(data->anchors.middleRows(starts[k], W));
+        objective.set_anchors(anchors, data->anchor_weight);
+      }
+    }
     Eigen::VectorXd params = objective.initial_parameters(inits);
-
     struct Function : ceres::FirstOrderFunction {
       RolloutObjective* objective;
       int frames;
@@ -997,43 +1073,113 @@ FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatr
       ceres::GradientProblemSolver::Summary summary;
       const auto solve_start = Clock::now();
       ceres::Solve(so, problem, params.data(), &summary);
-      result.timings.solver += seconds_since(solve_start);
+      result->timings.solver += seconds_since(solve_start);
       if (progress.cancelled) {
-        result.cancelled = true;
-        return finish(init, heuristic_contacts(init));
+        result->cancelled = true;
+        return finish(*init, heuristic_contacts(*init));
       }
     }
     std::vector<MotionClip> clips;
     std::vector<RowMatrix> contacts;
     objective.motions(params.data(), &clips, &contacts);
-    // A rollout that ran away (it happens on a few percent of clips, mostly on rigs unlike the
-    // training data) is worse than what it started from: such a window keeps the initialiser's.
+    // A rollout that ran away (it happens on a few percent of 3D clips, mostly on rigs unlike the
+    // training data, and more often on 2D ones) is worse than what it started from: such a window
+    // keeps the initialiser's. 2D windows compare pixels, each motion seen by its own camera.
+    const Camera fitted_camera = optimise_camera ? objective.camera(params.data()) : data->camera;
+    std::vector<bool> ran_away(last - first, false);
     for (int k = first; k < last; ++k) {
-      const MotionClip window_init = slice(init, starts[k], starts[k] + W);
-      const double fitted = observed_distance(clips[k - first].joints, windows[k - first]);
-      const double initial = observed_distance(window_init.joints, windows[k - first]);
-      if (!(fitted <= options.fallback_ratio * initial)) {
-        clips[k - first] = window_init;
-        contacts[k - first] = heuristic_contacts(window_init);
-        ++result.fallbacks;
+      const MotionClip window_init = slice(*init, starts[k], starts[k] + W);
+      double fitted, initial;
+      if (keypoints) {
+        WindowData seen = *data;
+        seen.camera = fitted_camera;
+        fitted = pixel_distance(clips[k - first].joints, seen, starts[k]);
+        initial = pixel_distance(window_init.joints, *data, starts[k]);
+      } else {
+        fitted = observed_distance(clips[k - first].joints, windows[k - first]);
+        initial = observed_distance(window_init.joints, windows[k - first]);
+      }
+      ran_away[k - first] = !(fitted <= options.fallback_ratio * initial);
+    }
+    const int kept = static_cast<int>(std::count(ran_away.begin(), ran_away.end(), false));
+    // The fitted camera stands if most windows stand; the initialiser's motion then moves with
+    // it (it stays where its camera saw it), else the windows that stand move to the first camera.
+    Eigen::Isometry3d to_kept = Eigen::Isometry3d::Identity();
+    if (optimise_camera) {
+      Eigen::Isometry3d before = Eigen::Isometry3d::Identity(), after = Eigen::Isometry3d::Identity();
+      before.linear() = data->camera.R, before.translation() = data->camera.t;
+      after.linear() = fitted_camera.R, after.translation() = fitted_camera.t;
+      if (2 * kept >= last - first) {
+        *init = moved(*init, after.inverse() * before);
+        data->camera = fitted_camera;
+      } else {
+        to_kept = before.inverse() * after;
+      }
+    }
+    for (int k = first; k < last; ++k) {
+      if (ran_away[k - first]) {
+        clips[k - first] = slice(*init, starts[k], starts[k] + W);
+        contacts[k - first] = heuristic_contacts(clips[k - first]);
+        ++result->fallbacks;
+      } else if (!to_kept.isApprox(Eigen::Isometry3d::Identity())) {
+        clips[k - first] = moved(clips[k - first], to_kept);
       }
     }
     for (auto& c : clips) window_clips.push_back(std::move(c));
     for (auto& c : contacts) window_contacts.push_back(std::move(c));
-    result.timings.forward += objective.timings().forward;
-    result.timings.backward += objective.timings().backward;
-    result.timings.evaluations += objective.timings().evaluations;
+    result->timings.forward += objective.timings().forward;
+    result->timings.backward += objective.timings().backward;
+    result->timings.evaluations += objective.timings().evaluations;
   }
-  result.timings.solver -= result.timings.forward + result.timings.backward;
+  result->timings.solver -= result->timings.forward + result->timings.backward;
   MotionClip clip;
   RowMatrix contacts;
   if (single) {
     clip = window_clips[0];
     contacts = window_contacts[0];
   } else {
-    stitch(starts, window_clips, window_contacts, T, init.offsets, &clip, &contacts);
+    stitch(starts, window_clips, window_contacts, T, init->offsets, &clip, &contacts);
   }
-  return finish(clip, contacts);
+  finish(clip, contacts);
+}
+
+}  // namespace fit_internal
+
+using namespace fit_internal;
+
+FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatrix& observed, const Plane& ground,
+                       const FitOptions& options, const FitCallback& callback) {
+  const auto start = Clock::now();
+  if (observed.cols() != 3 * kNumJoints)
+    throw InvalidArgument("observed joints: expected T x 66 (22 joints x 3), got " + std::to_string(observed.cols()) +
+                          " columns");
+  if (observed.rows() < 1) throw InvalidArgument("observed joints: no frames");
+  check_fit_options(options);
+  const Eigen::Isometry3d to_plane = plane_frame(ground);
+  const int T = static_cast<int>(observed.rows());
+  WindowData data;
+  data.joints.resize(T, 3 * kNumJoints);
+  for (int t = 0; t < T; ++t)
+    for (int j = 0; j < kNumJoints; ++j) {
+      const Vec3 p = observed.block<1, 3>(t, 3 * j).transpose();
+      const Vec3 q = p.array().isNaN().any() ? Vec3::Constant(std::nan("")) : Vec3(to_plane * p);
+      data.joints.block<1, 3>(t, 3 * j) = q.transpose();
+    }
+
+  FitResult result;
+  result.init = fit_initial(data.joints, 30.0, prior, options.init, [&](int solve, int solves) {
+    FitReport report;  // stage 0: the initialiser, its solves counted as batches
+    report.batch = solve;
+    report.batches = solves;
+    return !callback || callback(report);
+  });
+  result.timings.initialiser = seconds_since(start);
+  result.cancelled = result.init.cancelled;
+  fit_windows(model, prior, &data, &result.init.clip, options, callback, &result);
+  result.clip = moved(result.clip, to_plane.inverse());
+  result.init.clip = moved(result.init.clip, to_plane.inverse());
+  result.timings.total = seconds_since(start);
+  return result;
 }
 
 }  // namespace grammar

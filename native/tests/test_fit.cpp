@@ -179,7 +179,9 @@ void check_objective_gradient(bool interaction, bool keypoints = false) {
       points.push_back(uv);
       weights.push_back(wt);
     }
-    objective.set_keypoints(points, weights, cam, 100.0);
+    // The camera's tilt and height are parameters too (the last three).
+    objective.set_keypoints(points, weights, cam, 100.0, true);
+    ASSERT_EQ(objective.camera_parameters(), 3);
   }
   Eigen::VectorXd params = objective.initial_parameters(inits);
   std::mt19937 rng(13);
@@ -208,13 +210,16 @@ void check_objective_gradient(bool interaction, bool keypoints = false) {
     const double err = std::abs(numeric - analytic(k)) / std::max(1.0, std::abs(numeric));
     if (err > worst) worst = err, where = k;
   }
- // The networks run in float: central differences of step 2e-3 agree to about 3e-3 (smaller
+  // The networks run in float: central differences of step 2e-3 agree to about 3e-3 (smaller
   // steps are noisier, larger ones less exact); a wrong term gives errors of order 1.
   // With pixels the value is larger and so is its float rounding: derivatives near 1 scatter by
   // up to 0.06 with the step (0.79 to 0.91 against an analytic 0.85) while those near 300 agree
   // to 1e-4; 0.05 still tells a wrong term apart.
   EXPECT_LT(worst, keypoints ? 5e-2 : 1e-2) << "parameter " << where << " of " << params.size() << " (per window "
                          << objective.parameters_per_window() << ")";
+  if (keypoints) {
+    EXPECT_GT(analytic.tail(3).cwiseAbs().minCoeff(), 1.0);  // the camera's tilt and height matter
+  }
   // Only the first frames: later latents get no gradient.
   Eigen::VectorXd partial(params.size());
   objective.evaluate(params.data(), partial.data(), 3);

@@ -8,6 +8,7 @@
 
 #include "convert.h"
 #include "grammar/fit.h"
+#include "fit_options.h"
 
 namespace py = pybind11;
 using namespace grammar;
@@ -31,8 +32,10 @@ constexpr std::pair<const char*, double FitTerms::*> kTermFields[] = {
     {"contact_height", &FitTerms::contact_height},
     {"prior_consistency", &FitTerms::prior_consistency},
     {"total", &FitTerms::total}};
-FitWeights weights_from(const py::dict& d) {
-  return options_from_dict<FitWeights>(d,
+}  // namespace
+
+FitWeights py_convert::weights_from(const py::dict& d, const FitWeights& base) {
+  return options_over<FitWeights>(base, d,
                                        {{"data", &FitWeights::data},
                                         {"motion_prior", &FitWeights::motion_prior},
                                         {"initial_prior", &FitWeights::initial_prior},
@@ -41,8 +44,10 @@ FitWeights weights_from(const py::dict& d) {
                                         {"contact_velocity", &FitWeights::contact_velocity},
                                         {"contact_height", &FitWeights::contact_height},
                                         {"prior_consistency", &FitWeights::prior_consistency}},
-                                       {}, "fit weight");
+                                       {}, "fit weight", [](FitWeights&, const std::string&, py::handle) { return false; });
 }
+
+namespace {
 
 InitOptions init_from(const py::dict& d) {
   return options_from_dict<InitOptions>(d,
@@ -74,9 +79,11 @@ ContactCleanupOptions cleanup_from(const py::dict& d) {
                               "contact clean-up option");
 }
 
-FitOptions options_from(const py::dict& d) {
-  return options_from_dict<FitOptions>(
-      d, {{"start_smoothing", &FitOptions::start_smoothing}, {"fallback_ratio", &FitOptions::fallback_ratio}},
+}  // namespace
+
+FitOptions py_convert::fit_options_from(const py::dict& d, const FitOptions& base) {
+  return options_over<FitOptions>(
+      base, d, {{"start_smoothing", &FitOptions::start_smoothing}, {"fallback_ratio", &FitOptions::fallback_ratio}},
       {{"window", &FitOptions::window},
        {"overlap", &FitOptions::overlap},
        {"warmup_frames", &FitOptions::warmup_frames},
@@ -84,7 +91,7 @@ FitOptions options_from(const py::dict& d) {
        {"iterations", &FitOptions::iterations},
        {"batch_windows", &FitOptions::batch_windows}},
       "fit option", [](FitOptions& o, const std::string& key, py::handle value) {
-        if (key == "weights") o.weights = weights_from(value.cast<py::dict>());
+        if (key == "weights") o.weights = weights_from(value.cast<py::dict>(), o.weights);
         else if (key == "init") o.init = init_from(value.cast<py::dict>());
         else if (key == "cleanup") o.cleanup = cleanup_from(value.cast<py::dict>());
         else if (key == "clean_contacts") o.clean_contacts = value.cast<bool>();
@@ -93,13 +100,17 @@ FitOptions options_from(const py::dict& d) {
       });
 }
 
+namespace {
+
 py::dict terms_dict(const FitTerms& t) {
   py::dict d;
   for (const auto& [name, field] : kTermFields) d[name] = t.*field;
   return d;
 }
 
-py::dict timings_dict(const FitTimings& t) {
+}  // namespace
+
+py::dict py_convert::timings_dict(const FitTimings& t) {
   py::dict d;
   d["initialiser"] = t.initialiser;
   d["forward"] = t.forward;
@@ -110,8 +121,6 @@ py::dict timings_dict(const FitTimings& t) {
   d["evaluations"] = t.evaluations;
   return d;
 }
-
-}  // namespace
 
 void wrap_fit(py::module_& m) {
   py::class_<PosePrior>(m, "PosePrior",
@@ -160,7 +169,7 @@ void wrap_fit(py::module_& m) {
     const RowMatrix obs = joints_argument(joints, "fit_joints3d");
     expect_shape(ground, {4}, "ground", "4 (nx, ny, nz, d)");
     const Plane plane(ground.data()[0], ground.data()[1], ground.data()[2], ground.data()[3]);
-    const FitOptions o = options_from(options);
+    const FitOptions o = fit_options_from(options);
     PythonProgress progress(callback);
     FitResult r;
     {

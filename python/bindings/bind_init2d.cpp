@@ -8,17 +8,17 @@
 #include "convert.h"
 #include "grammar/camera.h"
 #include "grammar/init2d.h"
+#include "init2d_options.h"
 
 namespace py = pybind11;
 using namespace grammar;
 using namespace grammar::py_convert;
 
-namespace {
-
-Init2DOptions init2d_from(const py::dict& d) {
+Init2DOptions py_convert::init2d_from(const py::dict& d) {
   using O = Init2DOptions;
   return options_from_dict<O>(d,
                               {{"pixel_sigma", &O::pixel_sigma},
+                               {"refine_sigma", &O::refine_sigma},
                                {"pose_prior_weight", &O::pose_prior_weight},
                                {"translation_smoothness", &O::translation_smoothness},
                                {"rotation_smoothness", &O::rotation_smoothness},
@@ -27,13 +27,12 @@ Init2DOptions init2d_from(const py::dict& d) {
                               "2D initialiser option");
 }
 
-}  // namespace
-
 void wrap_init2d(py::module_& m) {
   m.def("default_intrinsics", [](int width, int height) { return Camera::from_image_size(width, height).K; },
         py::arg("width"), py::arg("height"),
         "K for an image of width x height pixels: focal length the larger side, principal point the centre.");
-  m.attr("DEFAULT_HEIGHT") = kDefaultHeight;
+  m.def("mean_skeleton", [](const PosePrior& prior) { return Eigen::MatrixXd(mean_skeleton(prior)); },
+        py::arg("prior"), "The training data's mean skeleton (22 x 3 rest offsets) the 2D fits start from.");
   m.def("skeleton_height", [](const Offsets& offsets) { return skeleton_height(offsets); }, py::arg("offsets"),
         "The standing height (m) a skeleton's rest offsets (22 x 3) stand for.");
   m.def(

@@ -100,9 +100,9 @@ using DoubleFields = std::initializer_list<std::pair<const char*, double T::*>>;
 template <class T>
 using IntFields = std::initializer_list<std::pair<const char*, int T::*>>;
 
+// The fields named in d laid over o (the others keep o's values).
 template <class T, class Other>
-T options_from_dict(const py::dict& d, DoubleFields<T> doubles, IntFields<T> ints, const char* what, Other other) {
-  T o;
+T options_over(T o, const py::dict& d, DoubleFields<T> doubles, IntFields<T> ints, const char* what, Other other) {
   for (auto item : d) {
     const std::string key = py::str(item.first);
     bool known = other(o, key, item.second);
@@ -113,6 +113,11 @@ T options_from_dict(const py::dict& d, DoubleFields<T> doubles, IntFields<T> int
     if (!known) throw InvalidArgument(std::string("unknown ") + what + " '" + key + "'");
   }
   return o;
+}
+
+template <class T, class Other>
+T options_from_dict(const py::dict& d, DoubleFields<T> doubles, IntFields<T> ints, const char* what, Other other) {
+  return options_over<T>(T(), d, doubles, ints, what, other);
 }
 
 template <class T>

@@ -15,6 +15,7 @@ void wrap_weights(py::module_& m);
 void wrap_model(py::module_& m);
 void wrap_fit(py::module_& m);
 void wrap_init2d(py::module_& m);
+void wrap_fit2d(py::module_& m);
 
 PYBIND11_MODULE(_native, m) {
   m.doc() = "Native core of GraMMaR for Blender (see the grammar package for documentation).";
@@ -30,4 +31,5 @@ PYBIND11_MODULE(_native, m) {
   wrap_model(m);
   wrap_fit(m);
   wrap_init2d(m);
+  wrap_fit2d(m);
 }

@@ -109,7 +109,9 @@ class RolloutObjective {
   int windows() const { return static_cast<int>(observed_.size()); }
   int frames() const { return frames_; }
   int parameters_per_window() const { return kStateParameters + kBoneParameters + (frames_ - 1) * latent_; }
-  int num_parameters() const { return windows() * parameters_per_window(); }
+  // With an optimised camera (set_keypoints), its 3 parameters follow the windows'.
+  int camera_parameters() const { return optimise_camera_ ? 3 : 0; }
+  int num_parameters() const { return windows() * parameters_per_window() + camera_parameters(); }
 
   // Starting parameters from initialiser motions of the windows (same frames as the
   // observations): their initial states, bone lengths (along their skeletons' bone directions,
@@ -133,8 +135,21 @@ class RolloutObjective {
   // the world being the objective's, ground z = 0), each joint's squared pixel error under
   // Geman-McClure of scale pixel_sigma: w sigma^2 e^2 / (e^2 + sigma^2). Throws InvalidArgument
   // for sizes that do not match the windows.
+  //
+  // optimise_camera makes the camera's pose relative to the ground (so the ground plane as the
+  // camera sees it) 3 more parameters, shared by all windows: with R0 and centre (cx, cy, h0) the
+  // given camera's rotation and position in the world, the camera is R = R0 Rx(a) Ry(b) (tilted
+  // about the world's horizontal axes) at (cx, cy, h), parameters (a, b, h) from (0, 0, h0). Its
+  // yaw and horizontal position stay: the motion is free to move with them.
   void set_keypoints(const std::vector<RowMatrix>& points, const std::vector<RowMatrix>& weights,
-                     const Camera& camera, double pixel_sigma);
+                     const Camera& camera, double pixel_sigma, bool optimise_camera = false);
+  // The camera at these parameters (the given one unless it is optimised).
+  Camera camera(const double* parameters) const;
+  // With 2D data: adds to each joint's data term weight |c - a|^2, c the joint in the camera's
+  // frame and a its anchor there (T x 66 per window, NaN for none; weight in squared pixels per
+  // squared metre). The initialiser's joints as anchors keep the rollout from wandering in depth,
+  // which the pixels do not see; they move with the camera, so the ground stays free.
+  void set_anchors(const std::vector<RowMatrix>& joints_camera, double weight);
 
   // The rolled-out motion of every window (trans, rotations, FK joints in the window's world) and
   // the contact probabilities (T x 9; frame 0 copies frame 1's).
@@ -148,13 +163,17 @@ class RolloutObjective {
   double weighted_total(const FitTerms& terms) const;
   void backward(const double* parameters, int frames, double* gradient);
   // The data term of joint j at step t of window b at world position p, and its gradient.
-  double data_term(int b, int t, int j, const Vec3& p, Vec3* gradient) const;
+  // camera_gradient, for 2D data, receives the gradient with respect to the point in the camera.
+  double data_term(int b, int t, int j, const Vec3& p, Vec3* gradient, Vec3* camera_gradient = nullptr) const;
 
   MotionModel* model_;
   const PosePrior& prior_;
   std::vector<RowMatrix> observed_;
   std::vector<RowMatrix> keypoints_, keypoint_weights_;  // empty: 3D data
-  Camera camera_;
+  std::vector<RowMatrix> anchors_;                       // empty: none
+  double anchor_weight_ = 0.0;
+  Camera camera_, camera0_;  // the camera at the current and at the starting parameters
+  bool optimise_camera_ = false;
   double pixel_sigma_ = 100.0;
   FitWeights weights_;
   bool optimise_bones_;

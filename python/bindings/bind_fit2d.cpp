@@ -1,0 +1,106 @@
+// Bindings for grammar/fit2d.h: the fit of 2D keypoints with the ground unknown, and its first
+// ground estimate. Keypoints are T x 22 x 2 pixel arrays (NaN where none) with T x 22 confidences.
+#include <pybind11/eigen.h>
+#include <pybind11/functional.h>
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include "convert.h"
+#include "fit_options.h"
+#include "grammar/fit2d.h"
+#include "init2d_options.h"
+
+namespace py = pybind11;
+using namespace grammar;
+using namespace grammar::py_convert;
+
+namespace {
+
+// Fit2DOptions from a dict: FitOptions' fields (weights laid over keypoint_fit_weights()), plus
+// "init2d" (Init2DOptions' fields) and "optimise_ground".
+Fit2DOptions fit2d_options_from(const py::dict& given) {
+  Fit2DOptions o;
+  py::dict d;  // given less the keys handled here (a copy: the caller's dict stays as it is)
+  for (auto item : given) {
+    const std::string key = py::str(item.first);
+    if (key == "init2d") o.init = init2d_from(item.second.cast<py::dict>());
+    else if (key == "optimise_ground") o.optimise_ground = item.second.cast<bool>();
+    else if (key == "anchor_weight") o.anchor_weight = item.second.cast<double>();
+    else d[item.first] = item.second;
+  }
+  o.fit = fit_options_from(d, o.fit);
+  return o;
+}
+
+Eigen::Vector4d plane_array(const Plane& p) { return Eigen::Vector4d(p(0), p(1), p(2), p(3)); }
+
+}  // namespace
+
+void wrap_fit2d(py::module_& m) {
+  m.def("keypoint_fit_weights", []() {
+    const FitWeights w = keypoint_fit_weights();
+    py::dict d;
+    d["data"] = w.data;
+    d["motion_prior"] = w.motion_prior;
+    d["initial_prior"] = w.initial_prior;
+    d["joint_consistency"] = w.joint_consistency;
+    d["bone_length"] = w.bone_length;
+    d["contact_velocity"] = w.contact_velocity;
+    d["contact_height"] = w.contact_height;
+    d["prior_consistency"] = w.prior_consistency;
+    return d;
+  }, "The rollout fit's default weights for 2D keypoints (DESIGN.md's), as a dict.");
+
+  m.def("estimate_ground_2d", [](const MotionClip& clip) { return plane_array(estimate_ground_2d(clip)); },
+        py::arg("clip"),
+        "The first ground estimate under a motion fitted in a camera's frame: (nx, ny, nz, d), n up.");
+
+  m.def(
+      "fit_keypoints2d",
+      [](MotionModel* model, const PosePrior& prior, const Array& points, const Array& confidence,
+         const Eigen::VectorXd& weights, const Mat3& K, const py::dict& options, const py::object& callback) {
+        if (points.ndim() != 3 || points.shape(1) != kNumJoints || points.shape(2) != 2)
+          throw InvalidArgument("fit_keypoints2d: expected T x 22 x 2 keypoints, got " + shape_string(points));
+        expect_shape(confidence, {points.shape(0), kNumJoints}, "fit_keypoints2d: confidence", "T x 22");
+        const RowMatrix p = to_rows(points), c = to_rows(confidence);
+        const Fit2DOptions o = fit2d_options_from(options);
+        PythonProgress progress(callback);
+        Fit2DResult r;
+        {
+          py::gil_scoped_release release;
+          r = fit_keypoints2d(model, prior, p, c, weights, K, o, [&](const FitReport& report) {
+            return progress(report, [](const FitReport& f) {
+              py::dict d;
+              d["batch"] = f.batch;
+              d["batches"] = f.batches;
+              d["stage"] = f.stage;
+              d["iteration"] = f.iteration;
+              d["cost"] = f.cost;
+              return d;
+            });
+          });
+        }
+        progress.finish();
+        py::dict d;
+        d["clip"] = r.fit.clip;
+        d["contacts"] = Eigen::MatrixXd(r.fit.contacts);
+        d["init_clip"] = r.fit.init.clip;
+        d["timings"] = timings_dict(r.fit.timings);
+        d["cancelled"] = r.fit.cancelled;
+        d["windows"] = r.fit.windows;
+        d["fallbacks"] = r.fit.fallbacks;
+        d["camera_K"] = r.camera.K;
+        d["camera_R"] = r.camera.R;
+        d["camera_t"] = Eigen::Vector3d(r.camera.t);
+        d["ground_camera"] = plane_array(r.ground_camera);
+        d["initial_ground_camera"] = plane_array(r.initial_ground_camera);
+        return d;
+      },
+      py::arg("model").none(true), py::arg("prior"), py::arg("points"), py::arg("confidence"), py::arg("weights"),
+      py::arg("K"), py::arg("options") = py::dict(), py::arg("callback") = py::none(),
+      "The whole fit of 2D keypoints at 30 Hz with the ground unknown (grammar.fit_keypoints2d is the\n"
+      "friendly front end). options: FitOptions' fields (weights over keypoint_fit_weights()), init2d={...},\n"
+      "optimise_ground. Returns dict(clip, contacts, init_clip (world, ground z = 0), timings, cancelled,\n"
+      "windows, fallbacks, camera_K, camera_R, camera_t (world to camera), ground_camera,\n"
+      "initial_ground_camera). callback as fit_joints3d's. Releases the GIL.");
+}
