@@ -63,7 +63,8 @@ from ._native import (  # noqa: F401
     write_weight_file,
 )
 from .mocap import CaptureClip, convert_bvh  # noqa: F401
-from .api import QUALITY, FitResult, estimate_ground, fit_joints3d, models_dir  # noqa: F401
+from .api import (QUALITY, FitResult, estimate_ground, fit_joints3d, fit_keypoints2d,  # noqa: F401
+                  intrinsics_matrix, models_dir)
 from .tracks import Track, TrackFormatError, read_track  # noqa: F401
 from .keypoints import KeypointFormatError, Keypoints2D, read_keypoints  # noqa: F401
 

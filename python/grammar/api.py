@@ -69,7 +69,9 @@ class FitResult:
     T x 22 x 2 (signed distance to the ground and its rate), ground (nx, ny, nz, d), offsets 22 x 3
     and bone_lengths 22 (pelvis 0) of the fitted skeleton, fps, prior, timings (seconds; also the
     number of rollout windows and of those that kept the initialiser's motion because their
-    rollout ran away, `fallbacks`) and whether it was cancelled. `initial` holds the initialiser's joints (T x 22 x 3)."""
+    rollout ran away, `fallbacks`) and whether it was cancelled. `initial` holds the initialiser's joints (T x 22 x 3).
+    For 2D keypoints also the camera: camera_K (3 x 3 intrinsics), camera_R and camera_t (world to
+    camera, OpenCV axes: x right, y down, z forward) and `joints_camera` (T x 22 x 3 in its frame)."""
     trans: np.ndarray
     root_orient: np.ndarray
     pose_body: np.ndarray
@@ -84,10 +86,20 @@ class FitResult:
     initial: np.ndarray
     timings: dict
     cancelled: bool = False
+    camera_K: np.ndarray | None = None
+    camera_R: np.ndarray | None = None
+    camera_t: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
         return len(self.trans)
+
+    @property
+    def joints_camera(self) -> np.ndarray | None:
+        """The joints in the camera's frame (T x 22 x 3), for results of 2D keypoints."""
+        if self.camera_R is None:
+            return None
+        return self.joints @ self.camera_R.T + self.camera_t
 
     @classmethod
     def load(cls, path: str) -> "FitResult":
@@ -125,15 +137,23 @@ class FitResult:
                        else _native.interaction_states(clip, ground))
         initial = field("initial_joints", (T, 22, 3)) if "initial_joints" in data else clip.joints
         prior = str(data["prior"]) if "prior" in data else "capture"
+        camera = {}
+        if "camera_R" in data:
+            camera = dict(camera_K=field("camera_K", (3, 3)), camera_R=field("camera_R", (3, 3)),
+                          camera_t=field("camera_t", (3,)))
         return cls(trans=trans, root_orient=root, pose_body=body, joints=clip.joints, contacts=contacts,
                    interaction=interaction, ground=ground, offsets=offsets, bone_lengths=np.linalg.norm(offsets, axis=1),
                    fps=float(fps), prior=prior, initial=initial, timings={},
-                   cancelled=bool(data["cancelled"]) if "cancelled" in data else False)
+                   cancelled=bool(data["cancelled"]) if "cancelled" in data else False, **camera)
 
     def save(self, path: str) -> None:
         """Writes the result as .npz with DESIGN.md's fields (atomically)."""
         tmp = path + ".tmp.npz"
-        np.savez(tmp, trans=self.trans, root_orient=self.root_orient, pose_body=self.pose_body, joints=self.joints,
+        camera = {}
+        if self.camera_R is not None:
+            camera = dict(camera_K=self.camera_K, camera_R=self.camera_R, camera_t=self.camera_t,
+                          joints_camera=self.joints_camera)
+        np.savez(tmp, **camera, trans=self.trans, root_orient=self.root_orient, pose_body=self.pose_body, joints=self.joints,
                  contacts=self.contacts, interaction=self.interaction, ground=self.ground,
                  bone_lengths=self.bone_lengths, offsets=self.offsets, fps=np.float64(self.fps),
                  joint_names=np.array(_native.JOINT_NAMES), contact_joint_names=np.array(
@@ -278,17 +298,25 @@ def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: 
     T_in = len(a)
     track = a if abs(fps - FIT_RATE) < 1e-9 or T_in < 2 else _resample_track(a, fps)
 
+    r = _native.fit_joints3d(model, pose, track, g, options, _native_callback(progress, cancel))
+    return _result(r, fps, T_in, resampled=track is not a, ground=g, prior=prior)
+
+
+def _native_callback(progress, cancel):
     def callback(report: dict) -> bool:
         if cancel is not None and cancel.is_set():
             return False
         if progress is not None:
             return progress(report) is not False
         return True
+    return callback
 
-    r = _native.fit_joints3d(model, pose, track, g, options, callback)  # ValueError on bad input
+
+def _result(r: dict, fps: float, T_in: int, resampled: bool, ground: np.ndarray, prior: str, **camera) -> FitResult:
+    """A FitResult at the input's rate and length from a native fit's dict (at 30 Hz)."""
     clip, init = r["clip"], r["init_clip"]
     contacts = np.asarray(r["contacts"], np.float64)
-    if track is not a:
+    if resampled:
         clip = _native.resample(clip, fps)
         init = _native.resample(init, fps)
         contacts = _native.resample_signal(contacts, FIT_RATE, fps)
@@ -305,7 +333,108 @@ def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: 
     return FitResult(
         trans=final.trans, root_orient=rotations[:, 0], pose_body=rotations[:, 1:].reshape(T_in, 63),
         joints=final.joints, contacts=np.clip(fit_length(contacts), 0.0, 1.0),
-        interaction=_native.interaction_states(final, g), ground=g, offsets=offsets,
+        interaction=_native.interaction_states(final, ground), ground=ground, offsets=offsets,
         bone_lengths=np.linalg.norm(offsets, axis=1), fps=float(fps), prior=prior,
         initial=fit_length(init.joints), timings=dict(r["timings"], windows=r["windows"], fallbacks=r["fallbacks"]),
-        cancelled=bool(r["cancelled"]))
+        cancelled=bool(r["cancelled"]), **camera)
+
+
+def check_keypoints2d(points, confidence=None, weights=None):
+    """(points T x 22 x 2, confidence T x 22, weights 22) as float arrays, checked; points NaN and
+    confidences 0 where a keypoint is missing. confidence defaults to 1 where points are finite,
+    weights to 1 for every joint. Raises ValueError."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 3 or p.shape[1:] != (22, 2):
+        raise ValueError(f"keypoints must be T x 22 x 2 (SMPL-22 joints, pixels), got shape {p.shape}")
+    if len(p) == 0:
+        raise ValueError("keypoints: the track has no frames")
+    c = np.ones(p.shape[:2]) if confidence is None else np.asarray(confidence, dtype=np.float64)
+    if c.shape != p.shape[:2]:
+        raise ValueError(f"confidence must be T x 22 ({len(p)} x 22), got shape {c.shape}")
+    w = np.ones(22) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+    if w.shape != (22,) or not np.isfinite(w).all() or (w < 0).any():
+        raise ValueError(f"weights must be 22 numbers >= 0, got shape {w.shape}")
+    c = np.where(np.isfinite(c) & np.isfinite(p).all(axis=2), np.clip(np.nan_to_num(c), 0.0, 1.0), 0.0)
+    p = np.where((c > 0)[..., None], p, np.nan)
+    if not ((c > 0) & (w > 0)).any():
+        raise ValueError("keypoints: no joint with a weight is seen in any frame (all confidences are 0)")
+    return p, c, w
+
+
+def _resample_keypoints(points: np.ndarray, confidence: np.ndarray, fps: float):
+    T = len(points)
+    missing = confidence <= 0
+    filled = _fill_gaps(points)
+    filled[:, missing.all(axis=0)] = 0.0
+    out = _native.resample_signal(filled.reshape(T, -1), fps, FIT_RATE).reshape(-1, 22, 2)
+    conf = np.clip(_native.resample_signal(confidence, fps, FIT_RATE), 0.0, 1.0)
+    src = np.clip(np.round(np.arange(len(out)) * fps / FIT_RATE).astype(int), 0, T - 1)
+    conf[missing[src]] = 0.0
+    out[conf <= 0] = np.nan
+    return out, conf
+
+
+def intrinsics_matrix(intrinsics=None, image_size=None) -> np.ndarray:
+    """K from (fx, fy, cx, cy), or the default for an image of (width, height) pixels
+    (grammar._native.default_intrinsics: focal length the larger side, centred)."""
+    if intrinsics is not None:
+        f = np.asarray(intrinsics, dtype=np.float64).reshape(-1)
+        if f.shape == (9,):
+            f = f.reshape(3, 3)[[0, 1, 0, 1], [0, 1, 2, 2]]
+        if f.shape != (4,) or not np.isfinite(f).all() or f[0] <= 0 or f[1] <= 0:
+            raise ValueError(f"intrinsics must be fx, fy, cx, cy with positive focal lengths, got {intrinsics!r}")
+        return np.array([[f[0], 0, f[2]], [0, f[1], f[3]], [0, 0, 1.0]])
+    if image_size is None:
+        raise ValueError("the camera is unknown: give the intrinsics (fx, fy, cx, cy) or the image size (W, H)")
+    size = np.asarray(image_size).reshape(-1)
+    if size.shape != (2,) or not (size > 0).all():
+        raise ValueError(f"image size must be two positive numbers W, H, got {image_size!r}")
+    return np.asarray(_native.default_intrinsics(int(size[0]), int(size[1])))
+
+
+def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_size=None,
+                    height: float | None = None, prior: str = "grammar", options: dict | None = None,
+                    progress: Callable[[dict], object] | None = None, cancel=None, quality: str = "standard",
+                    optimise_ground: bool = True, confidence=None, weights=None) -> FitResult:
+    """Fits 3D motion, the ground plane and the camera's pose to a 2D keypoint track from a static
+    camera (the ground unknown).
+
+    keypoints: a Keypoints2D (read_keypoints), or T x 22 x 2 pixels with `confidence` (T x 22) and
+    `weights` (22). fps: the track's rate (default the Keypoints2D's, else 30). The camera:
+    `intrinsics` (fx, fy, cx, cy, or a 3 x 3 K), else the default for `image_size` (W, H; the
+    Keypoints2D's if it knows it). height: the person's height in metres, which fixes the
+    monocular scale (default: the training data's mean body, 1.48 m by skeleton_height). prior, quality, options, progress and cancel as fit_joints3d's
+    (options' "init2d" holds the 2D initialiser's fields). optimise_ground False keeps the first
+    estimate of the ground. The result is in a world with the ground at z = 0 and the camera
+    looking along +y; camera_K, camera_R, camera_t place the camera. Raises ValueError."""
+    from .keypoints import Keypoints2D
+    if isinstance(keypoints, Keypoints2D):
+        points, conf, w = check_keypoints2d(keypoints.points, keypoints.confidence, keypoints.weights)
+        fps = keypoints.fps if fps is None else fps
+        image_size = keypoints.image_size if image_size is None else image_size
+    else:
+        points, conf, w = check_keypoints2d(keypoints, confidence, weights)
+    fps = FIT_RATE if fps is None else float(fps)
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    K = intrinsics_matrix(intrinsics, image_size)
+    if height is not None and not (np.isfinite(height) and 0.5 <= height <= 2.6):
+        raise ValueError(f"height must be the person's height in metres (0.5 to 2.6), got {height!r}")
+    opts = fit_options(quality, options)
+    init2d = dict(opts.pop("init2d", {}))
+    if "max_iterations" in opts.get("init", {}):
+        init2d.setdefault("max_iterations", opts["init"]["max_iterations"])
+    opts.pop("init", None)
+    if height is not None:
+        init2d["height"] = float(height)
+    opts["init2d"] = init2d
+    opts["optimise_ground"] = bool(optimise_ground)
+    model, pose = load_prior(prior)
+    T_in = len(points)
+    resampled = abs(fps - FIT_RATE) > 1e-9 and T_in >= 2
+    if resampled:
+        points, conf = _resample_keypoints(points, conf, fps)
+    r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel))
+    return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior,
+                   camera_K=np.asarray(r["camera_K"]), camera_R=np.asarray(r["camera_R"]),
+                   camera_t=np.asarray(r["camera_t"]).reshape(3))

@@ -93,11 +93,23 @@ def _parse_ground(text: str):
     return g
 
 
+def _numbers(text: str | None, count: int, what: str):
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != count:
+        raise ValueError(f"{what} must be {count} numbers separated by commas, got {text!r}")
+    return values
+
+
 def _cmd_fit(args) -> int:
     import time
     from . import api, tracks
-    track = tracks.read_track(args.joints3d)
-    ground = _parse_ground(args.ground)
+    if (args.joints3d is None) == (args.keypoints2d is None):
+        raise ValueError("give one track: --joints3d (3D joints) or --keypoints2d (2D keypoints, with --format)")
     options = api.fit_options(args.quality)
     state = {"last": 0.0}
 
@@ -109,11 +121,31 @@ def _cmd_fit(args) -> int:
                   file=sys.stderr, flush=True)
         return True
 
-    if not args.quiet:
-        print(f"fit: {track.num_frames} frames at {track.fps:g} fps, prior {args.prior}, quality {args.quality}",
-              file=sys.stderr, flush=True)
-    result = api.fit_joints3d(track.joints, track.fps, ground=ground, prior=args.prior, seed=args.seed,
-                              progress=progress, quality=args.quality)
+    def say(text: str) -> None:
+        if not args.quiet:
+            print(text, file=sys.stderr, flush=True)
+
+    if args.keypoints2d is not None:
+        from .keypoints import read_keypoints
+        if args.format is None:
+            raise ValueError("--keypoints2d needs --format (openpose, openpose25b, openpose18, coco17 or mediapipe)")
+        size = _numbers(args.image_size, 2, "--image-size")
+        kp = read_keypoints(args.keypoints2d, args.format, fps=args.fps or 30.0, person=args.person,
+                            camera=args.camera, image_size=tuple(int(v) for v in size) if size else None)
+        if args.fps:
+            kp.fps = args.fps
+        say(f"fit: {kp.num_frames} frames of {args.format} keypoints at {kp.fps:g} fps, prior {args.prior}, "
+            f"quality {args.quality}")
+        result = api.fit_keypoints2d(kp, intrinsics=_numbers(args.intrinsics, 4, "--intrinsics"),
+                                     height=args.height, prior=args.prior, progress=progress, quality=args.quality)
+    else:
+        if args.format or args.intrinsics or args.image_size or args.height or args.person is not None:
+            raise ValueError("--format, --intrinsics, --image-size, --height and --person are for --keypoints2d")
+        track = tracks.read_track(args.joints3d)
+        ground = _parse_ground(args.ground)
+        say(f"fit: {track.num_frames} frames at {track.fps:g} fps, prior {args.prior}, quality {args.quality}")
+        result = api.fit_joints3d(track.joints, args.fps or track.fps, ground=ground, prior=args.prior,
+                                  seed=args.seed, progress=progress, quality=args.quality)
     result.save(args.out)
     t = result.timings
     print(f"wrote {args.out}: {result.num_frames} frames in {t.get('total', 0):.1f} s "
@@ -166,11 +198,22 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--data", default="build/data/motion_v1.grmd",
                    help="data set to take initial states from when --start is not given (test split)")
     s.set_defaults(func=_cmd_sample)
-    f = sub.add_parser("fit", help="fit clean, ground-aware motion to a track of noisy 3D joints")
-    f.add_argument("--joints3d", required=True, help=".npz with joints (T x 22 x 3, metres, z up; NaN = missing) and fps")
+    f = sub.add_parser("fit", help="fit clean, ground-aware motion to a track of 3D joints or 2D keypoints")
+    f.add_argument("--joints3d", help=".npz or .csv with joints (T x 22 x 3, metres, z up; NaN = missing)")
+    f.add_argument("--keypoints2d", help="2D keypoints from a static camera (a folder of OpenPose JSON, a COCO or "
+                                         "MMPose JSON file, MediaPipe JSON or caliscope CSV); the ground is found")
+    f.add_argument("--format", choices=("openpose", "openpose25b", "openpose18", "coco17", "mediapipe"),
+                   help="layout of --keypoints2d")
+    f.add_argument("--intrinsics", help="camera fx,fy,cx,cy in pixels (default: from --image-size)")
+    f.add_argument("--image-size", help="W,H in pixels: default intrinsics, focal length the larger side")
+    f.add_argument("--fps", type=float, default=None, help="the track's frame rate (default: the file's, else 30)")
+    f.add_argument("--height", type=float, default=None,
+                   help="the person's height in metres: sets the scale (default: the training data's mean body)")
+    f.add_argument("--person", type=int, default=None, help="with several people per frame: this one's index")
+    f.add_argument("--camera", type=int, default=None, help="caliscope CSV: the camera (port) to read")
     f.add_argument("--ground", default="0,0,1,0",
-                   help="the ground plane nx,ny,nz,d with n.p + d = 0 (default z = 0), or 'estimate' for a "
-                        "level floor found under the track")
+                   help="3D joints: the ground plane nx,ny,nz,d with n.p + d = 0 (default z = 0), or 'estimate' "
+                        "for a level floor found under the track")
     f.add_argument("--quality", choices=("draft", "standard", "high"), default="standard",
                    help="optimiser effort: draft is about 3x faster, high twice as long (default standard)")
     f.add_argument("--prior", choices=("grammar", "humor", "none"), default="grammar",
@@ -182,6 +225,10 @@ def parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="evaluations").add_subparsers(dest="eval_command", required=True)
     e.add_parser("noisy", help="the noisy-joints benchmark on the test split (paper Tables 1-2); "
                                "`grammar eval noisy --help` for its options", add_help=False)
+    e.add_parser("video", help="the 2D-keypoints benchmark, ground unknown (paper Table 3); "
+                               "`grammar eval video --help` for its options", add_help=False)
+    e.add_parser("caliscope", help="the four real caliscope views fitted one by one and compared; "
+                                   "`grammar eval caliscope --help` for its options", add_help=False)
     return p
 
 
@@ -190,6 +237,12 @@ def main(argv=None) -> int:
     if argv[:2] == ["eval", "noisy"]:  # its own argument parser (grammar.eval_noisy)
         from . import eval_noisy
         return eval_noisy.main(argv[2:])
+    if argv[:2] == ["eval", "video"]:
+        from . import eval_video
+        return eval_video.main(argv[2:])
+    if argv[:2] == ["eval", "caliscope"]:
+        from . import eval_caliscope
+        return eval_caliscope.main(argv[2:])
     args = parser().parse_args(argv)
     args.argv = argv
     try:

@@ -1,0 +1,247 @@
+"""`grammar eval video`: the paper's RGB setting (Table 3) on our test split, with the ground unknown.
+
+Each 90-frame test clip (30 Hz) is seen by a random static camera: height 0.5 to 2.5 m, pitch -30
+to +20 degrees, roll up to 10 degrees, 2 to 8 m from the person, focal length 800 to 2000 px at
+1920 x 1080, placed so that the person stays in the picture. The SMPL joints are projected with
+detector-like noise: Gaussian 3 to 8 px (per clip), 5% outliers (20 to 150 px off), 3% of the
+keypoints and 2% of the frames dropped, confidences 0.6 to 1 (outliers 0.3 to 0.9), and the
+OpenPose BODY_25 joint weights (keypoints.mapping: no spine or collars, hips and toes at half
+weight). Rows: the 2D initialiser (on its first ground estimate), the HuMoR baseline and GraMMaR,
+all through grammar's native fit_keypoints2d with the same seed. Metrics, per clip then averaged:
+
+  normal     angle between the fitted ground normal and the true one, in the camera (degrees);
+             mean, median and worst 1% over the clips
+  height     camera height error (m)
+  W-MPJPE    world joint error after a rigid alignment of the first frame's joints (mm)
+  PA-MPJPE   joint error after a per-frame similarity (Procrustes) alignment (mm)
+  accel      mean |a| of joint accelerations (mm / frame^2; the truth's row for reference)
+  skating    mean horizontal toe speed where the labels say the toe touches the floor (cm/s)
+
+The hardest 20% of clips are those where the initialiser's ground normal is furthest off.
+"""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as futures
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from .eval_noisy import TOES, _procrustes, test_clips
+
+WIDTH, HEIGHT = 1920, 1080
+ROWS = ("truth", "initialiser", "humor", "grammar")
+NAMES = dict(truth="ground truth", initialiser="initialiser (2D fit + first ground estimate)",
+             humor="HuMoR baseline", grammar="GraMMaR")
+
+
+def look_rotation(forward: np.ndarray, pitch: float, roll: float) -> np.ndarray:
+    """World-to-camera rotation (OpenCV axes) of a camera whose optical axis has the horizontal
+    direction `forward`, tilted up by `pitch` and rolled by `roll` (radians); world z is up."""
+    f = np.array([forward[0], forward[1], 0.0])
+    f /= np.linalg.norm(f)
+    z = np.cos(pitch) * f + np.sin(pitch) * np.array([0.0, 0.0, 1.0])
+    x = np.cross(f, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    c, s = np.cos(roll), np.sin(roll)
+    x, y = c * x + s * y, -s * x + c * y
+    return np.stack([x, y, z])
+
+
+def project(joints: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray):
+    """(pixels T x J x 2, depths T x J) of world joints."""
+    c = joints @ R.T + t
+    uv = c @ K.T
+    return uv[..., :2] / uv[..., 2:3], c[..., 2]
+
+
+def random_camera(rng: np.random.Generator, joints: np.ndarray, attempts: int = 200) -> dict:
+    """A camera from the benchmark's ranges that sees the whole clip: every joint at least 0.5 m
+    in front and at least 97% of the joint projections inside the image."""
+    centre = joints[:, 0, :2].mean(axis=0)
+    for _ in range(attempts):
+        h, dist = rng.uniform(0.5, 2.5), rng.uniform(2.0, 8.0)
+        pitch, roll = np.radians(rng.uniform(-30.0, 20.0)), np.radians(rng.uniform(-10.0, 10.0))
+        focal, azimuth = rng.uniform(800.0, 2000.0), rng.uniform(0.0, 2 * np.pi)
+        C = np.array([*(centre + dist * np.array([np.cos(azimuth), np.sin(azimuth)])), h])
+        R = look_rotation(centre - C[:2], pitch, roll)
+        t = -R @ C
+        K = np.array([[focal, 0.0, WIDTH / 2], [0.0, focal, HEIGHT / 2], [0.0, 0.0, 1.0]])
+        uv, depth = project(joints, K, R, t)
+        inside = (uv[..., 0] >= 0) & (uv[..., 0] < WIDTH) & (uv[..., 1] >= 0) & (uv[..., 1] < HEIGHT)
+        if depth.min() > 0.5 and inside.mean() >= 0.97:
+            return dict(K=K, R=R, t=t, height=h, pitch=np.degrees(pitch), roll=np.degrees(roll), distance=dist)
+    raise RuntimeError("no camera of the benchmark's ranges sees this clip")
+
+
+def detector_track(rng: np.random.Generator, joints: np.ndarray, camera: dict):
+    """(points T x 22 x 2, confidence T x 22, weights 22): the clip as a detector would see it."""
+    from .keypoints import mapping
+    uv, _ = project(joints, camera["K"], camera["R"], camera["t"])
+    T = len(uv)
+    sigma = rng.uniform(3.0, 8.0)
+    points = uv + rng.normal(0.0, sigma, uv.shape)
+    confidence = rng.uniform(0.6, 1.0, (T, 22))
+    outlier = rng.random((T, 22)) < 0.05
+    angle = rng.uniform(0.0, 2 * np.pi, (T, 22))
+    size = rng.uniform(20.0, 150.0, (T, 22))
+    points[outlier] += (size[..., None] * np.stack([np.cos(angle), np.sin(angle)], axis=-1))[outlier]
+    confidence[outlier] = rng.uniform(0.3, 0.9, outlier.sum())
+    confidence[rng.random((T, 22)) < 0.03] = 0.0
+    confidence[rng.random(T) < 0.02] = 0.0
+    inside = (points[..., 0] >= 0) & (points[..., 0] < WIDTH) & (points[..., 1] >= 0) & (points[..., 1] < HEIGHT)
+    confidence[~inside] = 0.0
+    points[confidence <= 0] = np.nan
+    weights = np.array([w for _, w in mapping("openpose")])
+    return points, confidence, weights, sigma
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> float:
+    c = np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def _rigid_first_frame(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """X (T x J x 3) moved by the rigid motion that best aligns its first frame with Y's."""
+    x0, y0 = X[0].mean(0), Y[0].mean(0)
+    U, _, Vt = np.linalg.svd((X[0] - x0).T @ (Y[0] - y0))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    return (X - x0) @ R + y0
+
+
+def metrics(joints, truth, labels, normal=None, true_normal=None, height=None, true_height=None) -> dict:
+    err = lambda a, b: float(np.linalg.norm(a - b, axis=2).mean() * 1000)  # noqa: E731
+    m = dict(w_mpjpe=err(_rigid_first_frame(joints, truth), truth), pa_mpjpe=err(_procrustes(joints, truth), truth))
+    acc = joints[2:] - 2 * joints[1:-1] + joints[:-2]
+    m["accel"] = float(np.linalg.norm(acc, axis=2).mean() * 1000)
+    toe_v = np.linalg.norm(np.gradient(joints[:, TOES, :2], axis=0), axis=2) * 30.0 * 100
+    touching = labels[:, [5, 6]] > 0.5
+    m["skating"] = float(toe_v[touching].mean()) if touching.any() else None
+    m["normal"] = angle_between(normal, true_normal) if normal is not None else None
+    m["height"] = abs(height - true_height) if height is not None else None
+    return m
+
+
+def _fit_one(args) -> dict:
+    piece, seed, options = args
+    from . import _native, api
+    _native.set_num_threads(1)
+    rng = np.random.default_rng(seed)
+    truth, labels = piece["joints"], piece["contacts"]
+    camera = random_camera(rng, truth)
+    points, confidence, weights, sigma = detector_track(rng, truth, camera)
+    true_normal = camera["R"] @ np.array([0.0, 0.0, 1.0])
+    out = dict(name=piece["name"], seed=seed, pixel_sigma=sigma, rows={}, seconds={}, fallbacks={},
+               camera={k: (float(v) if np.isscalar(v) else np.asarray(v).tolist()) for k, v in camera.items()})
+    out["rows"]["truth"] = metrics(truth, truth, labels)
+    for prior in ("humor", "grammar"):
+        model, pose = api.load_prior(prior)
+        t0 = time.time()
+        r = _native.fit_keypoints2d(model, pose, points, confidence, weights, camera["K"], options)
+        out["seconds"][prior] = time.time() - t0
+        out["fallbacks"][prior] = r["fallbacks"]
+        R, t = np.asarray(r["camera_R"]), np.asarray(r["camera_t"]).reshape(3)
+        height = float(-(R.T @ t)[2])
+        out["rows"][prior] = metrics(np.asarray(r["clip"].joints), truth, labels, R @ [0.0, 0.0, 1.0], true_normal,
+                                     height, camera["height"])
+        if prior == "grammar":
+            g0 = np.asarray(r["initial_ground_camera"])
+            # The initialiser's camera height: the first ground estimate's distance from the lens.
+            out["rows"]["initialiser"] = metrics(np.asarray(r["init_clip"].joints), truth, labels, g0[:3],
+                                                 true_normal, float(g0[3]), camera["height"])
+            out["seconds"]["initialiser"] = r["timings"]["initialiser"]
+    return out
+
+
+def summarise(per_clip: list[dict]) -> dict:
+    def rows_of(clips):
+        res = {}
+        for row in ROWS:
+            vals = [c["rows"][row] for c in clips]
+            res[row] = {k: (float(np.mean([v[k] for v in vals if v[k] is not None]))
+                            if any(v[k] is not None for v in vals) else None) for k in vals[0]}
+            normals = [v["normal"] for v in vals if v["normal"] is not None]
+            res[row]["normal_median"] = float(np.median(normals)) if normals else None
+            res[row]["normal_worst1"] = float(np.percentile(normals, 99)) if normals else None
+        return res
+    order = sorted(per_clip, key=lambda c: -c["rows"]["initialiser"]["normal"])
+    hardest = order[:max(1, len(order) // 5)]
+    out = dict(clips=len(per_clip), overall=rows_of(per_clip), hardest=dict(clips=len(hardest), **rows_of(hardest)))
+    out["seconds_per_clip"] = {k: float(np.mean([c["seconds"][k] for c in per_clip])) for k in per_clip[0]["seconds"]}
+    out["fallbacks"] = {k: int(sum(c["fallbacks"][k] for c in per_clip)) for k in per_clip[0]["fallbacks"]}
+    return out
+
+
+def markdown(s: dict) -> str:
+    f = lambda v, d=1: "-" if v is None else f"{v:.{d}f}"  # noqa: E731
+
+    def table(rows: dict) -> list[str]:
+        lines = ["| method | normal ° mean | median | worst 1% | camera height m | W-MPJPE mm | PA-MPJPE mm | "
+                 "accel mm/f² | skating cm/s |", "|---|---|---|---|---|---|---|---|---|"]
+        for row in ROWS:
+            m = rows[row]
+            lines.append(f"| {NAMES[row]} | {f(m['normal'], 2)} | {f(m['normal_median'], 2)} | "
+                         f"{f(m['normal_worst1'], 2)} | {f(m['height'], 3)} | {f(m['w_mpjpe'])} | "
+                         f"{f(m['pa_mpjpe'])} | {f(m['accel'])} | {f(m['skating'])} |")
+        return lines
+
+    lines = [f"{s['clips']} clips of 90 frames, each through its own random camera.", ""] + table(s["overall"])
+    lines += ["", f"The hardest 20% ({s['hardest']['clips']} clips, where the initialiser's ground is furthest off):",
+              ""] + table(s["hardest"])
+    sec = s["seconds_per_clip"]
+    lines += ["", "Seconds per clip: " + ", ".join(f"{k} {v:.1f}" for k, v in sec.items()) +
+              " (each fit includes its own initialiser).",
+              "Windows that kept the initialiser's motion: " +
+              ", ".join(f"{k} {v}" for k, v in s["fallbacks"].items()) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="grammar eval video", description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", default="build/data/motion_v1.grmd", help="data set (grammar data build)")
+    p.add_argument("--out", default="build/eval_video", help="output prefix: PREFIX.json and PREFIX.md")
+    p.add_argument("--seed", type=int, default=0, help="camera and noise seed (clip k gets seed + k)")
+    p.add_argument("--every", type=int, default=1, help="use every N-th clip (1: all)")
+    p.add_argument("--max-clips", type=int, default=None)
+    p.add_argument("--jobs", type=int, default=2, help="clips fitted in parallel, one thread each")
+    p.add_argument("--iterations", type=int, default=None, help="L-BFGS iterations of the full stage")
+    a = p.parse_args(argv)
+    if not os.path.exists(a.data):
+        print(f"grammar eval video: {a.data} not found (run `grammar data build` first)", file=sys.stderr)
+        return 2
+    pieces = test_clips(a.data, a.every, a.max_clips)
+    if not pieces:
+        print("grammar eval video: no test clips of 90 frames", file=sys.stderr)
+        return 2
+    options = {} if a.iterations is None else dict(iterations=a.iterations)
+    jobs = [(piece, a.seed + k, options) for k, piece in enumerate(pieces)]
+    t0 = time.time()
+    per_clip = []
+    with futures.ProcessPoolExecutor(max_workers=max(1, a.jobs)) as pool:
+        for k, r in enumerate(pool.map(_fit_one, jobs)):
+            per_clip.append(r)
+            el = time.time() - t0
+            print(f"eval video: {k + 1}/{len(jobs)} clips, {el:.0f} s, eta {el / (k + 1) * (len(jobs) - k - 1):.0f} s"
+                  f" | {r['name']}: normal init {r['rows']['initialiser']['normal']:.2f} humor "
+                  f"{r['rows']['humor']['normal']:.2f} grammar {r['rows']['grammar']['normal']:.2f}",
+                  file=sys.stderr, flush=True)
+    s = summarise(per_clip)
+    s["command"] = "grammar eval video " + " ".join(sys.argv[2:] if argv is None else argv)
+    s["seconds"] = time.time() - t0
+    os.makedirs(os.path.dirname(os.path.abspath(a.out)) or ".", exist_ok=True)
+    with open(a.out + ".json", "w") as f:
+        json.dump(dict(summary=s, clips=per_clip), f, indent=1)
+    md = markdown(s)
+    with open(a.out + ".md", "w") as f:
+        f.write(md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
