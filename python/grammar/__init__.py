@@ -28,6 +28,9 @@ from ._native import (  # noqa: F401
     RetargetResult,
     Trainer,
     TransitionSet,
+    default_intrinsics,
+    mean_skeleton,
+    skeleton_height,
     apply_residuals,
     axis_angle_to_quaternion,
     bvh_forward_kinematics,
@@ -64,7 +67,7 @@ from ._native import (  # noqa: F401
 )
 from .mocap import CaptureClip, convert_bvh  # noqa: F401
 from .api import (QUALITY, FitResult, estimate_ground, fit_joints3d, fit_keypoints2d,  # noqa: F401
-                  intrinsics_matrix, models_dir)
+                  intrinsics_matrix, load_prior, models_dir)
 from .tracks import Track, TrackFormatError, read_track  # noqa: F401
 from .keypoints import KeypointFormatError, Keypoints2D, read_keypoints  # noqa: F401
 

@@ -200,7 +200,7 @@ def _fill_gaps(a: np.ndarray) -> np.ndarray:
     for j in range(a.shape[1]):
         ok = ~np.isnan(a[:, j, 0])
         if ok.any() and not ok.all():
-            for k in range(3):
+            for k in range(a.shape[2]):
                 out[:, j, k] = np.interp(t, t[ok], a[ok, j, k])
     return out
 
@@ -422,9 +422,7 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
         raise ValueError(f"height must be the person's height in metres (0.5 to 2.6), got {height!r}")
     opts = fit_options(quality, options)
     init2d = dict(opts.pop("init2d", {}))
-    if "max_iterations" in opts.get("init", {}):
-        init2d.setdefault("max_iterations", opts["init"]["max_iterations"])
-    opts.pop("init", None)
+    opts.pop("init", None)  # the 3D initialiser's; the 2D one keeps its iterations (fewer cost the ground)
     if height is not None:
         init2d["height"] = float(height)
     opts["init2d"] = init2d

@@ -192,7 +192,9 @@ def _load_json(path: str):
 
 
 def _openpose_folder(path: str, K: int) -> list:
-    files = sorted(glob.glob(os.path.join(path, "*.json"))) if os.path.isdir(path) else [path]
+    files = [path]
+    if os.path.isdir(path):  # OpenPose's own files when there are any (other JSON may sit beside them)
+        files = sorted(glob.glob(os.path.join(path, "*_keypoints.json"))) or sorted(glob.glob(os.path.join(path, "*.json")))
     if not files:
         raise KeypointFormatError(f"{path}: no .json files (OpenPose writes one per frame)")
     numbered = []

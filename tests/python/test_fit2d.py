@@ -1,0 +1,137 @@
+"""grammar.fit_keypoints2d and `grammar fit --keypoints2d` on the shipped 2D example: a synthetic
+OpenPose track of the CMU walk seen by a known camera (examples/cmu_01_01_openpose/camera.json)."""
+from __future__ import annotations
+
+import json
+import os
+import threading
+
+import numpy as np
+import pytest
+
+import grammar
+from grammar import cli
+
+ROOT = os.path.join(os.path.dirname(__file__), "..", "..")
+EXAMPLE = os.path.join(ROOT, "examples", "cmu_01_01_openpose")
+INTRINSICS = (1400.0, 1400.0, 960.0, 540.0)
+
+
+@pytest.fixture(scope="module")
+def example():
+    kp = grammar.read_keypoints(EXAMPLE, "openpose")
+    with open(os.path.join(EXAMPLE, "camera.json")) as f:
+        camera = {k: np.asarray(v) for k, v in json.load(f).items() if k != "note"}
+    return kp, camera
+
+
+def first(kp, frames):
+    return grammar.Keypoints2D(**{**kp.__dict__, "points": kp.points[:frames], "confidence": kp.confidence[:frames],
+                                  "raw": kp.raw[:frames]})
+
+
+def angle(a, b):
+    return np.degrees(np.arccos(np.clip(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+
+
+@pytest.fixture(scope="module")
+def fitted(example):
+    """The whole 5 s track: on its first 1 to 3 s the first ground estimate is 20 to 27 degrees off
+    (the toes have not yet rested in enough places), on all of it 1.1 degrees."""
+    kp, _ = example
+    return grammar.fit_keypoints2d(kp, intrinsics=INTRINSICS, prior="grammar", quality="draft")
+
+
+def test_a_clip_gives_motion_on_the_ground_seen_by_a_camera(fitted, example):
+    kp, camera = example
+    r = fitted
+    assert r.joints.shape == (150, 22, 3) and r.joints_camera.shape == (150, 22, 3)
+    np.testing.assert_allclose(r.camera_R @ r.camera_R.T, np.eye(3), atol=1e-9)
+    np.testing.assert_allclose(r.camera_K, [[1400, 0, 960], [0, 1400, 540], [0, 0, 1]])
+    # The ground the camera sees is the one the track was made with (measured: 1.1 degrees).
+    assert angle(r.camera_R @ [0, 0, 1], camera["R"] @ [0, 0, 1]) < 4.0
+    # The camera is above the ground, at the true height scaled by the default body (1.48 m for a
+    # 1.75 m subject: measured 1.31 m against 1.6 m).
+    height = -(r.camera_R.T @ r.camera_t)[2]
+    assert 1.0 < height < 1.8
+    # A foot is on the ground (the truth's lower toe is at 1 to 2 cm throughout) in most frames.
+    # Not all: both windows keep the initialiser's motion here, whose feet sink up to 15 cm in 22
+    # frames and float up to 0.66 m in the last half-second (measured: 65% of frames within
+    # -5..+10 cm). A known defect of the 2D fit, tracked in docs/RESULTS.md.
+    lower_toe = r.joints[:, [10, 11], 2].min(axis=1)
+    assert np.median(lower_toe) == pytest.approx(0.02, abs=0.01)
+    assert ((lower_toe > -0.05) & (lower_toe < 0.1)).mean() > 0.6
+    # The motion lies on the keypoints.
+    c = r.joints_camera
+    uv = c[..., :2] / c[..., 2:] * 1400 + [960, 540]
+    seen = (kp.confidence > 0) & (kp.weights > 0)
+    assert np.median(np.linalg.norm(uv - kp.points, axis=2)[seen]) < 15.0
+    assert r.ground.tolist() == [0.0, 0.0, 1.0, 0.0]
+
+
+def test_the_camera_survives_save_and_load(fitted, tmp_path):
+    path = str(tmp_path / "fit.npz")
+    fitted.save(path)
+    back = grammar.FitResult.load(path)
+    np.testing.assert_allclose(back.camera_R, fitted.camera_R)
+    np.testing.assert_allclose(back.camera_t, fitted.camera_t)
+    np.testing.assert_allclose(back.joints_camera, fitted.joints_camera, atol=1e-9)
+    with np.load(path) as f:
+        assert f["joints_camera"].shape == (150, 22, 3) and f["camera_K"].shape == (3, 3)
+
+
+def test_the_persons_height_scales_the_scene(example):
+    kp, _ = example
+    short = first(kp, 20)
+    mean = grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="none")
+    tall = grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="none", height=2.2)
+    s = 2.2 / grammar.skeleton_height(grammar.mean_skeleton(grammar.load_prior("none")[1]))
+    np.testing.assert_allclose(tall.joints, s * mean.joints, atol=1e-6)
+    np.testing.assert_allclose(tall.camera_t, s * mean.camera_t, atol=1e-6)
+    np.testing.assert_allclose(tall.joints_camera, s * mean.joints_camera, atol=1e-6)
+
+
+def test_other_frame_rates_come_back_at_their_own(example):
+    kp, _ = example
+    r = grammar.fit_keypoints2d(first(kp, 24), fps=24.0, intrinsics=INTRINSICS, prior="none")
+    assert r.num_frames == 24 and r.fps == 24.0
+
+
+def test_cancel_stops_the_fit(example):
+    kp, _ = example
+    stop = threading.Event()
+    stop.set()
+    r = grammar.fit_keypoints2d(first(kp, 30), intrinsics=INTRINSICS, cancel=stop)
+    assert r.cancelled
+
+
+def test_bad_input_says_what_is_wrong(example):
+    kp, _ = example
+    with pytest.raises(ValueError, match="width and height|image size|intrinsics"):
+        grammar.fit_keypoints2d(kp.points)
+    with pytest.raises(ValueError, match="T x 22 x 2"):
+        grammar.fit_keypoints2d(np.zeros((10, 17, 2)), image_size=(640, 480))
+    with pytest.raises(ValueError, match="no joint with a weight is seen"):
+        grammar.fit_keypoints2d(kp.points[:5], confidence=np.zeros((5, 22)), image_size=(1920, 1080))
+    with pytest.raises(ValueError, match="height"):
+        grammar.fit_keypoints2d(kp, intrinsics=INTRINSICS, height=170.0)
+    with pytest.raises(ValueError, match="fx, fy, cx, cy"):
+        grammar.fit_keypoints2d(kp, intrinsics=(1, 2, 3))
+    one = first(kp, 1)  # one frame: the initialiser's pose, on its ground
+    r = grammar.fit_keypoints2d(one, intrinsics=INTRINSICS, prior="grammar", quality="draft")
+    assert r.num_frames == 1 and np.isfinite(r.joints).all()
+
+
+def test_the_command_line_writes_the_camera(tmp_path, capsys):
+    out = str(tmp_path / "fit.npz")
+    assert cli.main(["fit", "--keypoints2d", EXAMPLE, "--format", "openpose", "--intrinsics", "1400,1400,960,540",
+                     "--prior", "none", "--quiet", "--out", out]) == 0
+    with np.load(out) as f:
+        assert f["joints_camera"].shape == (150, 22, 3)
+        np.testing.assert_allclose(f["camera_R"] @ f["camera_R"].T, np.eye(3), atol=1e-9)
+    assert cli.main(["fit", "--keypoints2d", EXAMPLE, "--out", out]) == 1
+    assert "--format" in capsys.readouterr().err
+    assert cli.main(["fit", "--keypoints2d", EXAMPLE, "--format", "openpose", "--out", out]) == 1
+    assert "image size" in capsys.readouterr().err
+    assert cli.main(["fit", "--keypoints2d", EXAMPLE, "--format", "openpose", "--intrinsics", "1,2", "--out",
+                     out]) == 1
