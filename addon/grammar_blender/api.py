@@ -4,6 +4,8 @@ scripts and `blender -b` (where modal operators do not run).
     import grammar_blender
     collection = grammar_blender.reconstruct("walk.npz", prior="grammar", quality="draft")
     grammar_blender.import_result("walk_fit.npz")          # a `grammar fit` result, as it is
+    grammar_blender.reconstruct("video/json/", format="openpose", image_size=(1920, 1080),
+                                video="video.mp4")          # 2D keypoints: ground and camera found
 """
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ import grammar
 from . import scene as scene_writer
 
 PRIORS = ("grammar", "humor", "none")
+FORMATS = ("joints3d",) + tuple(grammar.keypoints.FORMATS)
 GROUNDS = ("known", "estimate")
 QUALITIES = tuple(grammar.QUALITY)
 
@@ -32,6 +35,30 @@ def read_track(filepath: str, frame_start: int = 1, frame_end: int = 0) -> tuple
     if not 1 <= frame_start <= end <= track.num_frames:
         raise ValueError(f"frame range {frame_start}-{end} is outside the track's frames 1-{track.num_frames}")
     return track, frame_start, end
+
+
+def read_keypoints(filepath: str, format: str, image_size=None) -> grammar.Keypoints2D:
+    """A 2D keypoint track (grammar.read_keypoints). Raises ValueError."""
+    if not filepath:
+        raise ValueError("no track given: choose a keypoint file or folder first")
+    return grammar.read_keypoints(bpy.path.abspath(filepath), check_choice("format", format, FORMATS[1:]),
+                                  image_size=image_size)
+
+
+def camera_arguments(settings) -> dict:
+    """image_size for read_keypoints from the panel's settings (None where unknown)."""
+    size = (settings.image_width, settings.image_height)
+    return dict(image_size=size if size[0] > 0 and size[1] > 0 else None)
+
+
+def intrinsics_of(image_size, focal_length: float = 0.0):
+    """(fx, fy, cx, cy) for a focal length in pixels and an image size, or None to let
+    fit_keypoints2d take its default from the image size."""
+    if focal_length and focal_length > 0:
+        if image_size is None:
+            raise ValueError("a focal length needs the video's width and height too")
+        return (focal_length, focal_length, image_size[0] / 2, image_size[1] / 2)
+    return None
 
 
 def check_choice(kind: str, value: str, choices) -> str:
@@ -73,14 +100,15 @@ def unique_name(name: str) -> str:
     return f"{name}_{k}"
 
 
-def write(result, name: str, frame_start: int, context=None) -> bpy.types.Collection:
+def write(result, name: str, frame_start: int, context=None, video: str = "") -> bpy.types.Collection:
     """Writes a FitResult into the context's scene (see scene.write_result) under a name not
-    yet taken (unique_name)."""
+    yet taken (unique_name); video (optional) is shown behind a 2D result's camera."""
     context = context or bpy.context
     name = unique_name(name)
     if context.mode != "OBJECT" and context.view_layer.objects.active is not None:
         bpy.ops.object.mode_set(mode="OBJECT")
-    collection = scene_writer.write_result(result, context.scene, name, frame_start, context.view_layer)
+    collection = scene_writer.write_result(result, context.scene, name, frame_start, context.view_layer,
+                                           video=bpy.path.abspath(video) if video else "")
     for obj in context.view_layer.objects:
         obj.select_set(False)
     armature = collection.objects[f"{name}_armature"] if f"{name}_armature" in collection.objects else None
@@ -92,24 +120,73 @@ def write(result, name: str, frame_start: int, context=None) -> bpy.types.Collec
 
 def reconstruct(filepath: str, *, prior: str = "grammar", ground: str = "known", quality: str = "standard",
                 frame_start: int = 1, frame_end: int = 0, name: str = "", context=None,
-                progress=None, cancel=None) -> bpy.types.Collection | None:
-    """Fits the 3D joint track at filepath and writes the result into the scene; a result file is
-    written as it is. prior: grammar, humor or none; ground: known (z = 0) or estimate; quality:
-    draft, standard or high; frames frame_start..frame_end of the track (1-based, 0: to the end)
-    land on the same scene frames. progress and cancel as for grammar.fit_joints3d. Returns the
-    new collection, or None when cancelled (the scene is then untouched). Raises ValueError."""
-    track, start, end = read_track(filepath, frame_start, frame_end)
+                progress=None, cancel=None, format: str = "joints3d", image_size=None, focal_length: float = 0.0,
+                height: float = 0.0, video: str = "") -> bpy.types.Collection | None:
+    """Fits the track at filepath and writes the result into the scene; a result file is written
+    as it is. prior: grammar, humor or none; quality: draft, standard or high; frames
+    frame_start..frame_end of the track (1-based, 0: to the end) land on the same scene frames.
+    format: joints3d (a 3D joint track; ground: known (z = 0) or estimate) or a 2D keypoint layout
+    (openpose, openpose25b, openpose18, coco17, mediapipe), for which the ground and the camera
+    are found: image_size (W, H) and focal_length (pixels; 0: the default for the size) give the
+    camera, height (m; 0: an average body) the scale, and video (optional) is shown behind the new
+    camera. progress and cancel as for grammar.fit_joints3d. Returns the new collection, or None
+    when cancelled (the scene is then untouched). Raises ValueError."""
     prior = check_choice("prior", prior, PRIORS)
     quality = check_choice("quality", quality, QUALITIES)
-    g = ground_argument(ground)
-    if track.is_result:
-        result = sliced(track.result, start, end)
-    else:
-        result = grammar.fit_joints3d(track.joints[start - 1:end], track.fps, ground=g, prior=prior,
-                                      quality=quality, progress=progress, cancel=cancel)
-        if result.cancelled:
-            return None
-    return write(result, name or default_name(filepath), start, context)
+    fit = prepare(filepath, prior=prior, ground=ground, quality=quality, frame_start=frame_start,
+                  frame_end=frame_end, format=format, image_size=image_size, focal_length=focal_length,
+                  height=height)
+    result = fit.run(progress=progress, cancel=cancel)
+    if result is None:
+        return None
+    return write(result, name or default_name(filepath), fit.frame_start, context, video=video)
+
+
+@dataclasses.dataclass
+class PreparedFit:
+    """A checked reconstruction, ready to run (on any thread: no bpy in run())."""
+    frame_start: int
+    frames: int
+    function: object  # (progress, cancel) -> FitResult, or None for a result file as it is
+    result: object = None
+    options: dict = dataclasses.field(default_factory=dict)
+
+    def run(self, progress=None, cancel=None):
+        """The FitResult, or None when cancelled."""
+        if self.function is None:
+            return self.result
+        r = self.function(progress=progress, cancel=cancel)
+        return None if r.cancelled else r
+
+
+def prepare(filepath: str, *, prior: str, ground: str, quality: str, frame_start: int = 1, frame_end: int = 0,
+            format: str = "joints3d", image_size=None, focal_length: float = 0.0, height: float = 0.0) -> PreparedFit:
+    """Reads and checks the track and the settings of a reconstruction (reconstruct's arguments)."""
+    import functools
+    format = check_choice("format", format, FORMATS)
+    options = grammar.api.fit_options(quality)
+    if format == "joints3d":
+        track, start, end = read_track(filepath, frame_start, frame_end)
+        g = ground_argument(ground)
+        if track.is_result:
+            return PreparedFit(start, end - start + 1, None, result=sliced(track.result, start, end))
+        fn = functools.partial(grammar.fit_joints3d, track.joints[start - 1:end], track.fps, ground=g, prior=prior,
+                               quality=quality)
+        return PreparedFit(start, end - start + 1, fn, options=options)
+    kp = read_keypoints(filepath, format, image_size)
+    end = kp.num_frames if frame_end <= 0 else frame_end
+    if not 1 <= frame_start <= end <= kp.num_frames:
+        raise ValueError(f"frame range {frame_start}-{end} is outside the track's frames 1-{kp.num_frames}")
+    size = image_size or kp.image_size
+    intrinsics = intrinsics_of(size, focal_length)
+    if intrinsics is None and size is None:
+        raise ValueError("2D keypoints need the camera: give the video's width and height (and its focal length "
+                         "in pixels if known)")
+    cut = dataclasses.replace(kp, points=kp.points[frame_start - 1:end], confidence=kp.confidence[frame_start - 1:end],
+                              raw=kp.raw[frame_start - 1:end])
+    fn = functools.partial(grammar.fit_keypoints2d, cut, intrinsics=intrinsics, image_size=size,
+                           height=height if height and height > 0 else None, prior=prior, quality=quality)
+    return PreparedFit(frame_start, end - frame_start + 1, fn, options=options)
 
 
 def write_track(track: grammar.Track, name: str = "", context=None) -> bpy.types.Collection:

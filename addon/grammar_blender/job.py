@@ -8,13 +8,13 @@ import grammar
 
 
 class FitJob:
-    """Fits a track on a thread. poll() tells where it is; cancel() asks it to stop at the next
-    optimiser iteration; once done, `result` holds the FitResult or `error` the exception."""
+    """Runs a prepared fit (api.prepare) on a thread. poll() tells where it is; cancel() asks it to
+    stop at the next optimiser iteration; once done, `result` holds the FitResult (None when
+    cancelled) or `error` the exception."""
 
-    def __init__(self, joints, fps: float, *, prior: str, ground, quality: str):
-        self._args = dict(fps=fps, prior=prior, ground=ground, quality=quality)
-        self._options = grammar.api.fit_options(quality)
-        self._joints = joints
+    def __init__(self, fit):
+        self._fit = fit
+        self._options = fit.options
         self._cancel = threading.Event()
         self._lock = threading.Lock()
         self._report = None
@@ -33,8 +33,7 @@ class FitJob:
 
     def _run(self) -> None:
         try:
-            result = grammar.fit_joints3d(self._joints, progress=self._progress, cancel=self._cancel, **self._args)
-            self.result = None if result.cancelled else result
+            self.result = self._fit.run(progress=self._progress, cancel=self._cancel)
         except BaseException as e:  # reported on the main thread
             self.error = e
 

@@ -40,6 +40,7 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
     quality: EnumProperty(name="Quality", items=props.QUALITY_ITEMS, default="STANDARD")
     frame_start: IntProperty(name="Start", default=1, min=1, description="First track frame")
     frame_end: IntProperty(name="End", default=0, min=0, description="Last track frame (0: the last)")
+    input_format: EnumProperty(name="Format", items=props.FORMAT_ITEMS, default="JOINTS3D")
     name: StringProperty(name="Name", description="Name of the new collection (default: the file's)")
 
     @classmethod
@@ -57,10 +58,13 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
         start, end = self.frame_start, self.frame_end
         if not (given("frame_start") or given("frame_end")) and s.use_frame_range:
             start, end = s.frame_start, s.frame_end
+        size = api.camera_arguments(s)["image_size"]
         return dict(filepath=self.filepath if given("filepath") else s.input_path,
                     prior=(self.prior if given("prior") else s.prior).lower(),
                     ground=(self.ground if given("ground") else s.ground).lower(),
                     quality=(self.quality if given("quality") else s.quality).lower(),
+                    format=(self.input_format if given("input_format") else s.input_format).lower(),
+                    image_size=size, focal_length=s.focal_length, height=s.person_height, video=s.video_path,
                     frame_start=start, frame_end=end, name=self.name)
 
     def execute(self, context):
@@ -78,15 +82,18 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
             return self.execute(context)
         o = self.resolved(context)
         try:
-            track, start, end = api.read_track(o["filepath"], o["frame_start"], o["frame_end"])
-            if track.is_result:
-                return self.execute(context)
             api.check_choice("prior", o["prior"], api.PRIORS)
-            _job = FitJob(track.joints[start - 1:end], track.fps, prior=o["prior"], quality=o["quality"],
-                          ground=api.ground_argument(o["ground"])).start()
+            fit = api.prepare(o["filepath"], prior=o["prior"], ground=o["ground"], quality=o["quality"],
+                              frame_start=o["frame_start"], frame_end=o["frame_end"], format=o["format"],
+                              image_size=o["image_size"], focal_length=o["focal_length"], height=o["height"])
+            if fit.function is None:  # a result file: nothing to fit
+                return self.execute(context)
+            _job = FitJob(fit).start()
         except (ValueError, RuntimeError, OSError) as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
+        start = fit.frame_start
+        self._video = o["video"]
         self._name = o["name"] or api.default_name(o["filepath"])
         self._start = start
         wm = context.window_manager
@@ -114,7 +121,7 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
             self.report({"ERROR"}, f"GraMMaR: {_job.error}")
             return {"CANCELLED"}
         try:
-            collection = api.write(_job.result, self._name, self._start, context)
+            collection = api.write(_job.result, self._name, self._start, context, video=self._video)
         except (ValueError, RuntimeError) as e:
             self.report({"ERROR"}, f"GraMMaR: could not write the result: {e}")
             return {"CANCELLED"}
@@ -158,18 +165,30 @@ class GRAMMAR_OT_cancel(bpy.types.Operator):
 
 
 class GRAMMAR_OT_import_track(bpy.types.Operator, ImportHelper):
-    """Import a 3D joint track (.npz, .csv) to reconstruct, or a GraMMaR result (.npz) as an animated skeleton"""
+    """Import a 3D joint track (.npz, .csv) to reconstruct, a GraMMaR result (.npz) as an animated skeleton, or 2D keypoints in the panel's format"""
     bl_idname = "grammar.import_track"
     bl_label = "Import GraMMaR Track"
     bl_options = {"UNDO"}
 
     filename_ext = ".npz"
-    filter_glob: StringProperty(default="*.npz;*.csv", options={"HIDDEN"})
+    filter_glob: StringProperty(default="*.npz;*.csv;*.json", options={"HIDDEN"})
 
     def execute(self, context):
+        s = context.scene.grammar
+        if s.input_format != "JOINTS3D":  # 2D keypoints: the panel takes the file (OpenPose: its folder)
+            import os
+            path = os.path.dirname(self.filepath) if s.input_format.startswith("OPENPOSE") else self.filepath
+            try:
+                kp = api.read_keypoints(path, s.input_format.lower(), **api.camera_arguments(s))
+            except (ValueError, OSError) as e:
+                self.report({"ERROR"}, str(e))
+                return {"CANCELLED"}
+            s.input_path = path
+            s.frame_start, s.frame_end = 1, kp.num_frames
+            self.report({"INFO"}, f"GraMMaR: {kp.num_frames} frames of 2D keypoints; press Reconstruct")
+            return {"FINISHED"}
         try:
             track, _, _ = api.read_track(self.filepath)
-            s = context.scene.grammar
             s.input_path = self.filepath
             s.frame_start, s.frame_end = 1, track.num_frames
             if track.is_result:

@@ -13,6 +13,14 @@ GROUND_ITEMS = [
     ("KNOWN", "Known: z = 0", "The track's ground is the plane z = 0"),
     ("ESTIMATE", "Estimate", "Find a level floor under the track (the height its toes keep)"),
 ]
+FORMAT_ITEMS = [
+    ("JOINTS3D", "3D joints", "A 3D joint track (.npz, .csv) or a result of `grammar fit`"),
+    ("OPENPOSE", "OpenPose BODY_25", "2D keypoints: a folder of OpenPose's per-frame JSON files"),
+    ("OPENPOSE25B", "OpenPose BODY_25B", "2D keypoints: a folder of OpenPose's per-frame JSON files"),
+    ("OPENPOSE18", "OpenPose COCO-18", "2D keypoints: a folder of OpenPose's per-frame JSON files"),
+    ("COCO17", "COCO-17", "2D keypoints: one JSON file as MMPose, ViTPose or Detectron2 write it"),
+    ("MEDIAPIPE", "MediaPipe Pose", "2D keypoints: MediaPipe's 33 landmarks (JSON, or caliscope's CSV)"),
+]
 QUALITY_ITEMS = [
     ("DRAFT", "Draft", "About 3x faster than Standard, a little less accurate"),
     ("STANDARD", "Standard", "The settings of the published results"),
@@ -26,18 +34,33 @@ def _input_changed(self, context):
     if not self.input_path:
         return
     try:
-        track, _, _ = api.read_track(self.input_path)
+        if self.input_format == "JOINTS3D":
+            track, _, _ = api.read_track(self.input_path)
+            kind, frames, fps = ("result" if track.is_result else "3D joints"), track.num_frames, track.fps
+        else:
+            kp = api.read_keypoints(self.input_path, self.input_format.lower(), **api.camera_arguments(self))
+            kind, frames, fps = f"2D keypoints ({kp.layout})", kp.num_frames, kp.fps
     except ValueError as e:
         self.input_info = f"Error: {e}"
         return
-    kind = "result" if track.is_result else "3D joints"
-    self.input_info = f"{kind}, {track.num_frames} frames at {track.fps:g} fps"
-    self.input_frames = track.num_frames
+    self.input_info = f"{kind}, {frames} frames at {fps:g} fps"
+    self.input_frames = frames
 
 
 class GRAMMAR_PG_settings(bpy.types.PropertyGroup):
     input_path: StringProperty(name="Track", subtype="FILE_PATH", update=_input_changed,
                                description="3D joint track (.npz, .csv) or a result of `grammar fit`")
+    input_format: EnumProperty(name="Format", items=FORMAT_ITEMS, default="JOINTS3D", update=_input_changed,
+                               description="What the track holds: 3D joints, or a detector's 2D keypoints "
+                                           "(then the ground and the camera are found too)")
+    image_width: IntProperty(name="Width", default=0, min=0, description="Video width in pixels (0: unknown)")
+    image_height: IntProperty(name="Height", default=0, min=0, description="Video height in pixels (0: unknown)")
+    focal_length: FloatProperty(name="Focal Length (px)", default=0.0, min=0.0,
+                                description="The camera's focal length in pixels (0: the image's larger side)")
+    person_height: FloatProperty(name="Person Height", default=0.0, min=0.0, max=2.6, subtype="DISTANCE",
+                                 description="The person's height, which sets the scale (0: an average body)")
+    video_path: StringProperty(name="Video", subtype="FILE_PATH",
+                               description="The video (or an image) to show behind the camera (optional)")
     input_info: StringProperty(name="Track info", default="")
     input_frames: IntProperty(name="Track frames", default=0, min=0)
     prior: EnumProperty(name="Prior", items=PRIOR_ITEMS, default="GRAMMAR")

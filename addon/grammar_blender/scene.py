@@ -1,5 +1,5 @@
 """Writes a fitted motion into the scene: one collection holding an SMPL-22 armature with its
-action, a body mesh skinned to it and the ground plane.
+action, a body mesh skinned to it, the ground plane and, for a fit of 2D keypoints, the camera.
 
 Every rest bone has the identity orientation (head to tail along +Y, roll 0), so a file's local
 axis-angle rotation is the pose bone's quaternion as it is and the pelvis bone's location is the
@@ -67,11 +67,12 @@ def key_channel(fcurves, data_path: str, index: int, group: str, frames: np.ndar
 
 
 def write_result(result, scene: bpy.types.Scene, name: str, frame_start: int = 1,
-                 view_layer: bpy.types.ViewLayer | None = None) -> bpy.types.Collection:
+                 view_layer: bpy.types.ViewLayer | None = None, video: str = "") -> bpy.types.Collection:
     """Adds a collection `name` to the scene with the armature `<name>_armature` (action
-    `<name>_action`, bone shapes in the hidden `<name>_widgets`), the body `<name>_body` and the
-    ground `<name>_ground`; result frame k is
-    scene frame frame_start + k. Sets the scene's frame rate and range. Returns the collection."""
+    `<name>_action`, bone shapes in the hidden `<name>_widgets`), the body `<name>_body`, the
+    ground `<name>_ground` and, where the result has one, the camera `<name>_camera` (the
+    scene's camera from then on, its resolution the scene's, `video` behind it); result frame k
+    is scene frame frame_start + k. Sets the scene's frame rate and range. Returns the collection."""
     T = result.num_frames
     collection = bpy.data.collections.new(name)
     scene.collection.children.link(collection)
@@ -79,6 +80,8 @@ def write_result(result, scene: bpy.types.Scene, name: str, frame_start: int = 1
     _animate(armature, result, name, frame_start)
     _body(armature, result, collection, name)
     _ground(result, collection, name)
+    if getattr(result, "camera_R", None) is not None:
+        _camera(result, scene, collection, name, frame_start, video)
     collection["grammar_prior"] = result.prior
     collection["grammar_ground"] = [float(v) for v in result.ground]
     collection["grammar_fps"] = float(result.fps)
@@ -320,6 +323,61 @@ def _ground(result, collection, name: str) -> bpy.types.Object:
     collection.objects.link(obj)
     obj.data.materials.append(_material(f"{name}_ground", (0.45, 0.5, 0.55, 1.0)))
     return obj
+
+
+# OpenCV's camera axes (x right, y down, z forward) to Blender's (x right, y up, looking down -z).
+_OPENCV_TO_BLENDER = np.diag([1.0, -1.0, -1.0])
+
+
+def camera_matrix_world(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The 4 x 4 matrix_world of a Blender camera for a world-to-camera pose (OpenCV axes)."""
+    M = np.eye(4)
+    M[:3, :3] = R.T @ _OPENCV_TO_BLENDER
+    M[:3, 3] = -R.T @ t
+    return M
+
+
+def image_size_of(K: np.ndarray) -> tuple[int, int]:
+    """The image size a camera's intrinsics stand for: twice the principal point."""
+    return max(1, int(round(2 * K[0, 2]))), max(1, int(round(2 * K[1, 2])))
+
+
+def _camera(result, scene, collection, name: str, frame_start: int, video: str) -> bpy.types.Object:
+    K, R, t = (np.asarray(a, dtype=np.float64) for a in (result.camera_K, result.camera_R, result.camera_t))
+    W, H = image_size_of(K)
+    data = bpy.data.cameras.new(f"{name}_camera")
+    data.sensor_fit = "HORIZONTAL"
+    data.sensor_width = 36.0
+    data.lens = K[0, 0] / W * data.sensor_width
+    data.shift_x = (W / 2 - K[0, 2]) / max(W, H)
+    data.shift_y = (K[1, 2] - H / 2) / max(W, H)
+    data.clip_start, data.clip_end = 0.05, 1000.0
+    obj = bpy.data.objects.new(f"{name}_camera", data)
+    collection.objects.link(obj)
+    from mathutils import Matrix
+    obj.matrix_world = Matrix([list(row) for row in camera_matrix_world(R, t)])  # rows (a plain list is read as columns)
+    scene.camera = obj
+    scene.render.resolution_x, scene.render.resolution_y = W, H
+    scene.render.resolution_percentage = 100
+    if video:
+        _background(data, video, frame_start)
+    return obj
+
+
+def _background(data, path: str, frame_start: int) -> None:
+    """The video (a movie clip) or image at path behind the camera's view."""
+    movie = not path.lower().endswith((".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp"))
+    data.show_background_images = True
+    bg = data.background_images.new()
+    if movie:
+        clip = bpy.data.movieclips.load(path)
+        clip.frame_start = frame_start
+        bg.source = "MOVIE_CLIP"
+        bg.clip = clip
+    else:
+        bg.source = "IMAGE"
+        bg.image = bpy.data.images.load(path)
+    bg.alpha = 1.0
 
 
 def _material(name: str, colour) -> bpy.types.Material:

@@ -25,8 +25,17 @@ class GRAMMAR_PT_reconstruct(bpy.types.Panel):
 
         layout.use_property_split = True
         layout.use_property_decorate = False
+        layout.prop(s, "input_format")
+        if s.input_format == "JOINTS3D":
+            layout.prop(s, "ground")
+        else:  # 2D keypoints: the ground is found; the camera needs the video's size
+            sub = layout.column(align=True)
+            sub.prop(s, "image_width")
+            sub.prop(s, "image_height")
+            layout.prop(s, "focal_length")
+            layout.prop(s, "person_height")
+            layout.prop(s, "video_path")
         layout.prop(s, "prior")
-        layout.prop(s, "ground")
         layout.prop(s, "quality")
         layout.prop(s, "use_frame_range")
         if s.use_frame_range:
