@@ -1,0 +1,217 @@
+"""`grammar eval caliscope`: real detector output. The caliscope recording in ../shared/data has
+MediaPipe pose landmarks of one person from 4 calibrated webcams (1280 x 720, 24 fps). Each view is
+fitted on its own with grammar.fit_keypoints2d, knowing only its intrinsics (its lens distortion is
+removed from the landmarks first, and cameras mounted on their side are turned upright). Each
+result is then mapped through the calibration into caliscope's world, where we report:
+
+  normals    the angle between the ground normals the views found, pair by pair, and against the
+             triangulated body's mean leg direction (mid-ankles to mid-hips; a proxy for the
+             vertical: the recording has no measured floor)
+  motion     joint distance between the views' motions, and to caliscope's triangulation
+             (xyz_HOLISTIC.csv, on the SMPL joints the landmarks map to): as fitted (metres in
+             the default body size), after one similarity for the whole clip (the monocular scale
+             and the unknown ground), and per frame (PA)
+
+Views that never see the feet (cameras 0 and 3 see the person from the waist up) have little to
+find the ground with; the table says which views see them.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import tomllib
+
+import numpy as np
+
+from .eval_noisy import _procrustes
+
+DEFAULT_DIR = os.path.join("..", "shared", "data", "caliscope-holistic")
+FPS = 24.0
+
+
+def undistort(points: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Pixels (N x 2) through OpenCV's inverse lens model (k1, k2, p1, p2, k3), by fixed point."""
+    k1, k2, p1, p2, k3 = dist
+    xd = (points - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])
+    x = xd.copy()
+    for _ in range(20):
+        r2 = (x ** 2).sum(axis=1)
+        radial = 1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
+        dx = 2 * p1 * x[:, 0] * x[:, 1] + p2 * (r2 + 2 * x[:, 0] ** 2)
+        dy = p1 * (r2 + 2 * x[:, 1] ** 2) + 2 * p2 * x[:, 0] * x[:, 1]
+        x = (xd - np.stack([dx, dy], axis=1)) / radial[:, None]
+    return x * np.array([K[0, 0], K[1, 1]]) + K[:2, 2]
+
+
+def upright(points: np.ndarray, K: np.ndarray, size, turns: int):
+    """A camera turned by `turns` quarter-turns (caliscope's rotation_count) made upright:
+    (points, K, M) with M taking the upright camera's frame to the original one's."""
+    W, H = size
+    x, y = points[..., 0], points[..., 1]
+    if turns % 4 == 0:
+        return points, K, np.eye(3)
+    if turns % 4 == 3:  # rotation_count -1: the head points along +x
+        p = np.stack([y, W - x], axis=-1)
+        Kn = np.array([[K[1, 1], 0, K[1, 2]], [0, K[0, 0], W - K[0, 2]], [0, 0, 1]])
+        M = np.array([[0.0, 1, 0], [-1, 0, 0], [0, 0, 1]])  # p' = M p
+    elif turns % 4 == 1:  # the head points along -x
+        p = np.stack([H - y, x], axis=-1)
+        Kn = np.array([[K[1, 1], 0, H - K[1, 2]], [0, K[0, 0], K[0, 2]], [0, 0, 1]])
+        M = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    else:
+        p = np.stack([W - x, H - y], axis=-1)
+        Kn = np.array([[K[0, 0], 0, W - K[0, 2]], [0, K[1, 1], H - K[1, 2]], [0, 0, 1]])
+        M = np.diag([-1.0, -1, 1])
+    return p, Kn, M.T
+
+
+def read_views(folder: str):
+    """(cameras {port: config}, raw {port: S x 33 x 3 by sync index}, triangulated S x 33 x 3)."""
+    with open(os.path.join(folder, "config.toml"), "rb") as f:
+        config = tomllib.load(f)
+    cameras = {v["port"]: v for k, v in config.items() if k.startswith("cam_")}
+    rows = list(csv.DictReader(open(os.path.join(folder, "xy_HOLISTIC.csv"), newline="")))
+    S = max(int(r["sync_index"]) for r in rows) + 1
+    raw = {p: np.zeros((S, 33, 3)) for p in cameras}
+    for r in rows:
+        j = int(r["point_id"])
+        if j < 33 and int(r["port"]) in raw:
+            raw[int(r["port"])][int(r["sync_index"]), j] = (float(r["img_loc_x"]), float(r["img_loc_y"]), 1.0)
+    tri = np.full((S, 33, 3), np.nan)
+    for r in csv.DictReader(open(os.path.join(folder, "xyz_HOLISTIC.csv"), newline="")):
+        j = int(r["point_id"])
+        if j < 33:
+            tri[int(r["sync_index"]), j] = (float(r["x_coord"]), float(r["y_coord"]), float(r["z_coord"]))
+    return cameras, raw, tri
+
+
+def triangulated_smpl(tri: np.ndarray):
+    """The triangulated landmarks on the SMPL joints with a counterpart: (S x 22 x 3, NaN where none)."""
+    from .keypoints import mapping
+    out = np.full((len(tri), 22, 3), np.nan)
+    for j, (sources, _) in enumerate(mapping("mediapipe")):
+        if sources:
+            out[:, j] = tri[:, list(sources)].mean(axis=1)
+    return out
+
+
+def fit_view(port: int, camera: dict, raw: np.ndarray, prior: str, quality: str) -> dict:
+    from . import api
+    from .keypoints import to_smpl
+    K = np.array(camera["matrix"], dtype=np.float64)
+    seen = raw[..., 2] > 0
+    pts = raw[..., :2].copy()
+    pts[seen] = undistort(pts[seen], K, np.array(camera["distortions"], dtype=np.float64))
+    pts, K_up, M = upright(pts, K, camera["size"], int(camera.get("rotation_count", 0)))
+    points, confidence, weights = to_smpl(np.concatenate([pts, raw[..., 2:]], axis=-1), "mediapipe")
+    r = api.fit_keypoints2d(points, fps=FPS, intrinsics=K_up[[0, 1, 0, 1], [0, 1, 2, 2]], prior=prior,
+                            quality=quality, confidence=confidence, weights=weights)
+    # fit world -> upright camera -> caliscope camera -> caliscope world
+    R_c, t_c = np.array(camera["rotation"]), np.array(camera["translation"])
+    A = R_c.T @ M @ r.camera_R
+    b = R_c.T @ (M @ r.camera_t - t_c)
+    feet = [i for i in (27, 28, 29, 30, 31, 32)]
+    return dict(port=port, joints=r.joints @ A.T + b, normal=A @ np.array([0.0, 0.0, 1.0]),
+                camera_height=float(-(r.camera_R.T @ r.camera_t)[2]), fallbacks=r.timings.get("fallbacks"),
+                windows=r.timings.get("windows"), seconds=r.timings.get("total"),
+                frames_with_feet=int(seen[:, feet].any(axis=1).sum()), frames_seen=int(seen.any(axis=1).sum()))
+
+
+def angle(a, b) -> float:
+    return float(np.degrees(np.arccos(np.clip(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def joint_distances(a: np.ndarray, b: np.ndarray) -> dict:
+    """Mean joint distance (mm) of a to b over joints both have: raw, after one similarity for the
+    whole clip, and after one per frame."""
+    ok = ~np.isnan(a).any(axis=2) & ~np.isnan(b).any(axis=2)
+    cols = ok.all(axis=0)
+    A, B = a[:, cols], b[:, cols]
+    frames = ok[:, cols].all(axis=1)
+    A, B = A[frames], B[frames]
+    raw = float(np.linalg.norm(A - B, axis=2).mean() * 1000)
+    x, y = A.reshape(-1, 3), B.reshape(-1, 3)
+    mx, my = x.mean(0), y.mean(0)
+    U, S, Vt = np.linalg.svd((x - mx).T @ (y - my))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    s = (S * np.diag(D)).sum() / ((x - mx) ** 2).sum()
+    sim = float(np.linalg.norm(s * (x - mx) @ R + my - y, axis=1).mean() * 1000)
+    pa = float(np.linalg.norm(_procrustes(A, B) - B, axis=2).mean() * 1000)
+    return dict(raw=raw, similarity=sim, pa=pa, scale=float(s))
+
+
+def evaluate(folder: str, prior: str = "grammar", quality: str = "standard") -> dict:
+    cameras, raw, tri = read_views(folder)
+    truth = triangulated_smpl(tri)
+    legs = truth[:, 0] - 0.5 * (truth[:, 7] + truth[:, 8])  # pelvis - mid-ankles
+    legs = legs[~np.isnan(legs).any(axis=1)]
+    vertical = (legs / np.linalg.norm(legs, axis=1, keepdims=True)).mean(axis=0)
+    views, failed = [], {}
+    for p in sorted(cameras):
+        try:
+            views.append(fit_view(p, cameras[p], raw[p], prior, quality))
+        except ValueError as e:  # a view that cannot be fitted (say, it never shows the hips)
+            failed[p] = str(e)
+    ports = [v["port"] for v in views]
+    pair_normals = {f"{a['port']}-{b['port']}": angle(a["normal"], b["normal"])
+                    for i, a in enumerate(views) for b in views[i + 1:]}
+    pair_motion = {f"{a['port']}-{b['port']}": joint_distances(a["joints"], b["joints"])
+                   for i, a in enumerate(views) for b in views[i + 1:]}
+    per_view = {v["port"]: dict(normal_vs_legs=angle(v["normal"], vertical), camera_height=v["camera_height"],
+                                 to_triangulation=joint_distances(v["joints"], truth), fallbacks=v["fallbacks"],
+                                 windows=v["windows"], seconds=v["seconds"], frames_seen=v["frames_seen"],
+                                 frames_with_feet=v["frames_with_feet"], normal=v["normal"].tolist())
+                for v in views}
+    return dict(prior=prior, ports=ports, failed=failed, frames=len(tri), per_view=per_view, pair_normals=pair_normals,
+                pair_motion=pair_motion, vertical=vertical.tolist())
+
+
+def markdown(results: dict) -> str:
+    lines = []
+    for prior, r in results.items():
+        lines += [f"**{prior}** ({r['frames']} frames at 24 fps, 4 views fitted one by one):", "",
+                  "| view | frames seen | with feet | normal vs legs ° | to triangulation mm (as fitted / "
+                  "similarity / PA) | scale | windows kept |", "|---|---|---|---|---|---|---|"]
+        for p, v in r["per_view"].items():
+            t = v["to_triangulation"]
+            lines.append(f"| camera {p} | {v['frames_seen']} | {v['frames_with_feet']} | {v['normal_vs_legs']:.1f} | "
+                         f"{t['raw']:.0f} / {t['similarity']:.0f} / {t['pa']:.0f} | {t['scale']:.2f} | "
+                         f"{v['windows'] - v['fallbacks']} of {v['windows']} |")
+        for p, why in r["failed"].items():
+            lines.append(f"| camera {p} | not fitted: {why} | | | | | |")
+        lines += ["", "| views | normals apart ° | motions apart mm (as fitted / similarity / PA) |", "|---|---|---|"]
+        for k in r["pair_normals"]:
+            m = r["pair_motion"][k]
+            lines.append(f"| {k} | {r['pair_normals'][k]:.1f} | {m['raw']:.0f} / {m['similarity']:.0f} / {m['pa']:.0f} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="grammar eval caliscope", description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", default=DEFAULT_DIR, help="the caliscope-holistic folder")
+    p.add_argument("--out", default="build/eval_caliscope", help="output prefix: PREFIX.json and PREFIX.md")
+    p.add_argument("--priors", default="humor,grammar", help="comma-separated priors to fit with")
+    p.add_argument("--quality", default="standard", choices=("draft", "standard", "high"))
+    a = p.parse_args(argv)
+    if not os.path.exists(os.path.join(a.data, "config.toml")):
+        print(f"grammar eval caliscope: {a.data} has no config.toml", file=sys.stderr)
+        return 2
+    results = {prior: evaluate(a.data, prior, a.quality) for prior in a.priors.split(",")}
+    os.makedirs(os.path.dirname(os.path.abspath(a.out)) or ".", exist_ok=True)
+    with open(a.out + ".json", "w") as f:
+        json.dump(dict(command="grammar eval caliscope " + " ".join(sys.argv[2:] if argv is None else argv),
+                       results=results), f, indent=1)
+    md = markdown(results)
+    with open(a.out + ".md", "w") as f:
+        f.write(md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
