@@ -1,6 +1,7 @@
 // The 2D initialiser on the CMU walk seen by a synthetic camera: accuracy in the camera's frame,
 // robustness to outliers and missing keypoints, the camera model, bad input.
 #include "grammar/init2d.h"
+#include "grammar/fit2d.h"
 
 #include <random>
 
@@ -195,6 +196,32 @@ TEST(Initialiser2D, BadInputIsRefused) {
   // Nobody seen at all.
   EXPECT_THROW(fit_initial_2d(RowMatrix::Zero(5, 44), RowMatrix::Zero(5, 22), all_weights(), K, 30, prior),
                InvalidArgument);
+}
+
+// The walk's true motion moved into a camera's frame (rigidly: trans, root and joints).
+MotionClip in_camera(const MotionClip& clip, const Camera& cam) {
+  MotionClip c = clip;
+  for (int t = 0; t < c.num_frames(); ++t) {
+    c.trans.row(t) = (cam.R * clip.trans.row(t).transpose() + cam.t).transpose();
+    c.rotations.block<1, 3>(t, 0) =
+        log_so3(cam.R * exp_so3(clip.rotations.block<1, 3>(t, 0).transpose())).transpose();
+  }
+  update_joints(c);
+  return c;
+}
+
+TEST(Ground2D, FindsTheFloorUnderTheTrueMotionInTheCamerasFrame) {
+  REQUIRE_WALK();
+  const MotionClip truth = slice(walk()->clip, 100, 250);
+  const Camera cam = test_camera(truth);
+  const Plane g = estimate_ground_2d(in_camera(truth, cam));
+  const Vec3 n = g.head<3>(), truth_n = cam.R * Vec3::UnitZ();
+  EXPECT_NEAR(n.norm(), 1.0, 1e-9);
+  EXPECT_LT(std::acos(std::min(1.0, n.dot(truth_n))) * 180 / M_PI, 2.0);
+  // The camera's height above the floor (the plane's offset, the lens at the origin).
+  const double height = -(cam.R.transpose() * cam.t).z();
+  EXPECT_NEAR(g(3), height, 0.03);
+  EXPECT_THROW(estimate_ground_2d(MotionClip()), InvalidArgument);
 }
 
 }  // namespace
