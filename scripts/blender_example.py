@@ -1,10 +1,12 @@
 """The main job's Blender part, run headless by scripts/run_example.sh:
 
-    blender -b --factory-startup --python-exit-code 1 --python scripts/blender_example.py -- TRACK OUT_DIR
+    blender -b --factory-startup --python-exit-code 1 --python scripts/blender_example.py -- TRACK OUT_DIR \
+        [format=openpose width=1920 height=1080 focal=1400]
 
 Installs the built add-on, reconstructs TRACK with the Reconstruct operator (as the button does,
-synchronously here), then writes OUT_DIR/<name>.blend and OUT_DIR/<name>_preview.png (front and
-side views on the ground)."""
+synchronously here), then writes OUT_DIR/<name>.blend and OUT_DIR/<name>_preview.png (front, or
+for 2D keypoints the camera's view, and side views on the ground). The key=value settings are the
+panel's for 2D keypoint tracks."""
 import os
 import sys
 
@@ -13,10 +15,16 @@ import bpy
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from blender_env import install_addon  # noqa: E402
 
-track, out = sys.argv[sys.argv.index("--") + 1:][:2]
+args = sys.argv[sys.argv.index("--") + 1:]
+track, out = args[:2]
+settings = dict(a.split("=", 1) for a in args[2:])
 addon = install_addon()
 bpy.ops.wm.read_homefile(use_empty=True)  # an empty scene; the add-on stays enabled
-name = os.path.splitext(os.path.basename(track))[0]
+s = bpy.context.scene.grammar
+s.input_format = settings.get("format", "joints3d").upper()
+s.image_width, s.image_height = int(settings.get("width", 0)), int(settings.get("height", 0))
+s.focal_length = float(settings.get("focal", 0))
+name = os.path.splitext(os.path.basename(track.rstrip("/")))[0]
 if bpy.ops.grammar.reconstruct(filepath=os.path.abspath(track), name=name) != {"FINISHED"}:
     sys.exit(f"blender_example: reconstructing {track} failed")
 collection = bpy.data.collections[name]

@@ -25,5 +25,13 @@ grammar fit --joints3d examples/output/walk_noisy_joints3d.npz --out examples/ou
 bash scripts/build_addon.sh
 BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
   --python scripts/blender_example.py -- examples/output/walk_noisy_joints3d.npz examples/output
+# The 2D example track (OpenPose BODY_25 from a known camera): fitted, then reconstructed in Blender
+# with its camera, a preview through the camera and from the side.
+grammar fit --keypoints2d examples/cmu_01_01_openpose --format openpose --intrinsics 1400,1400,960,540 \
+  --out examples/output/walk_2d_fit.npz
+BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
+  --python scripts/blender_example.py -- examples/cmu_01_01_openpose examples/output \
+  format=openpose width=1920 height=1080 focal=1400
 echo "wrote examples/output/walk_smpl22.npz, walk_smpl22.png, walk_continued.npz, walk_noisy_joints3d.npz, walk_fit.npz,"
-echo "      walk_noisy_joints3d.blend and walk_noisy_joints3d_preview.png"
+echo "      walk_noisy_joints3d.blend, walk_noisy_joints3d_preview.png, walk_2d_fit.npz, cmu_01_01_openpose.blend"
+echo "      and cmu_01_01_openpose_preview.png"

@@ -1,5 +1,6 @@
-"""A preview picture of a reconstruction: the person from the front and from the side, on the
-ground, rendered with Workbench (fast, no GPU needed) side by side into one PNG."""
+"""A preview picture of a reconstruction: the person from the front (or, for a fit of 2D
+keypoints, through its camera) and from the side, on the ground, rendered with Workbench (fast,
+no GPU needed) side by side into one PNG."""
 from __future__ import annotations
 
 import os
@@ -24,8 +25,10 @@ def _views(armature: bpy.types.Object):
 def render_preview(collection: bpy.types.Collection, filepath: str, frame: int | None = None,
                    size: tuple[int, int] = (640, 720), context=None) -> str:
     """Renders the collection's armature and body at `frame` (default: the middle of its action)
-    from the front and from the side and writes both, side by side, to filepath (PNG). The
-    scene's camera, engine and resolution are put back afterwards. Returns filepath."""
+    from the front, or through the collection's camera when it has one, and from the side, and
+    writes both, side by side, to filepath (PNG; size is the side view's, the camera view keeps
+    its aspect at that height). The scene's camera, engine and resolution are put back
+    afterwards. Returns filepath."""
     context = context or bpy.context
     scene = context.scene
     armature = next(o for o in collection.objects if o.type == "ARMATURE")
@@ -56,11 +59,21 @@ def render_preview(collection: bpy.types.Collection, filepath: str, frame: int |
     tiles = []
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            for k, direction in enumerate((forward, left)):
-                target = pelvis + np.array([0.0, 0.0, -0.1])
-                eye = target + 3.6 * direction + np.array([0.0, 0.0, 0.6])
-                cam.location = Vector(eye)
-                cam.rotation_euler = (Vector(target) - Vector(eye)).to_track_quat("-Z", "Y").to_euler()
+            fitted = next((o for o in collection.objects if o.type == "CAMERA"), None)
+            views = [("camera", fitted) if fitted else ("look", forward), ("look", left)]
+            W, H = saved[2], saved[3]
+            for k, (kind, view) in enumerate(views):
+                if kind == "camera":
+                    scene.camera = view
+                    scene.render.resolution_x = max(1, round(size[1] * W / H))
+                    scene.render.resolution_y = size[1]
+                else:
+                    scene.camera = cam
+                    scene.render.resolution_x, scene.render.resolution_y = size
+                    target = pelvis + np.array([0.0, 0.0, -0.1])
+                    eye = target + 3.6 * view + np.array([0.0, 0.0, 0.6])
+                    cam.location = Vector(eye)
+                    cam.rotation_euler = (Vector(target) - Vector(eye)).to_track_quat("-Z", "Y").to_euler()
                 scene.render.filepath = os.path.join(tmp, f"view{k}.png")
                 bpy.ops.render.render(write_still=True)
                 image = bpy.data.images.load(scene.render.filepath)
