@@ -147,3 +147,20 @@ def test_malformed_files_name_the_file_and_frame(tmp_path):
     blank = write_openpose(tmp_path / "blank", [[np.zeros((25, 3))]])
     with pytest.raises(kp.KeypointFormatError, match="no keypoint has a positive confidence"):
         kp.read_keypoints(blank, "openpose")
+
+
+def test_malformed_coco_and_mediapipe_json_name_the_file_and_frame(tmp_path):
+    coco = tmp_path / "coco.json"
+    coco.write_text(json.dumps([{"image_id": 0, "keypoints": [1.0] * 30, "score": 1.0}]))
+    with pytest.raises(kp.KeypointFormatError, match=r"coco.json, frame 0: expected 17 keypoints"):
+        kp.read_keypoints(coco, "coco17")
+    coco.write_text(json.dumps({"a": 1}))
+    with pytest.raises(kp.KeypointFormatError, match="expected a list of detections or frames"):
+        kp.read_keypoints(coco, "coco17")
+    mp = tmp_path / "mp.json"
+    mp.write_text(json.dumps([[{"x": 0.5, "y": 0.5, "visibility": 1.0}] * 33]))
+    with pytest.raises(kp.KeypointFormatError, match="normalised to the image; give image_size"):
+        kp.read_keypoints(mp, "mediapipe")
+    mp.write_text(json.dumps([[{"x": 0.5}] * 12]))
+    with pytest.raises(kp.KeypointFormatError, match=r"mp.json, frame 0: landmarks need 'x' and 'y'"):
+        kp.read_keypoints(mp, "mediapipe", image_size=(640, 480))
