@@ -81,8 +81,8 @@ def test_cancel_leaves_the_scene_as_it_was(empty_scene, addon, walk):
 
 def test_the_worker_thread_cancels_between_iterations(addon, walk):
     """What the modal operator runs (modal operators do not run under blender -b)."""
-    job = addon.job.FitJob(walk["noisy"], 30.0, prior="grammar", ground=(0, 0, 1, 0), quality="standard")
-    job.start()
+    fit = addon.api.prepare(walk["npz"], prior="grammar", ground="known", quality="standard")
+    job = addon.job.FitJob(fit).start()
     while job.poll()[0] < 0.31 and not job.done:  # into the rollout
         job.wait(0.05)
     fraction, text = job.poll()
