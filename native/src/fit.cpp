@@ -505,45 +505,22 @@ double RolloutObjective::data_term(int b, int t, int j, const Vec3& p, Vec3* gra
     return (p - o).squaredNorm();
   }
   const double w = keypoint_weights_[b](t, j);
-  const bool anchored = !anchors_.empty() && !std::isnan(anchors_[b](t, 3 * j));
-  if (!(w > 0) && !anchored) return 0.0;
+  if (!(w > 0)) return 0.0;
   const Vec3 c = camera_.R * p + camera_.t;
-  double value = 0.0;
-  Vec3 dc = Vec3::Zero();  // d value / d c
-  if (w > 0) {
-    const bool clamped = c(2) < 0.05;  // behind the lens: held at 5 cm, no gradient through depth
-    const double z = clamped ? 0.05 : c(2);
-    const Mat3& K = camera_.K;
-    const Eigen::Vector2d e(K(0, 0) * c(0) / z + K(0, 2) - keypoints_[b](t, 2 * j),
-                            K(1, 1) * c(1) / z + K(1, 2) - keypoints_[b](t, 2 * j + 1));
-    const double s = e.squaredNorm(), s2 = pixel_sigma_ * pixel_sigma_, d = s + s2;
-    value += w * s * s2 / d;
-    const Eigen::Vector2d de = w * 2.0 * s2 * s2 / (d * d) * e;  // d(w rho)/de, rho' = sigma^4 / d^2
-    dc += Vec3(de(0) * K(0, 0) / z, de(1) * K(1, 1) / z,
-               clamped ? 0.0 : -(de(0) * K(0, 0) * c(0) + de(1) * K(1, 1) * c(1)) / (z * z));
-  }
-  if (anchored) {
-    const Vec3 r = c - anchors_[b].block<1, 3>(t, 3 * j).transpose();
-    value += anchor_weight_ * r.squaredNorm();
-    dc += 2.0 * anchor_weight_ * r;
-  }
+  const bool clamped = c(2) < 0.05;  // behind the lens: held at 5 cm, no gradient through depth
+  const double z = clamped ? 0.05 : c(2);
+  const Mat3& K = camera_.K;
+  const Eigen::Vector2d e(K(0, 0) * c(0) / z + K(0, 2) - keypoints_[b](t, 2 * j),
+                          K(1, 1) * c(1) / z + K(1, 2) - keypoints_[b](t, 2 * j + 1));
+  const double s = e.squaredNorm(), s2 = pixel_sigma_ * pixel_sigma_, d = s + s2;
   if (gradient) {
+    const Eigen::Vector2d de = w * 2.0 * s2 * s2 / (d * d) * e;  // d(w rho)/de, rho' = sigma^4 / d^2
+    const Vec3 dc(de(0) * K(0, 0) / z, de(1) * K(1, 1) / z,
+                  clamped ? 0.0 : -(de(0) * K(0, 0) * c(0) + de(1) * K(1, 1) * c(1)) / (z * z));
     *gradient = camera_.R.transpose() * dc;
     if (camera_gradient) *camera_gradient = dc;
   }
-  return value;
-}
-
-void RolloutObjective::set_anchors(const std::vector<RowMatrix>& joints, double weight) {
-  if (keypoints_.empty()) throw InvalidArgument("anchors: set the keypoints first");
-  if (static_cast<int>(joints.size()) != windows())
-    throw InvalidArgument("anchors: expected " + std::to_string(windows()) + " windows of joints");
-  for (const RowMatrix& a : joints)
-    if (a.rows() != frames_ || a.cols() != 3 * kNumJoints)
-      throw InvalidArgument("anchors: every window must be " + std::to_string(frames_) + " x 66");
-  if (!(weight >= 0)) throw InvalidArgument("anchors: the weight must not be negative");
-  anchors_ = weight > 0 ? joints : std::vector<RowMatrix>();
-  anchor_weight_ = weight;
+  return w * s * s2 / d;
 }
 
 void RolloutObjective::forward(const double* params, int T) {
@@ -1013,14 +990,7 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
     RolloutObjective objective(model, prior, windows, options.weights, single);
     // The camera is fitted with the first batch and held for the others.
     const bool optimise_camera = keypoints && data->optimise_camera && batch == 0;
-    if (keypoints) {
-      objective.set_keypoints(points, weights, data->camera, data->pixel_sigma, optimise_camera);
-      if (data->anchors.size() > 0) {
-        std::vector<RowMatrix> anchors;
-        for (int k = first; k < last; ++k) anchors.push_back(data->anchors.middleRows(starts[k], W));
-        objective.set_anchors(anchors, data->anchor_weight);
-      }
-    }
+    if (keypoints) objective.set_keypoints(points, weights, data->camera, data->pixel_sigma, optimise_camera);
     Eigen::VectorXd params = objective.initial_parameters(inits);
     struct Function : ceres::FirstOrderFunction {
       RolloutObjective* objective;

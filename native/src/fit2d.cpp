@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -174,8 +175,6 @@ Fit2DResult fit_keypoints2d(MotionModel* model, const PosePrior& prior, const Ro
     }
   data.pixel_sigma = options.init.pixel_sigma;
   data.optimise_camera = options.optimise_ground;
-  data.anchors = result.init.clip.joints;
-  data.anchor_weight = options.anchor_weight;
   result.init.clip = fit_internal::moved(result.init.clip, to_world);
   fit_internal::fit_windows(model, prior, &data, &result.init.clip, options.fit, callback, &result);
   out.camera = data.camera;

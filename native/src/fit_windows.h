@@ -12,9 +12,7 @@ struct WindowData {
   RowMatrix points, weights;  // 2D data: T x 44 pixels and T x 22 weights; empty for 3D data
   Camera camera;              // 2D data: world to camera; the fitted one on return
   double pixel_sigma = 100.0;
-  bool optimise_camera = false;
-  RowMatrix anchors;          // 2D data: T x 66 joints in the camera's frame (set_anchors); empty: none
-  double anchor_weight = 0.0;  // the camera's tilt and height (RolloutObjective::set_keypoints)
+  bool optimise_camera = false;  // the camera's tilt and height (RolloutObjective::set_keypoints)
 };
 
 // Fits the rollout to data starting from init (the initialiser's motion in the world; moved with

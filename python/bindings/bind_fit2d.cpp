@@ -25,7 +25,6 @@ Fit2DOptions fit2d_options_from(const py::dict& given) {
     const std::string key = py::str(item.first);
     if (key == "init2d") o.init = init2d_from(item.second.cast<py::dict>());
     else if (key == "optimise_ground") o.optimise_ground = item.second.cast<bool>();
-    else if (key == "anchor_weight") o.anchor_weight = item.second.cast<double>();
     else d[item.first] = item.second;
   }
   o.fit = fit_options_from(d, o.fit);

@@ -145,11 +145,6 @@ class RolloutObjective {
                      const Camera& camera, double pixel_sigma, bool optimise_camera = false);
   // The camera at these parameters (the given one unless it is optimised).
   Camera camera(const double* parameters) const;
-  // With 2D data: adds to each joint's data term weight |c - a|^2, c the joint in the camera's
-  // frame and a its anchor there (T x 66 per window, NaN for none; weight in squared pixels per
-  // squared metre). The initialiser's joints as anchors keep the rollout from wandering in depth,
-  // which the pixels do not see; they move with the camera, so the ground stays free.
-  void set_anchors(const std::vector<RowMatrix>& joints_camera, double weight);
 
   // The rolled-out motion of every window (trans, rotations, FK joints in the window's world) and
   // the contact probabilities (T x 9; frame 0 copies frame 1's).
@@ -170,8 +165,6 @@ class RolloutObjective {
   const PosePrior& prior_;
   std::vector<RowMatrix> observed_;
   std::vector<RowMatrix> keypoints_, keypoint_weights_;  // empty: 3D data
-  std::vector<RowMatrix> anchors_;                       // empty: none
-  double anchor_weight_ = 0.0;
   Camera camera_, camera0_;  // the camera at the current and at the starting parameters
   bool optimise_camera_ = false;
   double pixel_sigma_ = 100.0;

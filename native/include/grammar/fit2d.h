@@ -28,10 +28,6 @@ struct Fit2DOptions {
   // lens the same, so the result is then scaled by height / skeleton_height(mean_skeleton).
   Init2DOptions init;
   bool optimise_ground = true;  // false keeps the first estimate of the ground (and so the camera)
-  // The initialiser's joints, in the camera's frame, held as weak 3D observations of this weight
-  // (squared pixels per squared metre, RolloutObjective::set_anchors): the pixels alone leave
-  // the depth of every joint free, and the rollout drifts in it.
-  double anchor_weight = 0.0;
   Fit2DOptions() {
     fit.weights = keypoint_fit_weights();
     fit.start_smoothing = 5.0;  // the 2D initialiser's motion wobbles more than the 3D one's
