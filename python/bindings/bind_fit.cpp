@@ -110,6 +110,41 @@ py::dict terms_dict(const FitTerms& t) {
 
 }  // namespace
 
+py::dict py_convert::weights_dict(const FitWeights& w) {
+  py::dict d;
+  d["data"] = w.data;
+  d["motion_prior"] = w.motion_prior;
+  d["initial_prior"] = w.initial_prior;
+  d["joint_consistency"] = w.joint_consistency;
+  d["bone_length"] = w.bone_length;
+  d["contact_velocity"] = w.contact_velocity;
+  d["contact_height"] = w.contact_height;
+  d["prior_consistency"] = w.prior_consistency;
+  return d;
+}
+
+py::dict py_convert::report_dict(const FitReport& f) {
+  py::dict d;
+  d["batch"] = f.batch;
+  d["batches"] = f.batches;
+  d["stage"] = f.stage;
+  d["iteration"] = f.iteration;
+  d["cost"] = f.cost;
+  return d;
+}
+
+py::dict py_convert::fit_result_dict(const FitResult& r) {
+  py::dict d;
+  d["clip"] = r.clip;
+  d["contacts"] = Eigen::MatrixXd(r.contacts);
+  d["init_clip"] = r.init.clip;
+  d["timings"] = timings_dict(r.timings);
+  d["cancelled"] = r.cancelled;
+  d["windows"] = r.windows;
+  d["fallbacks"] = r.fallbacks;
+  return d;
+}
+
 py::dict py_convert::timings_dict(const FitTimings& t) {
   py::dict d;
   d["initialiser"] = t.initialiser;
@@ -174,28 +209,11 @@ void wrap_fit(py::module_& m) {
     FitResult r;
     {
       py::gil_scoped_release release;
-      r = fit_joints3d(model, prior, obs, plane, o, [&](const FitReport& report) {
-        return progress(report, [](const FitReport& f) {
-          py::dict d;
-          d["batch"] = f.batch;
-          d["batches"] = f.batches;
-          d["stage"] = f.stage;
-          d["iteration"] = f.iteration;
-          d["cost"] = f.cost;
-          return d;
-        });
-      });
+      r = fit_joints3d(model, prior, obs, plane, o,
+                       [&](const FitReport& report) { return progress(report, report_dict); });
     }
     progress.finish();
-    py::dict d;
-    d["clip"] = r.clip;
-    d["contacts"] = Eigen::MatrixXd(r.contacts);
-    d["init_clip"] = r.init.clip;
-    d["timings"] = timings_dict(r.timings);
-    d["cancelled"] = r.cancelled;
-    d["windows"] = r.windows;
-    d["fallbacks"] = r.fallbacks;
-    return d;
+    return fit_result_dict(r);
   }, py::arg("model").none(true), py::arg("prior"), py::arg("joints"), py::arg("ground"),
      py::arg("options") = py::dict(), py::arg("callback") = py::none(),
      "The whole fit at 30 Hz (grammar.fit_joints3d is the friendly front end). model None: the\n"

@@ -36,19 +36,8 @@ Eigen::Vector4d plane_array(const Plane& p) { return Eigen::Vector4d(p(0), p(1),
 }  // namespace
 
 void wrap_fit2d(py::module_& m) {
-  m.def("keypoint_fit_weights", []() {
-    const FitWeights w = keypoint_fit_weights();
-    py::dict d;
-    d["data"] = w.data;
-    d["motion_prior"] = w.motion_prior;
-    d["initial_prior"] = w.initial_prior;
-    d["joint_consistency"] = w.joint_consistency;
-    d["bone_length"] = w.bone_length;
-    d["contact_velocity"] = w.contact_velocity;
-    d["contact_height"] = w.contact_height;
-    d["prior_consistency"] = w.prior_consistency;
-    return d;
-  }, "The rollout fit's default weights for 2D keypoints (DESIGN.md's), as a dict.");
+  m.def("keypoint_fit_weights", []() { return weights_dict(keypoint_fit_weights()); },
+        "The rollout fit's default weights for 2D keypoints (DESIGN.md's), as a dict.");
 
   m.def("estimate_ground_2d", [](const MotionClip& clip) { return plane_array(estimate_ground_2d(clip)); },
         py::arg("clip"),
@@ -58,36 +47,18 @@ void wrap_fit2d(py::module_& m) {
       "fit_keypoints2d",
       [](MotionModel* model, const PosePrior& prior, const Array& points, const Array& confidence,
          const Eigen::VectorXd& weights, const Mat3& K, const py::dict& options, const py::object& callback) {
-        if (points.ndim() != 3 || points.shape(1) != kNumJoints || points.shape(2) != 2)
-          throw InvalidArgument("fit_keypoints2d: expected T x 22 x 2 keypoints, got " + shape_string(points));
-        expect_shape(confidence, {points.shape(0), kNumJoints}, "fit_keypoints2d: confidence", "T x 22");
-        const RowMatrix p = to_rows(points), c = to_rows(confidence);
+        RowMatrix p, c;
+        keypoints_arguments(points, confidence, "fit_keypoints2d", &p, &c);
         const Fit2DOptions o = fit2d_options_from(options);
         PythonProgress progress(callback);
         Fit2DResult r;
         {
           py::gil_scoped_release release;
-          r = fit_keypoints2d(model, prior, p, c, weights, K, o, [&](const FitReport& report) {
-            return progress(report, [](const FitReport& f) {
-              py::dict d;
-              d["batch"] = f.batch;
-              d["batches"] = f.batches;
-              d["stage"] = f.stage;
-              d["iteration"] = f.iteration;
-              d["cost"] = f.cost;
-              return d;
-            });
-          });
+          r = fit_keypoints2d(model, prior, p, c, weights, K, o,
+                              [&](const FitReport& report) { return progress(report, report_dict); });
         }
         progress.finish();
-        py::dict d;
-        d["clip"] = r.fit.clip;
-        d["contacts"] = Eigen::MatrixXd(r.fit.contacts);
-        d["init_clip"] = r.fit.init.clip;
-        d["timings"] = timings_dict(r.fit.timings);
-        d["cancelled"] = r.fit.cancelled;
-        d["windows"] = r.fit.windows;
-        d["fallbacks"] = r.fit.fallbacks;
+        py::dict d = fit_result_dict(r.fit);
         d["camera_K"] = r.camera.K;
         d["camera_R"] = r.camera.R;
         d["camera_t"] = Eigen::Vector3d(r.camera.t);

@@ -27,6 +27,15 @@ Init2DOptions py_convert::init2d_from(const py::dict& d) {
                               "2D initialiser option");
 }
 
+void py_convert::keypoints_arguments(const Array& points, const Array& confidence, const char* what, RowMatrix* p,
+                                     RowMatrix* c) {
+  if (points.ndim() != 3 || points.shape(1) != kNumJoints || points.shape(2) != 2)
+    throw InvalidArgument(std::string(what) + ": expected T x 22 x 2 keypoints, got " + shape_string(points));
+  expect_shape(confidence, {points.shape(0), kNumJoints}, (std::string(what) + ": confidence").c_str(), "T x 22");
+  *p = to_rows(points);
+  *c = to_rows(confidence);
+}
+
 void wrap_init2d(py::module_& m) {
   m.def("default_intrinsics", [](int width, int height) { return Camera::from_image_size(width, height).K; },
         py::arg("width"), py::arg("height"),
@@ -39,10 +48,8 @@ void wrap_init2d(py::module_& m) {
       "fit_initial_2d",
       [](const Array& points, const Array& confidence, const Eigen::VectorXd& weights, const Mat3& K, double fps,
          const PosePrior& prior, const py::dict& options, const py::object& callback) {
-        if (points.ndim() != 3 || points.shape(1) != kNumJoints || points.shape(2) != 2)
-          throw InvalidArgument("fit_initial_2d: expected T x 22 x 2 keypoints, got " + shape_string(points));
-        expect_shape(confidence, {points.shape(0), kNumJoints}, "fit_initial_2d: confidence", "T x 22");
-        const RowMatrix p = to_rows(points), c = to_rows(confidence);
+        RowMatrix p, c;
+        keypoints_arguments(points, confidence, "fit_initial_2d", &p, &c);
         const Init2DOptions o = init2d_from(options);
         PythonProgress progress(callback);
         InitResult r;

@@ -1,5 +1,5 @@
-// Option dicts of the fits, shared by bind_fit.cpp and bind_fit2d.cpp: FitOptions and its weights
-// from dicts of their fields (laid over a base), and FitTimings as a dict.
+// Dicts of the fits, shared by bind_fit.cpp and bind_fit2d.cpp: FitOptions and its weights from
+// dicts of their fields (laid over a base); weights, progress reports, timings and results as dicts.
 #pragma once
 
 #include <pybind11/pybind11.h>
@@ -10,6 +10,10 @@ namespace grammar::py_convert {
 
 FitWeights weights_from(const pybind11::dict& d, const FitWeights& base = {});
 FitOptions fit_options_from(const pybind11::dict& d, const FitOptions& base = {});
+pybind11::dict weights_dict(const FitWeights& w);
 pybind11::dict timings_dict(const FitTimings& t);
+pybind11::dict report_dict(const FitReport& r);  // what the Python callback receives
+// clip, contacts, init_clip, timings, cancelled, windows, fallbacks.
+pybind11::dict fit_result_dict(const FitResult& r);
 
 }  // namespace grammar::py_convert
