@@ -935,13 +935,13 @@ void check_fit_options(const FitOptions& options) {
     throw InvalidArgument("fit options: iterations must be >= 0 and batch_windows >= 1");
 }
 
-double pixel_distance(const RowMatrix& joints, const WindowData& data, int first) {
+double pixel_distance(const RowMatrix& joints, const WindowData& data, const Camera& camera, int first) {
   double sum = 0, total = 0;
   for (Eigen::Index t = 0; t < joints.rows(); ++t)
     for (int j = 0; j < kNumJoints; ++j) {
       const double w = data.weights(first + t, j);
       if (!(w > 0)) continue;
-      const Eigen::Vector2d uv = data.camera.project(joints.block<1, 3>(t, 3 * j).transpose());
+      const Eigen::Vector2d uv = camera.project(joints.block<1, 3>(t, 3 * j).transpose());
       sum += w * (uv - data.points.block<1, 2>(first + t, 2 * j).transpose()).norm();
       total += w;
     }
@@ -1061,10 +1061,8 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
       const MotionClip window_init = slice(*init, starts[k], starts[k] + W);
       double fitted, initial;
       if (keypoints) {
-        WindowData seen = *data;
-        seen.camera = fitted_camera;
-        fitted = pixel_distance(clips[k - first].joints, seen, starts[k]);
-        initial = pixel_distance(window_init.joints, *data, starts[k]);
+        fitted = pixel_distance(clips[k - first].joints, *data, fitted_camera, starts[k]);
+        initial = pixel_distance(window_init.joints, *data, data->camera, starts[k]);
       } else {
         fitted = observed_distance(clips[k - first].joints, windows[k - first]);
         initial = observed_distance(window_init.joints, windows[k - first]);

@@ -28,7 +28,7 @@ void check_fit_options(const FitOptions& options);
 MotionClip moved(const MotionClip& clip, const Eigen::Isometry3d& A);
 
 // Mean pixel distance of joints (T x 66 in the world, frames first.. of data) to data's
-// keypoints as its camera sees them, weighted by the keypoints' weights.
-double pixel_distance(const RowMatrix& joints, const WindowData& data, int first);
+// keypoints as `camera` sees them, weighted by the keypoints' weights.
+double pixel_distance(const RowMatrix& joints, const WindowData& data, const Camera& camera, int first);
 
 }  // namespace grammar::fit_internal
