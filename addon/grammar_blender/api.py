@@ -10,6 +10,7 @@ scripts and `blender -b` (where modal operators do not run).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 
 import bpy
@@ -131,8 +132,6 @@ def reconstruct(filepath: str, *, prior: str = "grammar", ground: str = "known",
     camera, height (m; 0: an average body) the scale, and video (optional) is shown behind the new
     camera. progress and cancel as for grammar.fit_joints3d. Returns the new collection, or None
     when cancelled (the scene is then untouched). Raises ValueError."""
-    prior = check_choice("prior", prior, PRIORS)
-    quality = check_choice("quality", quality, QUALITIES)
     fit = prepare(filepath, prior=prior, ground=ground, quality=quality, frame_start=frame_start,
                   frame_end=frame_end, format=format, image_size=image_size, focal_length=focal_length,
                   height=height)
@@ -162,7 +161,8 @@ class PreparedFit:
 def prepare(filepath: str, *, prior: str, ground: str, quality: str, frame_start: int = 1, frame_end: int = 0,
             format: str = "joints3d", image_size=None, focal_length: float = 0.0, height: float = 0.0) -> PreparedFit:
     """Reads and checks the track and the settings of a reconstruction (reconstruct's arguments)."""
-    import functools
+    prior = check_choice("prior", prior, PRIORS)
+    quality = check_choice("quality", quality, QUALITIES)
     format = check_choice("format", format, FORMATS)
     options = grammar.api.fit_options(quality)
     if format == "joints3d":

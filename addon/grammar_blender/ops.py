@@ -82,7 +82,6 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
             return self.execute(context)
         o = self.resolved(context)
         try:
-            api.check_choice("prior", o["prior"], api.PRIORS)
             fit = api.prepare(o["filepath"], prior=o["prior"], ground=o["ground"], quality=o["quality"],
                               frame_start=o["frame_start"], frame_end=o["frame_end"], format=o["format"],
                               image_size=o["image_size"], focal_length=o["focal_length"], height=o["height"])

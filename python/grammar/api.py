@@ -206,12 +206,13 @@ def _fill_gaps(a: np.ndarray) -> np.ndarray:
 
 
 def _resample_track(a: np.ndarray, fps: float) -> np.ndarray:
+    """A T x 22 x k track (NaN where missing) at fps resampled to FIT_RATE."""
     T = len(a)
     missing = np.isnan(a).any(axis=2)
     filled = _fill_gaps(a)
     never = missing.all(axis=0)
     filled[:, never] = 0.0
-    out = _native.resample_signal(filled.reshape(T, -1), fps, FIT_RATE).reshape(-1, 22, 3)
+    out = _native.resample_signal(filled.reshape(T, -1), fps, FIT_RATE).reshape(-1, *a.shape[1:])
     # A resampled frame is missing where its nearest input frame was.
     src = np.clip(np.round(np.arange(len(out)) * fps / FIT_RATE).astype(int), 0, T - 1)
     out[missing[src]] = np.nan
@@ -362,15 +363,10 @@ def check_keypoints2d(points, confidence=None, weights=None):
 
 
 def _resample_keypoints(points: np.ndarray, confidence: np.ndarray, fps: float):
-    T = len(points)
-    missing = confidence <= 0
-    filled = _fill_gaps(points)
-    filled[:, missing.all(axis=0)] = 0.0
-    out = _native.resample_signal(filled.reshape(T, -1), fps, FIT_RATE).reshape(-1, 22, 2)
+    """Points (NaN where the confidence is 0, check_keypoints2d) and confidences resampled."""
+    out = _resample_track(points, fps)
     conf = np.clip(_native.resample_signal(confidence, fps, FIT_RATE), 0.0, 1.0)
-    src = np.clip(np.round(np.arange(len(out)) * fps / FIT_RATE).astype(int), 0, T - 1)
-    conf[missing[src]] = 0.0
-    out[conf <= 0] = np.nan
+    conf[np.isnan(out).any(axis=2)] = 0.0
     return out, conf
 
 
