@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
 import sys
 import tomllib
 
 import numpy as np
 
-from .eval_noisy import _procrustes
+from .eval_noisy import _procrustes, write_results
 
 DEFAULT_DIR = os.path.join("..", "shared", "data", "caliscope-holistic")
 FPS = 24.0
@@ -202,14 +201,8 @@ def main(argv=None) -> int:
         print(f"grammar eval caliscope: {a.data} has no config.toml", file=sys.stderr)
         return 2
     results = {prior: evaluate(a.data, prior, a.quality) for prior in a.priors.split(",")}
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)) or ".", exist_ok=True)
-    with open(a.out + ".json", "w") as f:
-        json.dump(dict(command="grammar eval caliscope " + " ".join(sys.argv[2:] if argv is None else argv),
-                       results=results), f, indent=1)
-    md = markdown(results)
-    with open(a.out + ".md", "w") as f:
-        f.write(md)
-    print(md)
+    command = "grammar eval caliscope " + " ".join(sys.argv[1:] if argv is None else argv)
+    write_results(a.out, dict(command=command, results=results), markdown(results))
     return 0
 
 

@@ -160,10 +160,13 @@ def markdown(s: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="grammar eval noisy", description=__doc__.split("\n\n")[0])
+def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=None) -> int:
+    """The command line of a benchmark on the test clips (`grammar eval NAME`): its arguments, the
+    clips fitted in parallel by fit_one((piece, seed, options)) with progress on stderr (plus
+    describe(clip result) where given), and PREFIX.json (summary and clips) and PREFIX.md."""
+    p = argparse.ArgumentParser(prog=f"grammar eval {name}", description=doc.split("\n\n")[0])
     p.add_argument("--data", default="build/data/motion_v1.grmd", help="data set (grammar data build)")
-    p.add_argument("--out", default="build/eval_noisy", help="output prefix: PREFIX.json and PREFIX.md")
+    p.add_argument("--out", default=f"build/eval_{name}", help="output prefix: PREFIX.json and PREFIX.md")
     p.add_argument("--seed", type=int, default=0, help="noise seed (clip k gets seed + k)")
     p.add_argument("--every", type=int, default=1, help="use every N-th clip (1: all)")
     p.add_argument("--max-clips", type=int, default=None)
@@ -171,34 +174,43 @@ def main(argv=None) -> int:
     p.add_argument("--iterations", type=int, default=None, help="L-BFGS iterations of the full stage")
     a = p.parse_args(argv)
     if not os.path.exists(a.data):
-        print(f"grammar eval noisy: {a.data} not found (run `grammar data build` first)", file=sys.stderr)
+        print(f"grammar eval {name}: {a.data} not found (run `grammar data build` first)", file=sys.stderr)
         return 2
     pieces = test_clips(a.data, a.every, a.max_clips)
     if not pieces:
-        print("grammar eval noisy: no test clips of 90 frames", file=sys.stderr)
+        print(f"grammar eval {name}: no test clips of {CLIP} frames", file=sys.stderr)
         return 2
     options = {} if a.iterations is None else dict(iterations=a.iterations)
     jobs = [(piece, a.seed + k, options) for k, piece in enumerate(pieces)]
     t0 = time.time()
     per_clip = []
     with futures.ProcessPoolExecutor(max_workers=max(1, a.jobs)) as pool:
-        for k, r in enumerate(pool.map(_fit_one, jobs)):
+        for k, r in enumerate(pool.map(fit_one, jobs)):
             per_clip.append(r)
-            if (k + 1) % 10 == 0 or k + 1 == len(jobs):
+            if describe or (k + 1) % 10 == 0 or k + 1 == len(jobs):
                 el = time.time() - t0
-                print(f"eval noisy: {k + 1}/{len(jobs)} clips, {el:.0f} s, eta {el / (k + 1) * (len(jobs) - k - 1):.0f} s",
+                print(f"eval {name}: {k + 1}/{len(jobs)} clips, {el:.0f} s, eta "
+                      f"{el / (k + 1) * (len(jobs) - k - 1):.0f} s" + (f" | {describe(r)}" if describe else ""),
                       file=sys.stderr, flush=True)
     s = summarise(per_clip)
-    s["command"] = "grammar eval noisy " + " ".join(sys.argv[2:] if argv is None else argv)
+    s["command"] = f"grammar eval {name} " + " ".join(sys.argv[1:] if argv is None else argv)
     s["seconds"] = time.time() - t0
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)) or ".", exist_ok=True)
-    with open(a.out + ".json", "w") as f:
-        json.dump(dict(summary=s, clips=per_clip), f, indent=1)
-    md = markdown(s)
-    with open(a.out + ".md", "w") as f:
+    write_results(a.out, dict(summary=s, clips=per_clip), markdown(s))
+    return 0
+
+
+def write_results(prefix: str, record: dict, md: str) -> None:
+    """PREFIX.json and PREFIX.md, and the Markdown on stdout."""
+    os.makedirs(os.path.dirname(os.path.abspath(prefix)) or ".", exist_ok=True)
+    with open(prefix + ".json", "w") as f:
+        json.dump(record, f, indent=1)
+    with open(prefix + ".md", "w") as f:
         f.write(md)
     print(md)
-    return 0
+
+
+def main(argv=None) -> int:
+    return benchmark(argv, "noisy", __doc__, _fit_one, summarise, markdown)
 
 
 if __name__ == "__main__":

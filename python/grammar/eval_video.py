@@ -21,16 +21,12 @@ The hardest 20% of clips are those where the initialiser's ground normal is furt
 """
 from __future__ import annotations
 
-import argparse
-import concurrent.futures as futures
-import json
-import os
 import sys
 import time
 
 import numpy as np
 
-from .eval_noisy import TOES, _procrustes, test_clips
+from .eval_noisy import TOES, _procrustes, benchmark, test_clips
 
 WIDTH, HEIGHT = 1920, 1080
 ROWS = ("truth", "initialiser", "humor", "grammar")
@@ -201,46 +197,13 @@ def markdown(s: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _describe(r: dict) -> str:
+    n = {row: r["rows"][row]["normal"] for row in ("initialiser", "humor", "grammar")}
+    return f"{r['name']}: normal init {n['initialiser']:.2f} humor {n['humor']:.2f} grammar {n['grammar']:.2f}"
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="grammar eval video", description=__doc__.split("\n\n")[0])
-    p.add_argument("--data", default="build/data/motion_v1.grmd", help="data set (grammar data build)")
-    p.add_argument("--out", default="build/eval_video", help="output prefix: PREFIX.json and PREFIX.md")
-    p.add_argument("--seed", type=int, default=0, help="camera and noise seed (clip k gets seed + k)")
-    p.add_argument("--every", type=int, default=1, help="use every N-th clip (1: all)")
-    p.add_argument("--max-clips", type=int, default=None)
-    p.add_argument("--jobs", type=int, default=2, help="clips fitted in parallel, one thread each")
-    p.add_argument("--iterations", type=int, default=None, help="L-BFGS iterations of the full stage")
-    a = p.parse_args(argv)
-    if not os.path.exists(a.data):
-        print(f"grammar eval video: {a.data} not found (run `grammar data build` first)", file=sys.stderr)
-        return 2
-    pieces = test_clips(a.data, a.every, a.max_clips)
-    if not pieces:
-        print("grammar eval video: no test clips of 90 frames", file=sys.stderr)
-        return 2
-    options = {} if a.iterations is None else dict(iterations=a.iterations)
-    jobs = [(piece, a.seed + k, options) for k, piece in enumerate(pieces)]
-    t0 = time.time()
-    per_clip = []
-    with futures.ProcessPoolExecutor(max_workers=max(1, a.jobs)) as pool:
-        for k, r in enumerate(pool.map(_fit_one, jobs)):
-            per_clip.append(r)
-            el = time.time() - t0
-            print(f"eval video: {k + 1}/{len(jobs)} clips, {el:.0f} s, eta {el / (k + 1) * (len(jobs) - k - 1):.0f} s"
-                  f" | {r['name']}: normal init {r['rows']['initialiser']['normal']:.2f} humor "
-                  f"{r['rows']['humor']['normal']:.2f} grammar {r['rows']['grammar']['normal']:.2f}",
-                  file=sys.stderr, flush=True)
-    s = summarise(per_clip)
-    s["command"] = "grammar eval video " + " ".join(sys.argv[2:] if argv is None else argv)
-    s["seconds"] = time.time() - t0
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)) or ".", exist_ok=True)
-    with open(a.out + ".json", "w") as f:
-        json.dump(dict(summary=s, clips=per_clip), f, indent=1)
-    md = markdown(s)
-    with open(a.out + ".md", "w") as f:
-        f.write(md)
-    print(md)
-    return 0
+    return benchmark(argv, "video", __doc__, _fit_one, summarise, markdown, describe=_describe)
 
 
 if __name__ == "__main__":
