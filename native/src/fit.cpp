@@ -271,10 +271,10 @@ Eigen::VectorXd RolloutObjective::initial_parameters(const std::vector<MotionCli
     const RowMatrix g = interaction_states(c);
     for (int t = 0; t + 1 < T; ++t) {
       const Eigen::Index col = static_cast<Eigen::Index>(b) * (T - 1) + t;
-      xp.col(col) = prev.row(t).transpose().cast<float>();
-      xn.col(col) = next.row(t).transpose().cast<float>();
-      gp.col(col) = g.row(t).transpose().cast<float>();
-      gn.col(col) = g.row(t + 1).transpose().cast<float>();
+      xp.col(col) = prev.row(t).transpose().cast<nn::Scalar>();
+      xn.col(col) = next.row(t).transpose().cast<nn::Scalar>();
+      gp.col(col) = g.row(t).transpose().cast<nn::Scalar>();
+      gn.col(col) = g.row(t + 1).transpose().cast<nn::Scalar>();
     }
   }
   Matrix z = model_->encode_motion(xp, xn).mean;
@@ -330,8 +330,8 @@ void RolloutObjective::reencode(double* params, const std::vector<MotionClip>& i
       double x[kMotionStateSize];
       for (int k = 0; k < kMotionStateSize; ++k) x[k] = own[b](t, k);
       move_state(x, yaw[b][t] - theta, rot_z(-theta) * (origin[b][t] - O));
-      for (int k = 0; k < kMotionStateSize; ++k) x_next(k, b) = static_cast<float>(x[k]);
-      for (int k = 0; k < kInteractionStateSize; ++k) g_next(k, b) = static_cast<float>(g[b](t, k));
+      for (int k = 0; k < kMotionStateSize; ++k) x_next(k, b) = static_cast<nn::Scalar>(x[k]);
+      for (int k = 0; k < kInteractionStateSize; ++k) g_next(k, b) = static_cast<nn::Scalar>(g[b](t, k));
     }
     Matrix z = model_->encode_motion(prev.x, x_next).mean;
     if (model_->config().interaction) {
@@ -383,11 +383,11 @@ void RolloutObjective::first_step(const double* params, std::vector<FitTerms>* p
     for (int j = 0; j < kNumJoints; ++j) {
       Eigen::Map<Vec3>(xh + kXJoints + 3 * j) = fk.positions.row(j).transpose();
       Eigen::Map<Vec3>(xh + kXJointVel + 3 * j) = st.joint_vel.row(j).transpose();
-      s0.g(2 * j, b) = static_cast<float>(fk.positions(j, 2));
-      s0.g(2 * j + 1, b) = static_cast<float>(st.joint_vel(j, 2));
+      s0.g(2 * j, b) = static_cast<nn::Scalar>(fk.positions(j, 2));
+      s0.g(2 * j + 1, b) = static_cast<nn::Scalar>(st.joint_vel(j, 2));
     }
     canonicalize(xh, x, &s0.psi[b], &s0.origin[b]);
-    for (int k = 0; k < kMotionStateSize; ++k) s0.x_hat(k, b) = static_cast<float>(xh[k]), s0.x(k, b) = static_cast<float>(x[k]);
+    for (int k = 0; k < kMotionStateSize; ++k) s0.x_hat(k, b) = static_cast<nn::Scalar>(xh[k]), s0.x(k, b) = static_cast<nn::Scalar>(x[k]);
     s0.world[b] = fk.positions;
     FitTerms& f = (*per)[b];
     for (int j = 0; j < kNumJoints; ++j) {
@@ -407,7 +407,7 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
   const Step& prev = steps_[t - 1];
   for (int b = 0; b < B; ++b)
     for (int k = 0; k < latent_; ++k)
-      z(k, b) = static_cast<float>(params[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters +
+      z(k, b) = static_cast<nn::Scalar>(params[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters +
                                           (t - 1) * latent_ + k]);
   s.prior = model_->prior_nll(z, prev.x, prev.g);
   const Prediction pred = model_->decode(z, prev.x, prev.g, &s.cache);
@@ -440,7 +440,7 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
     JointPositions& world = s.world[b];
     for (int j = 0; j < kNumJoints; ++j) world.row(j) = (Y * fk.positions.row(j).transpose() + origin).transpose();
     canonicalize(xh, x, &s.psi[b], &s.origin[b]);
-    for (int k = 0; k < kMotionStateSize; ++k) s.x(k, b) = static_cast<float>(x[k]);
+    for (int k = 0; k < kMotionStateSize; ++k) s.x(k, b) = static_cast<nn::Scalar>(x[k]);
 
     FitTerms& f = (*per)[b];
     f.motion_prior += s.prior.nll(b);
@@ -615,7 +615,7 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
           dworld(j, 2) += 2.0 * w.contact_height * pc * (above + below);
           // Through the contact probability p = sigmoid(logit).
           const double dp = w.contact_velocity * d.squaredNorm() + w.contact_height * (above * above + below * below);
-          dlogits(c, b) = static_cast<float>(dp * pc * (1.0 - pc));
+          dlogits(c, b) = static_cast<nn::Scalar>(dp * pc * (1.0 - pc));
         }
       }
 
@@ -660,8 +660,8 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
           if (gi) {
             const double dd = s.g(2 * j, b) - xh[kXJoints + 3 * j + 2];
             const double dv = s.g(2 * j + 1, b) - xh[kXJointVel + 3 * j + 2];
-            dg_hat(2 * j, b) += static_cast<float>(2.0 * w.prior_consistency * dd);
-            dg_hat(2 * j + 1, b) += static_cast<float>(2.0 * w.prior_consistency * dv);
+            dg_hat(2 * j, b) += static_cast<nn::Scalar>(2.0 * w.prior_consistency * dd);
+            dg_hat(2 * j + 1, b) += static_cast<nn::Scalar>(2.0 * w.prior_consistency * dv);
             dxh[kXJoints + 3 * j + 2] -= 2.0 * w.prior_consistency * dd;
             dxh[kXJointVel + 3 * j + 2] -= 2.0 * w.prior_consistency * dv;
           }
@@ -692,7 +692,7 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
         Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(dxh + kXRoot) += dlocals[0];
         for (int j = 1; j < kNumJoints; ++j)
           Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(dxh + kXLocals + 9 * (j - 1)) += dlocals[j];
-        for (int k = 0; k < kMotionStateSize; ++k) dx_hat(k, b) = static_cast<float>(dxh[k]);
+        for (int k = 0; k < kMotionStateSize; ++k) dx_hat(k, b) = static_cast<nn::Scalar>(dxh[k]);
         dtheta[b] = dtheta_prev;
         dorigin[b] = dorigin_prev;
       } else {
@@ -716,7 +716,7 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
 
     // Through the decoder and the prior into z_t and the previous step's inputs.
     const MotionModel::DecodeGradient dd = model_->decode_backward(s.cache, dx_hat, gi ? dg_hat : Matrix(), dlogits);
-    const float wp = static_cast<float>(w.motion_prior);
+    const nn::Scalar wp = static_cast<nn::Scalar>(w.motion_prior);
     dx = dd.x_prev + wp * s.prior.x_prev;
     if (gi) dg = dd.g_prev + wp * s.prior.g_prev;
     const Matrix dz = dd.z + wp * s.prior.z;

@@ -9,6 +9,7 @@
 namespace grammar {
 
 using nn::Matrix;
+using nn::Scalar;
 using nn::Vector;
 
 namespace {
@@ -34,7 +35,7 @@ Mat3 get_rotation(const Matrix& x, Eigen::Index col, int k) {
 void set_rotation(Matrix* x, Eigen::Index col, int k, const Mat3& R) {
   const int at = x_rotation(k);
   for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c) (*x)(at + 3 * r + c, col) = static_cast<float>(R(r, c));
+    for (int c = 0; c < 3; ++c) (*x)(at + 3 * r + c, col) = static_cast<Scalar>(R(r, c));
 }
 Vec3 get3(const Matrix& m, int row, Eigen::Index col) { return m.block<3, 1>(row, col).cast<double>(); }
 
@@ -49,14 +50,14 @@ Matrix vstack(const Matrix& a, const Matrix& b) {
 
 // KL(N(mq, exp(lq)) || N(mp, exp(lp))) summed over rows, averaged over columns; gradients scaled
 // by `scale` written to the four d* matrices when they are not null.
-double gaussian_kl(const Gaussian& q, const Gaussian& p, float scale, Matrix* dmq, Matrix* dlq, Matrix* dmp,
+double gaussian_kl(const Gaussian& q, const Gaussian& p, Scalar scale, Matrix* dmq, Matrix* dlq, Matrix* dmp,
                    Matrix* dlp) {
-  const Eigen::ArrayXXf vq = q.log_var.array().exp(), inv_vp = (-p.log_var.array()).exp();
-  const Eigen::ArrayXXf diff = q.mean.array() - p.mean.array();
-  const Eigen::ArrayXXf kl = 0.5f * (p.log_var.array() - q.log_var.array() + (vq + diff.square()) * inv_vp - 1.0f);
+  const nn::Array vq = q.log_var.array().exp(), inv_vp = (-p.log_var.array()).exp();
+  const nn::Array diff = q.mean.array() - p.mean.array();
+  const nn::Array kl = 0.5f * (p.log_var.array() - q.log_var.array() + (vq + diff.square()) * inv_vp - 1.0f);
   const double B = static_cast<double>(q.mean.cols());
   if (dmq) {
-    const float s = scale / static_cast<float>(B);
+    const Scalar s = scale / static_cast<Scalar>(B);
     *dmq = (s * diff * inv_vp).matrix();
     *dmp = -*dmq;
     *dlq = (s * 0.5f * (vq * inv_vp - 1.0f)).matrix();
@@ -126,19 +127,19 @@ Matrix residual_targets(const Matrix& x_prev, const Matrix& x_next) {
     for (int k = 0; k < kNumRotations; ++k) {
       const Mat3 P = project_to_rotation(get_rotation(x_prev, b, k));
       const Mat3 N = project_to_rotation(get_rotation(x_next, b, k));
-      r.block<3, 1>(r_rotation(k), b) = log_so3(N * P.transpose()).cast<float>();
+      r.block<3, 1>(r_rotation(k), b) = log_so3(N * P.transpose()).cast<Scalar>();
     }
   }
   return r;
 }
 
 namespace {
-void mean_std(const Matrix& m, float floor, Vector* mean, Vector* std) {
+void mean_std(const Matrix& m, Scalar floor, Vector* mean, Vector* std) {
   const Eigen::MatrixXd d = m.cast<double>();
   const Eigen::VectorXd mu = d.rowwise().mean();
   const Eigen::VectorXd var = (d.colwise() - mu).array().square().rowwise().mean();
-  *mean = mu.cast<float>();
-  *std = var.array().sqrt().max(static_cast<double>(floor)).cast<float>().matrix();
+  *mean = mu.cast<Scalar>();
+  *std = var.array().sqrt().max(static_cast<double>(floor)).cast<Scalar>().matrix();
 }
 }  // namespace
 
@@ -333,10 +334,10 @@ MotionModel::DecodeGradient MotionModel::decode_backward(const DecodeCache& cach
       Mat3 G;
       for (int i = 0; i < 3; ++i)
         for (int c = 0; c < 3; ++c) G(i, c) = dx(x_rotation(k) + 3 * i + c, b);
-      dr.block<3, 1>(r_rotation(k), b) = rotation_residual_gradient(a, E * P, G).cast<float>();
+      dr.block<3, 1>(r_rotation(k), b) = rotation_residual_gradient(a, E * P, G).cast<Scalar>();
       const Mat3 dP = E.transpose() * G;
       for (int i = 0; i < 3; ++i)
-        for (int c = 0; c < 3; ++c) grad.x_prev(x_rotation(k) + 3 * i + c, b) += static_cast<float>(dP(i, c));
+        for (int c = 0; c < 3; ++c) grad.x_prev(x_rotation(k) + 3 * i + c, b) += static_cast<Scalar>(dP(i, c));
     }
   }
   dout.topRows(kResidualSize) = (dr.array().colwise() * norm_.dx_std.array()).matrix();
@@ -364,9 +365,9 @@ MotionModel::PriorTerm MotionModel::prior_nll(const Matrix& z, const Matrix& x_p
   term.z.resize(Lm + Lg, B);
   // One branch: NLL of z_part under N(mean, exp(log_var)), gradients into dz_part and d(out).
   auto branch = [&](const Matrix& out, const auto& zp, int L, auto dz_part) {
-    const Eigen::ArrayXXf mean = out.topRows(L).array(), log_var = out.bottomRows(L).array();
-    const Eigen::ArrayXXf inv = (-log_var).exp(), d = zp.array() - mean;
-    term.nll += (0.5 * (d.square() * inv + log_var + kLog2Pi)).colwise().sum().matrix().transpose().cast<float>();
+    const nn::Array mean = out.topRows(L).array(), log_var = out.bottomRows(L).array();
+    const nn::Array inv = (-log_var).exp(), d = zp.array() - mean;
+    term.nll += (0.5 * (d.square() * inv + log_var + kLog2Pi)).colwise().sum().matrix().transpose().cast<Scalar>();
     dz_part = (d * inv).matrix();
     Matrix dout(2 * L, B);
     dout.topRows(L) = (-d * inv).matrix();
@@ -423,7 +424,7 @@ LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const
     expect(batch.g_next, kInteractionStateSize, "g_next");
   }
   const int Lm = config_.latent_motion, Lg = gi ? config_.latent_interaction : 0;
-  const float inv_B = 1.0f / static_cast<float>(B);
+  const Scalar inv_B = 1.0f / static_cast<Scalar>(B);
   LossTerms loss;
 
   // Encoders and priors.
@@ -485,9 +486,9 @@ LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const
   {
     const auto logits = out.bottomRows(kContactOut).array();
     const auto y = batch.contacts.array();
-    const Eigen::ArrayXXf softplus = logits.max(0.0f) + (-logits.abs()).exp().log1p();
+    const nn::Array softplus = logits.max(0.0f) + (-logits.abs()).exp().log1p();
     loss.contact = (softplus - y * logits).cast<double>().sum() * inv_B;
-    const Eigen::ArrayXXf sigmoid = 1.0f / (1.0f + (-logits).exp());
+    const nn::Array sigmoid = 1.0f / (1.0f + (-logits).exp());
     dout.bottomRows(kContactOut) = ((w.contact * inv_B) * (sigmoid - y)).matrix();
   }
 
@@ -531,7 +532,7 @@ LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const
       const Vec3 diff = (get3(x_hat, kXJoints + 3 * j, b) - p[j]) / fk_scale;
       sum += diff.squaredNorm();
       const Vec3 g = (2.0 * w.joint_consistency * inv_B / fk_scale) * diff;
-      dx_hat.block<3, 1>(kXJoints + 3 * j, b) += g.cast<float>();
+      dx_hat.block<3, 1>(kXJoints + 3 * j, b) += g.cast<Scalar>();
       dp[j] = -g;
       dG[j].setZero();
     }
@@ -548,8 +549,8 @@ LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const
     dR[0] = dG[0];
     for (int k = 0; k < kNumJoints; ++k)
       dr_rot.block<3, 1>(r_rotation(k), b) +=
-          rotation_residual_gradient(get3(r_phys, r_rotation(k), b), R[k], dR[k]).cast<float>();
-    dx_hat.block<3, 1>(0, b) += dp[0].cast<float>();
+          rotation_residual_gradient(get3(r_phys, r_rotation(k), b), R[k], dR[k]).cast<Scalar>();
+    dx_hat.block<3, 1>(0, b) += dp[0].cast<Scalar>();
   }
   for (double v : fk_loss) loss.joint_consistency += v;
   loss.joint_consistency *= inv_B;
@@ -599,8 +600,8 @@ void recanonicalize(Matrix* x, std::vector<Mat3>* yaw, std::vector<Vec3>* origin
   for (Eigen::Index b = 0; b < B; ++b) {
     const CanonicalFrame c = canonical_frame(get_rotation(*x, b, 0), get3(*x, 0, b));
     const Mat3 Yt = c.yaw.transpose();
-    auto point = [&](int row) { x->block<3, 1>(row, b) = (Yt * (get3(*x, row, b) - c.origin)).cast<float>(); };
-    auto vector = [&](int row) { x->block<3, 1>(row, b) = (Yt * get3(*x, row, b)).cast<float>(); };
+    auto point = [&](int row) { x->block<3, 1>(row, b) = (Yt * (get3(*x, row, b) - c.origin)).cast<Scalar>(); };
+    auto vector = [&](int row) { x->block<3, 1>(row, b) = (Yt * get3(*x, row, b)).cast<Scalar>(); };
     point(0);
     vector(3);
     set_rotation(x, b, 0, Yt * get_rotation(*x, b, 0));
@@ -617,7 +618,8 @@ void recanonicalize(Matrix* x, std::vector<Mat3>* yaw, std::vector<Vec3>* origin
 // ---- weight file ----
 
 namespace {
-Matrix column(const Vector& v) { return v; }
+// Weight files hold float32 (weights.h): the double flavour rounds its parameters on writing.
+Eigen::MatrixXf column(const Vector& v) { return v.cast<float>(); }
 }  // namespace
 
 WeightFile MotionModel::to_weight_file(const std::vector<std::pair<std::string, std::string>>& extra) const {
@@ -642,7 +644,7 @@ WeightFile MotionModel::to_weight_file(const std::vector<std::pair<std::string, 
     f.tensors.push_back({"norm.dg_mean", column(norm_.dg_mean)});
     f.tensors.push_back({"norm.dg_std", column(norm_.dg_std)});
   }
-  for (nn::Parameter* p : const_cast<MotionModel*>(this)->parameters()) f.tensors.push_back({p->name, p->value});
+  for (nn::Parameter* p : const_cast<MotionModel*>(this)->parameters()) f.tensors.push_back({p->name, p->value.cast<float>()});
   return f;
 }
 
@@ -670,11 +672,11 @@ MotionModel MotionModel::from_weight_file(const WeightFile& file, const std::str
   c.latent_interaction = integer("latent_interaction", 1, 4096);
   auto vec = [&](const char* name, int n) -> Vector {
     if (!file.has_tensor(name)) throw FileError(source, 0, std::string("missing tensor '") + name + "'");
-    const Matrix& m = file.tensor(name);
+    const Eigen::MatrixXf& m = file.tensor(name);
     if (m.rows() != n || m.cols() != 1)
       throw FileError(source, 0, std::string("tensor '") + name + "': expected " + std::to_string(n) + " x 1, got " +
                                      std::to_string(m.rows()) + " x " + std::to_string(m.cols()));
-    return m.col(0);
+    return m.col(0).cast<Scalar>();
   };
   Normalization n;
   n.x_mean = vec("norm.x_mean", kMotionStateSize);
@@ -693,12 +695,12 @@ MotionModel MotionModel::from_weight_file(const WeightFile& file, const std::str
   MotionModel model(c, n);
   for (nn::Parameter* p : model.parameters()) {
     if (!file.has_tensor(p->name)) throw FileError(source, 0, "missing tensor '" + p->name + "'");
-    const Matrix& m = file.tensor(p->name);
+    const Eigen::MatrixXf& m = file.tensor(p->name);
     if (m.rows() != p->value.rows() || m.cols() != p->value.cols())
       throw FileError(source, 0, "tensor '" + p->name + "': expected " + std::to_string(p->value.rows()) + " x " +
                                      std::to_string(p->value.cols()) + ", got " + std::to_string(m.rows()) + " x " +
                                      std::to_string(m.cols()));
-    p->value = m;
+    p->value = m.cast<Scalar>();
   }
   return model;
 }

@@ -10,12 +10,12 @@ void zero_grad(const ParameterList& params) {
   for (Parameter* p : params) p->grad.setZero();
 }
 
-float clip_grad_norm(const ParameterList& params, float max_norm) {
+Scalar clip_grad_norm(const ParameterList& params, Scalar max_norm) {
   double sum = 0.0;
   for (const Parameter* p : params) sum += static_cast<double>(p->grad.squaredNorm());
-  const float norm = static_cast<float>(std::sqrt(sum));
-  if (max_norm > 0.0f && norm > max_norm) {
-    const float scale = max_norm / norm;
+  const Scalar norm = static_cast<Scalar>(std::sqrt(sum));
+  if (max_norm > 0 && norm > max_norm) {
+    const Scalar scale = max_norm / norm;
     for (Parameter* p : params) p->grad *= scale;
   }
   return norm;
@@ -39,9 +39,11 @@ Dense::Dense(int inputs, int outputs, const std::string& name) {
   bias.resize(outputs, 1);
 }
 
-void Dense::init(std::mt19937& rng, float gain) {
-  std::normal_distribution<float> normal(0.0f, gain * std::sqrt(2.0f / static_cast<float>(inputs())));
-  for (Eigen::Index k = 0; k < weight.value.size(); ++k) weight.value.data()[k] = normal(rng);
+void Dense::init(std::mt19937& rng, Scalar gain) {
+  // Drawn in float in both flavours, so that a seed gives the same weights.
+  const float sd = static_cast<float>(gain) * std::sqrt(2.0f / static_cast<float>(inputs()));
+  std::normal_distribution<float> normal(0.0f, sd);
+  for (Eigen::Index k = 0; k < weight.value.size(); ++k) weight.value.data()[k] = static_cast<Scalar>(normal(rng));
   bias.value.setZero();
 }
 
@@ -81,9 +83,9 @@ Matrix LayerNorm::forward(const Matrix& x, Cache* cache) const {
   Vector inv(B);
 #pragma omp parallel for schedule(static) if (B >= 256)
   for (Eigen::Index b = 0; b < B; ++b) {
-    const float mean = x.col(b).mean();
-    const float var = (x.col(b).array() - mean).square().mean();
-    inv[b] = 1.0f / std::sqrt(var + kEpsilon);
+    const Scalar mean = x.col(b).mean();
+    const Scalar var = (x.col(b).array() - mean).square().mean();
+    inv[b] = Scalar(1) / std::sqrt(var + kEpsilon);
     xhat.col(b) = (x.col(b).array() - mean) * inv[b];
   }
   Matrix y = (xhat.array().colwise() * gain.value.col(0).array()).colwise() + bias.value.col(0).array();
@@ -105,20 +107,20 @@ void LayerNorm::backward(const Cache& cache, const Matrix& dy, Matrix* dx, bool 
   dx->resize(n, B);
 #pragma omp parallel for schedule(static) if (B >= 256)
   for (Eigen::Index b = 0; b < B; ++b) {
-    const Eigen::ArrayXf g = dy.col(b).array() * gain.value.col(0).array();
-    const float mean_g = g.mean();
-    const float mean_gx = (g * xhat.col(b).array()).mean();
+    const ArrayVector g = dy.col(b).array() * gain.value.col(0).array();
+    const Scalar mean_g = g.mean();
+    const Scalar mean_gx = (g * xhat.col(b).array()).mean();
     dx->col(b) = ((g - mean_g - xhat.col(b).array() * mean_gx) * cache.inverse_std[b]).matrix();
   }
 }
 
 // ---- SiLU ----
 
-Matrix silu(const Matrix& x) { return (x.array() / (1.0f + (-x.array()).exp())).matrix(); }
+Matrix silu(const Matrix& x) { return (x.array() / (Scalar(1) + (-x.array()).exp())).matrix(); }
 
 void silu_backward(const Matrix& x, Matrix* dy) {
-  const Eigen::ArrayXXf s = 1.0f / (1.0f + (-x.array()).exp());
-  dy->array() *= s * (1.0f + x.array() * (1.0f - s));
+  const Array s = Scalar(1) / (Scalar(1) + (-x.array()).exp());
+  dy->array() *= s * (Scalar(1) + x.array() * (Scalar(1) - s));
 }
 
 // ---- Mlp ----
@@ -137,7 +139,7 @@ Mlp::Mlp(const MlpConfig& config, const std::string& name) : config_(config) {
   dense_.emplace_back(width + config.skip, config.output, name + ".out");
 }
 
-void Mlp::init(std::mt19937& rng, float output_gain) {
+void Mlp::init(std::mt19937& rng, Scalar output_gain) {
   for (size_t i = 0; i + 1 < dense_.size(); ++i) dense_[i].init(rng);
   dense_.back().init(rng, output_gain);
 }
@@ -226,18 +228,18 @@ Adam::Adam(ParameterList params, AdamOptions options) : params_(std::move(params
 
 void Adam::step() {
   ++t_;
-  const float b1 = options_.beta1, b2 = options_.beta2;
-  const float correction1 = 1.0f - std::pow(b1, static_cast<float>(t_));
-  const float step = options_.learning_rate / correction1;
+  const Scalar b1 = options_.beta1, b2 = options_.beta2;
+  const Scalar correction1 = Scalar(1) - std::pow(b1, static_cast<Scalar>(t_));
+  const Scalar step = options_.learning_rate / correction1;
   for (size_t k = 0; k < params_.size(); ++k) {
     Parameter& p = *params_[k];
-    m_[k] = b1 * m_[k] + (1.0f - b1) * p.grad;
+    m_[k] = b1 * m_[k] + (Scalar(1) - b1) * p.grad;
     if (options_.adamax) {
       v_[k] = (b2 * v_[k].array()).max(p.grad.array().abs());
       p.value.array() -= step * m_[k].array() / (v_[k].array() + options_.epsilon);
     } else {
-      v_[k] = b2 * v_[k] + (1.0f - b2) * p.grad.cwiseAbs2();
-      const float correction2 = 1.0f - std::pow(b2, static_cast<float>(t_));
+      v_[k] = b2 * v_[k] + (Scalar(1) - b2) * p.grad.cwiseAbs2();
+      const Scalar correction2 = Scalar(1) - std::pow(b2, static_cast<Scalar>(t_));
       p.value.array() -= step * m_[k].array() / ((v_[k].array() / correction2).sqrt() + options_.epsilon);
     }
   }

@@ -30,13 +30,13 @@ void TransitionSet::add_clip(const MotionClip& clip, const ContactLabels& contac
   grow(g_next_, kInteractionStateSize);
   grow(contacts_, kNumContactJoints);
   grow(offsets_, 3 * kNumJoints);
-  x_prev_.middleCols(at, n) = prev.transpose().cast<float>();
-  x_next_.middleCols(at, n) = next.transpose().cast<float>();
-  g_prev_.middleCols(at, n) = g.topRows(n).transpose().cast<float>();
-  g_next_.middleCols(at, n) = g.bottomRows(n).transpose().cast<float>();
-  contacts_.middleCols(at, n) = contacts.bottomRows(n).transpose().cast<float>();
+  x_prev_.middleCols(at, n) = prev.transpose().cast<nn::Scalar>();
+  x_next_.middleCols(at, n) = next.transpose().cast<nn::Scalar>();
+  g_prev_.middleCols(at, n) = g.topRows(n).transpose().cast<nn::Scalar>();
+  g_next_.middleCols(at, n) = g.bottomRows(n).transpose().cast<nn::Scalar>();
+  contacts_.middleCols(at, n) = contacts.bottomRows(n).transpose().cast<nn::Scalar>();
   const Eigen::Map<const Eigen::Matrix<double, 3 * kNumJoints, 1>> off(clip.offsets.data());
-  offsets_.middleCols(at, n) = off.cast<float>().replicate(1, n);
+  offsets_.middleCols(at, n) = off.cast<nn::Scalar>().replicate(1, n);
   clip_start_.push_back(at);
   clip_size_.push_back(n);
 }
@@ -260,8 +260,8 @@ void Trainer::save_checkpoint(const std::string& path) {
   meta.push_back({"checkpoint_elapsed", std::to_string(elapsed_)});
   WeightFile f = model_.to_weight_file(meta);
   for (size_t k = 0; k < params_.size(); ++k) {
-    f.tensors.push_back({"adam.m." + params_[k]->name, adam_->first_moments()[k]});
-    f.tensors.push_back({"adam.v." + params_[k]->name, adam_->second_moments()[k]});
+    f.tensors.push_back({"adam.m." + params_[k]->name, adam_->first_moments()[k].cast<float>()});
+    f.tensors.push_back({"adam.v." + params_[k]->name, adam_->second_moments()[k].cast<float>()});
   }
   write_weight_file(path, f);
 }
@@ -277,8 +277,8 @@ void Trainer::resume(const std::string& path) {
   nn::ParameterList src = loaded.parameters();
   for (size_t k = 0; k < params_.size(); ++k) {
     params_[k]->value = src[k]->value;
-    adam_->first_moments()[k] = f.tensor("adam.m." + params_[k]->name);
-    adam_->second_moments()[k] = f.tensor("adam.v." + params_[k]->name);
+    adam_->first_moments()[k] = f.tensor("adam.m." + params_[k]->name).cast<nn::Scalar>();
+    adam_->second_moments()[k] = f.tensor("adam.v." + params_[k]->name).cast<nn::Scalar>();
   }
   epoch_ = std::stoi(f.meta("checkpoint_epoch"));
   adam_->set_steps(std::stoll(f.meta("checkpoint_adam_steps")));

@@ -66,12 +66,12 @@ nn::Matrix apply_residuals(const nn::Matrix& x_prev, const nn::Matrix& residuals
 Normalization compute_normalization(const Transitions& data);
 
 struct LossWeights {
-  float reconstruction_x = 1.0f;
-  float reconstruction_g = 1.0f;
-  float kl = 0.01f;            // the trainer anneals it from 0
-  float consistency = 1.0f;    // predicted g against g recomputed from the predicted joints
-  float contact = 1.0f;        // binary cross-entropy of the 9 contact logits
-  float joint_consistency = 1.0f;  // predicted joints against FK of the predicted rotations
+  nn::Scalar reconstruction_x = 1.0f;
+  nn::Scalar reconstruction_g = 1.0f;
+  nn::Scalar kl = 0.01f;                // the trainer anneals it from 0
+  nn::Scalar consistency = 1.0f;        // predicted g against g recomputed from the predicted joints
+  nn::Scalar contact = 1.0f;            // binary cross-entropy of the 9 contact logits
+  nn::Scalar joint_consistency = 1.0f;  // predicted joints against FK of the predicted rotations
 };
 
 // Each term is a per-sample sum averaged over the batch; total is their weighted sum.

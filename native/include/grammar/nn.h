@@ -13,6 +13,11 @@
 //   nn::Mlp::Cache cache;
 //   nn::Matrix y = mlp.forward(x, nullptr, &cache);      // x: 339 x B
 //   mlp.backward(cache, dy, &dx, nullptr);               // grads land in mlp.parameters()
+//
+// Scalar is float: the shipped library, its trainer and its fitter run the networks in single
+// precision. A second build of the library (grammar_core_double, for the finite-difference tests
+// only) defines GRAMMAR_NN_DOUBLE and runs them in double, where central differences are exact
+// to about 1e-9 instead of being swamped by float rounding. Weight files stay float32.
 #pragma once
 
 #include <random>
@@ -21,10 +26,21 @@
 
 #include <Eigen/Core>
 
+#ifdef GRAMMAR_SCALAR_FREE
+#error "this source is compiled once for both scalar flavours: it must not include nn.h (see native/CMakeLists.txt)"
+#endif
+
 namespace grammar::nn {
 
-using Matrix = Eigen::MatrixXf;  // column-major: samples are columns
-using Vector = Eigen::VectorXf;
+#ifdef GRAMMAR_NN_DOUBLE
+using Scalar = double;
+#else
+using Scalar = float;
+#endif
+using Matrix = Eigen::Matrix<Scalar, Eigen::Dynamic, Eigen::Dynamic>;  // column-major: samples are columns
+using Vector = Eigen::Matrix<Scalar, Eigen::Dynamic, 1>;
+using Array = Eigen::Array<Scalar, Eigen::Dynamic, Eigen::Dynamic>;
+using ArrayVector = Eigen::Array<Scalar, Eigen::Dynamic, 1>;
 
 struct Parameter {
   std::string name;
@@ -39,7 +55,7 @@ using ParameterList = std::vector<Parameter*>;
 
 void zero_grad(const ParameterList& params);
 // Scales all gradients so that their joint L2 norm is at most max_norm; returns the norm before.
-float clip_grad_norm(const ParameterList& params, float max_norm);
+Scalar clip_grad_norm(const ParameterList& params, Scalar max_norm);
 int64_t count_parameters(const ParameterList& params);
 
 // y = W x + b.
@@ -48,7 +64,7 @@ class Dense {
   Dense() = default;
   Dense(int inputs, int outputs, const std::string& name);
   // He (Kaiming) normal weights scaled by `gain`, zero bias.
-  void init(std::mt19937& rng, float gain = 1.0f);
+  void init(std::mt19937& rng, Scalar gain = 1);
   Matrix forward(const Matrix& x) const;
   // Accumulates dW, db (unless accumulate is false); writes dL/dx when dx is not null.
   void backward(const Matrix& x, const Matrix& dy, Matrix* dx, bool accumulate = true);
@@ -73,7 +89,7 @@ class LayerNorm {
   ParameterList parameters() { return {&gain, &bias}; }
 
   Parameter gain, bias;
-  static constexpr float kEpsilon = 1e-5f;
+  static constexpr Scalar kEpsilon = Scalar(1e-5f);
 };
 
 // SiLU (swish), x * sigmoid(x): smooth, so that finite-difference checks and the test-time
@@ -96,7 +112,7 @@ class Mlp {
   Mlp() = default;
   Mlp(const MlpConfig& config, const std::string& name);
   // He initialisation; the output layer's weights are scaled by output_gain.
-  void init(std::mt19937& rng, float output_gain = 1.0f);
+  void init(std::mt19937& rng, Scalar output_gain = 1);
 
   struct Cache {
     std::vector<Matrix> inputs;   // [h_i; s] for each dense layer, depth + 1 of them
@@ -119,10 +135,10 @@ class Mlp {
 };
 
 struct AdamOptions {
-  float learning_rate = 1e-3f;
-  float beta1 = 0.9f;
-  float beta2 = 0.999f;
-  float epsilon = 1e-8f;
+  Scalar learning_rate = Scalar(1e-3f);
+  Scalar beta1 = Scalar(0.9f);
+  Scalar beta2 = Scalar(0.999f);
+  Scalar epsilon = Scalar(1e-8f);
   bool adamax = false;  // Kingma & Ba's infinity-norm variant (HuMoR trains with it)
 };
 
@@ -131,7 +147,7 @@ class Adam {
  public:
   Adam(ParameterList params, AdamOptions options);
   void step();  // one update from the current gradients
-  void set_learning_rate(float lr) { options_.learning_rate = lr; }
+  void set_learning_rate(Scalar lr) { options_.learning_rate = lr; }
   const AdamOptions& options() const { return options_; }
   int64_t steps() const { return t_; }
   // State for checkpoints: first and second moments per parameter, and the step count.
