@@ -1,10 +1,12 @@
-# One GoogleTest binary per source file, registered by grammar_add_test(name).
+# One GoogleTest binary per source file: test_NAME.cpp against grammar_core (the shipped float
+# library), gradcheck_NAME.cpp against grammar_core_double (the networks in double, for the
+# finite-difference checks; see native/CMakeLists.txt).
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
-function(grammar_add_test name)
+function(grammar_add_test name core)
   add_executable(${name} ${name}.cpp)
-  target_link_libraries(${name} PRIVATE grammar_core GTest::gtest_main)
+  target_link_libraries(${name} PRIVATE ${core} GTest::gtest_main)
   target_compile_definitions(${name} PRIVATE
     GRAMMAR_SHARED_DATA="${PROJECT_SOURCE_DIR}/../shared/data"
     GRAMMAR_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/data"
@@ -15,5 +17,10 @@ endfunction()
 file(GLOB GRAMMAR_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 foreach(src ${GRAMMAR_TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
-  grammar_add_test(${name})
+  grammar_add_test(${name} grammar_core)
+endforeach()
+file(GLOB GRAMMAR_GRADCHECK_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/gradcheck_*.cpp)
+foreach(src ${GRAMMAR_GRADCHECK_SOURCES})
+  get_filename_component(name ${src} NAME_WE)
+  grammar_add_test(${name} grammar_core_double)
 endforeach()

@@ -1,6 +1,16 @@
-// The fitter on real capture (CMU 01_01 at 30 Hz): the backward passes it is built from and the
-// whole rollout objective's gradient against finite differences, for both variants, with missing
-// joints; the window layout; the plane frame; the initialiser's accuracy on noisy joints.
+// The fitter on real capture (CMU 01_01 at 30 Hz): the backward passes it is built from against
+// finite differences (all in double, so exact to 1e-9 on any CPU); the window layout; the plane
+// frame; the initialiser's accuracy on noisy joints. The whole rollout objective's gradient, which
+// runs through the networks, is checked with them in double, in gradcheck_fit.cpp.
+//
+// Tolerances: 1e-6 for the central differences (step 1e-6, test_util.h) of these double-only
+// passes: truncation h^2 |f'''| / 6 ~ 1e-12, rounding 1e-16 |L| / h ~ 1e-9 for the O(10) losses,
+// so 1e-6 leaves 1000x; 1e-9 and 1e-12 for double rounding of metre-sized values. Physical
+// bounds: noise of 4 cm per coordinate is 5.5 cm or more per joint (its mean is
+// 2 sqrt(2 / pi) x 4 cm = 6.4 cm); the initialiser removes at least 30% of it and lands within
+// 4.5 cm, 15 mm of which is CMU's rig against the training data's rest pose (below); long bones
+// within 4 cm of the subject's; contact cleanup puts resting toes within 4 mm of their height
+// and slows their sliding below 2 mm per frame (a fifth of before), moving the rest by < 1 mm.
 #include "grammar/fit.h"
 
 #include <fstream>
@@ -125,123 +135,6 @@ TEST(AxisAngle, GradientFromMatrixGradientMatchesFiniteDifferences) {
     const Eigen::MatrixXd numeric = numeric_jacobian(loss, Eigen::VectorXd(w));
     EXPECT_TRUE(matrices_near(axis_angle_gradient(w, G), Vec3(numeric.row(0).transpose()), 1e-6)) << angle;
   }
-}
-
-// The whole objective: analytic gradient against central differences over every parameter, on
-// two windows of real motion with noise, some joints missing, and the initialiser's motion moved
-// off the truth so that every term is active.
-void check_objective_gradient(bool interaction, bool keypoints = false) {
-  MotionModel model(tiny(interaction), compute_normalization(walk()->set.all()));
-  model.init(11);
-  for (nn::Parameter* p : model.parameters())
-    if (p->name.find(".out.") != std::string::npos) p->value *= 5.0f;
-  const PosePrior prior = PosePrior::standard_normal();
-  constexpr int T = 5;
-  std::vector<RowMatrix> windows;
-  std::vector<MotionClip> inits;
-  for (int start : {40, 300}) {
-    MotionClip c = slice(walk()->clip, start, start + T);
-    RowMatrix obs = noisy(c.joints, 0.03, start);
-    obs.block<1, 3>(2, 3 * kLeftWrist).setConstant(std::nan(""));
-    windows.push_back(obs);
-    c.offsets = prior.bone_directions();
-    for (int j = 1; j < kNumJoints; ++j) c.offsets.row(j) *= walk()->clip.offsets.row(j).norm();
-    update_joints(c);
-    inits.push_back(c);
-  }
-  FitWeights w;
-  w.motion_prior = 0.05;  // large enough to matter against the data term in this check
-  w.initial_prior = 0.01;
-  // Squared pixels are large: DESIGN.md's 2D weight keeps the value where float rounding in the
-  // networks does not swamp the finite differences.
-  if (keypoints) w.data = 1e-3;
-  RolloutObjective objective(&model, prior, windows, w);
-  if (keypoints) {
-    // The windows seen by a camera 4 m away (world to camera: x right, y down, z forward), with
-    // a keypoint missing, one at half weight and one far off (where Geman-McClure flattens).
-    Camera cam;
-    cam.K << 1000, 0, 640, 0, 1000, 360, 0, 0, 1;
-    cam.R << 1, 0, 0, 0, 0, -1, 0, 1, 0;
-    cam.t = Vec3(-0.5, 1.0, 4.0);
-    std::vector<RowMatrix> points, weights;
-    for (const RowMatrix& win : windows) {
-      RowMatrix uv(T, 44), wt = RowMatrix::Ones(T, 22);
-      for (int t = 0; t < T; ++t)
-        for (int j = 0; j < kNumJoints; ++j) {
-          const Vec3 p = win.block<1, 3>(t, 3 * j).transpose();
-          const Eigen::Vector2d q = std::isnan(p(0)) ? Eigen::Vector2d(640, 360) : cam.project(p);
-          uv(t, 2 * j) = q(0);
-          uv(t, 2 * j + 1) = q(1);
-        }
-      wt(1, kLeftKnee) = 0.0;
-      wt(2, kRightElbow) = 0.5;
-      uv(3, 2 * kHead) += 500.0;
-      points.push_back(uv);
-      weights.push_back(wt);
-    }
-    // The camera's tilt and height are parameters too (the last three).
-    objective.set_keypoints(points, weights, cam, 100.0, true);
-    ASSERT_EQ(objective.camera_parameters(), 3);
-  }
-  Eigen::VectorXd params = objective.initial_parameters(inits);
-  std::mt19937 rng(13);
-  std::normal_distribution<double> n(0.0, 0.05);
-  for (Eigen::Index k = 0; k < params.size(); ++k) params(k) += n(rng);
-
-  Eigen::VectorXd analytic(params.size());
-  const double value = objective.evaluate(params.data(), analytic.data());
-  ASSERT_TRUE(std::isfinite(value));
-  const FitTerms terms = objective.last_terms();
-  EXPECT_GT(terms.contact_velocity, 0.0);
-  EXPECT_GT(terms.bone_length, 0.0);
-  if (interaction) {
-    EXPECT_GT(terms.prior_consistency, 0.0);
-  }
-  double worst = 0.0;
-  Eigen::Index where = -1;
-  for (Eigen::Index k = 0; k < params.size(); ++k) {
-    const double h = 2e-3, v = params(k);
-    params(k) = v + h;
-    const double up = objective.evaluate(params.data(), nullptr);
-    params(k) = v - h;
-    const double down = objective.evaluate(params.data(), nullptr);
-    params(k) = v;
-    const double numeric = (up - down) / (2 * h);
-    const double err = std::abs(numeric - analytic(k)) / std::max(1.0, std::abs(numeric));
-    if (err > worst) worst = err, where = k;
-  }
-  // The networks run in float: central differences of step 2e-3 agree to about 3e-3 (smaller
-  // steps are noisier, larger ones less exact); a wrong term gives errors of order 1.
-  // With pixels the value is larger and so is its float rounding: derivatives near 1 scatter by
-  // up to 0.06 with the step (0.79 to 0.91 against an analytic 0.85) while those near 300 agree
-  // to 1e-4; 0.05 still tells a wrong term apart.
-  EXPECT_LT(worst, keypoints ? 5e-2 : 1e-2) << "parameter " << where << " of " << params.size() << " (per window "
-                         << objective.parameters_per_window() << ")";
-  if (keypoints) {
-    EXPECT_GT(analytic.tail(3).cwiseAbs().minCoeff(), 1.0);  // the camera's tilt and height matter
-  }
-  // Only the first frames: later latents get no gradient.
-  Eigen::VectorXd partial(params.size());
-  objective.evaluate(params.data(), partial.data(), 3);
-  const int P = objective.parameters_per_window();
-  const int last_latent = RolloutObjective::kStateParameters + RolloutObjective::kBoneParameters + 3 * model.latent_size();
-  EXPECT_EQ(partial.segment(last_latent, P - last_latent).norm(), 0.0);
-  EXPECT_GT(partial.head(last_latent).norm(), 0.0);
-}
-
-TEST(RolloutObjective, GradientMatchesFiniteDifferences) {
-  REQUIRE_WALK();
-  check_objective_gradient(true);
-}
-
-TEST(RolloutObjective, BaselineGradientMatchesFiniteDifferences) {
-  REQUIRE_WALK();
-  check_objective_gradient(false);
-}
-
-TEST(RolloutObjective, KeypointGradientMatchesFiniteDifferences) {
-  REQUIRE_WALK();
-  check_objective_gradient(true, true);
 }
 
 TEST(Windows, CoverTheTrackWithTheGivenOverlap) {

@@ -1,12 +1,12 @@
 // The motion model on real capture (CMU 01_01 at 30 Hz): residual targets and their inverse,
-// re-canonicalisation, the full training loss and each of its terms against finite differences
-// for both variants, the weight file round trip and its refusals, and the trainer (a tiny set it
-// must fit, and resume = uninterrupted).
+// re-canonicalisation, the baseline's missing branch, the weight file round trip and its refusals,
+// and the trainer (a tiny set it must fit, and resume = uninterrupted). The gradients of the
+// training loss and of the fitter's decoder and prior passes are checked against finite
+// differences in double, in gradcheck_model.cpp.
 #include "grammar/model.h"
 
 #include <filesystem>
 #include <fstream>
-#include <functional>
 #include <memory>
 
 #include <gtest/gtest.h>
@@ -26,20 +26,12 @@ using test::tiny;
 using test::walk;
 using test::Walk;
 
-// A tiny model for the gradient checks, with output weights larger than init() gives, so that
-// every term has a gradient worth checking.
-MotionModel checked_model(bool interaction, uint64_t seed) {
-  MotionModel model(tiny(interaction), compute_normalization(walk()->set.all()));
-  model.init(seed);
-  for (nn::Parameter* p : model.parameters())
-    if (p->name.find(".out.") != std::string::npos) p->value *= 5.0f;
-  return model;
-}
-
 TEST(Residuals, ApplyingTheTargetsGivesTheNextState) {
   REQUIRE_WALK();
   const Transitions t = walk()->set.gather({0, 40, 200});
   const Matrix x = apply_residuals(t.x_prev, residual_targets(t.x_prev, t.x_next));
+  // States are float: 1e-5 is about 100 float ulps (1.2e-7) of values up to a few units, through
+  // a log and an exp of each rotation.
   EXPECT_LT((x - t.x_next).cwiseAbs().maxCoeff(), 1e-5f);
 }
 
@@ -52,8 +44,11 @@ TEST(Recanonicalize, TurnsAPredictionIntoTheNextStepsInput) {
   std::vector<Mat3> yaw;
   std::vector<Vec3> origin;
   recanonicalize(&x, &yaw, &origin);
+  // Float states of a walk a few metres long: 1e-4 is a few hundred float ulps of values up to
+  // 5, after two frame changes.
   EXPECT_LT((x - u.x_prev).cwiseAbs().maxCoeff(), 1e-4f);
-  // The frame change moves the pelvis back where it was in the previous frame.
+  // The frame change moves the pelvis back where it was in the previous frame (float rounding
+  // of metre-sized values: 1e-5).
   for (int b = 0; b < 3; ++b) {
     const Vec3 back = yaw[b] * x.block<3, 1>(0, b).cast<double>() + origin[b];
     EXPECT_LT((back - t.x_next.block<3, 1>(0, b).cast<double>()).norm(), 1e-5);
@@ -65,140 +60,11 @@ TEST(Normalization, StandardDeviationsAreFlooredAndFinite) {
   const Normalization n = compute_normalization(walk()->set.all());
   EXPECT_EQ(n.x_mean.size(), kMotionStateSize);
   EXPECT_EQ(n.dx_std.size(), kResidualSize);
-  EXPECT_GE(n.x_std.minCoeff(), 1e-2f);
+  EXPECT_GE(n.x_std.minCoeff(), 1e-2f);  // the floors compute_normalization applies (model.h)
   EXPECT_GE(n.dx_std.minCoeff(), 1e-4f);
   EXPECT_TRUE(n.g_std.allFinite());
   // The pelvis rises and falls about a centimetre per frame in a walk, not metres.
-  EXPECT_LT(n.dx_std[2], 0.05f);
-}
-
-// Central differences of the training loss over a spread of parameter entries.
-// The loss is evaluated in single precision, so small gradients carry a few per cent of rounding
-// noise; a wrong factor, sign or missing path is far outside the tolerance.
-void check_loss_gradient(bool interaction, const LossWeights& w, const char* what, double tolerance = 6e-2) {
-  const Transitions batch = walk()->set.gather({5, 60, 120, 250});
-  MotionModel model = checked_model(interaction, 3);
-  nn::zero_grad(model.parameters());
-  const LossTerms base = model.train_step(batch, w, 11);
-  ASSERT_TRUE(std::isfinite(base.total));
-  double worst = 0.0;
-  std::string where;
-  int checked = 0;
-  for (nn::Parameter* p : model.parameters()) {
-    const Eigen::Index n = p->value.size();
-    for (Eigen::Index k = 0; k < n; k += std::max<Eigen::Index>(1, n / 6)) {
-      const float v = p->value.data()[k];
-      const float h = 1e-2f * std::max(1.0f, std::abs(v));
-      auto loss_at = [&](float value) {
-        p->value.data()[k] = value;
-        nn::ParameterList ps = model.parameters();
-        std::vector<Matrix> saved;
-        for (nn::Parameter* q : ps) saved.push_back(q->grad);
-        const double l = model.train_step(batch, w, 11).total;
-        for (size_t i = 0; i < ps.size(); ++i) ps[i]->grad = saved[i];
-        return l;
-      };
-      const double numeric = (loss_at(v + h) - loss_at(v - h)) / (2.0 * h);
-      p->value.data()[k] = v;
-      const double analytic = p->grad.data()[k];
-      const double err = std::abs(numeric - analytic) / std::max(0.05 * std::abs(base.total) / 100.0 + 1e-3, std::abs(numeric));
-      if (err > worst) {
-        worst = err;
-        where = p->name + "[" + std::to_string(k) + "]: numeric " + std::to_string(numeric) + ", analytic " +
-                std::to_string(analytic);
-      }
-      ++checked;
-    }
-  }
-  EXPECT_GT(checked, 50);
-  EXPECT_LT(worst, tolerance) << what << ": worst at " << where;
-}
-
-LossWeights only(float LossWeights::*term) {
-  LossWeights w{0, 0, 0, 0, 0, 0};
-  w.*term = 1.0f;
-  return w;
-}
-
-TEST(MotionModel, EachLossTermsGradientMatchesFiniteDifferences) {
-  REQUIRE_WALK();
-  check_loss_gradient(true, only(&LossWeights::reconstruction_x), "reconstruction of x");
-  check_loss_gradient(true, only(&LossWeights::reconstruction_g), "reconstruction of g");
-  check_loss_gradient(true, only(&LossWeights::kl), "KL");
-  check_loss_gradient(true, only(&LossWeights::consistency), "consistency");
-  check_loss_gradient(true, only(&LossWeights::contact), "contacts");
-  check_loss_gradient(true, only(&LossWeights::joint_consistency), "joint consistency");
-}
-
-TEST(MotionModel, FullLossGradientMatchesFiniteDifferencesForBothVariants) {
-  REQUIRE_WALK();
-  LossWeights w;
-  w.kl = 0.5f;
-  check_loss_gradient(true, w, "GraMMaR", 2e-2);
-  check_loss_gradient(false, w, "HuMoR baseline", 2e-2);
-}
-
-// The fitter's backward pass through one decoder step: d(sum W .* outputs) / d(z, x_prev, g_prev).
-void check_decode_gradient(bool interaction) {
-  const Transitions t = walk()->set.gather({8, 90, 210});
-  MotionModel model = checked_model(interaction, 6);
-  std::mt19937 rng(3);
-  auto random = [&](int rows) { return Matrix(test::random_normal(rng, rows, 3)); };
-  Matrix z = 0.5f * random(model.latent_size()), x = t.x_prev, g = t.g_prev;
-  const Matrix wx = random(kMotionStateSize), wg = random(kInteractionStateSize), wc = random(kNumContactJoints);
-  auto loss = [&] {
-    const Prediction p = model.decode(z, x, g);
-    return (p.x.cast<double>().array() * wx.cast<double>().array()).sum() +
-           (p.g.cast<double>().array() * wg.cast<double>().array()).sum() +
-           (p.contact_logits.cast<double>().array() * wc.cast<double>().array()).sum();
-  };
-  MotionModel::DecodeCache cache;
-  model.decode(z, x, g, &cache);
-  nn::zero_grad(model.parameters());
-  const MotionModel::DecodeGradient grad = model.decode_backward(cache, wx, wg, wc);
-  for (nn::Parameter* p : model.parameters()) EXPECT_EQ(p->grad.squaredNorm(), 0.0f) << p->name;
-  // Small steps: a state dimension whose standard deviation is floored at 1e-2 moves a whole
-  // standard deviation of the network's input for a step of 1e-2, far outside the linear range.
-  auto check = [&](Matrix* m, const Matrix& analytic, const char* what) {
-    Eigen::Index at = 0;
-    EXPECT_LT(test::worst_gradient_error(m, analytic, loss, 1e-3f, &at), 2e-2)
-        << what << (interaction ? " (GraMMaR)" : " (baseline)") << " worst at row " << at % m->rows()
-        << ": analytic " << analytic.data()[at];
-  };
-  check(&z, grad.z, "z");
-  check(&x, grad.x_prev, "x_prev");
-  if (interaction) check(&g, grad.g_prev, "g_prev");
-}
-
-TEST(MotionModel, DecoderInputGradientsMatchFiniteDifferences) {
-  REQUIRE_WALK();
-  check_decode_gradient(true);
-  check_decode_gradient(false);
-}
-
-TEST(MotionModel, PriorLikelihoodGradientsMatchFiniteDifferences) {
-  REQUIRE_WALK();
-  for (bool interaction : {true, false}) {
-    const Transitions t = walk()->set.gather({12, 70});
-    MotionModel model = checked_model(interaction, 8);
-    Matrix z = Matrix::Constant(model.latent_size(), 2, 0.3f), x = t.x_prev, g = t.g_prev;
-    z(1, 0) = -0.7f;
-    const MotionModel::PriorTerm term = model.prior_nll(z, x, g);
-    ASSERT_EQ(term.nll.size(), 2);
-    auto loss = [&] { return static_cast<double>(model.prior_nll(z, x, g).nll.cast<double>().sum()); };
-    auto check = [&](Matrix* m, const Matrix& analytic, const char* what) {
-      EXPECT_LT(test::worst_gradient_error(m, analytic, loss, 1e-3f), 2e-2)
-          << what << (interaction ? " (GraMMaR)" : " (baseline)");
-    };
-    check(&z, term.z, "z");
-    check(&x, term.x_prev, "x_prev");
-    if (interaction) check(&g, term.g_prev, "g_prev");
-    // The prior's mean is its most likely latent.
-    Matrix at_mean(model.latent_size(), 2);
-    at_mean.topRows(4) = model.prior_motion(x).mean;
-    if (interaction) at_mean.bottomRows(3) = model.prior_interaction(g).mean;
-    EXPECT_TRUE((model.prior_nll(at_mean, x, g).nll.array() < term.nll.array()).all());
-  }
+  EXPECT_LT(n.dx_std[2], 0.05f);  // 5 cm per frame would be 1.5 m/s up and down
 }
 
 TEST(MotionModel, TheBaselineHasNoInteractionBranch) {
@@ -294,6 +160,8 @@ TEST(Trainer, FitsAShortClipAndKeepsTheBest) {
   EXPECT_EQ(calls, 6 * 64);
   EXPECT_EQ(reports[0].sampling_probability, 0.0);
   EXPECT_EQ(reports[2].sampling_probability, 1.0);
+  // Six epochs on the walk itself must cut the loss well below its start; a trainer that does
+  // not learn (a wrong gradient, a step that does nothing) stays near 1x.
   EXPECT_LT(reports.back().validation.total, 0.6 * before) << "before " << before;
   const MotionModel best = MotionModel::from_weight_file(read_weight_file(o.best_path), o.best_path);
   EXPECT_EQ(best.config().hidden, 16);

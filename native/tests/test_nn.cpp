@@ -1,8 +1,7 @@
-// Network layers and optimisers: every backward pass against central finite differences, the
-// optimisers on problems with known minima, and a tiny batch the MLP must overfit.
+// Network layers and optimisers in the shipped float build: layer normalisation's output, the
+// optimisers on problems with known minima, and a tiny batch the MLP must overfit. The backward
+// passes are checked against finite differences in double, in gradcheck_nn.cpp.
 #include <gtest/gtest.h>
-
-#include <functional>
 
 #include "grammar/nn.h"
 #include "test_util.h"
@@ -14,55 +13,15 @@ Matrix random_matrix(int rows, int cols, std::mt19937& rng, float scale = 1.0f) 
   return test::random_normal(rng, rows, cols, scale);
 }
 
-// Checks d loss / d m (analytic, in `grad`) against central differences of loss() over every
-// entry of m, in double precision arithmetic on float storage.
-void expect_gradient(Matrix* m, const Matrix& grad, const std::function<double()>& loss, const char* what,
-                     float h = 1e-2f, double tol = 2e-3) {
-  EXPECT_LT(test::worst_gradient_error(m, grad, loss, h), tol) << what;
-}
-
-// A scalar loss of a layer output: sum(y .* weights), so dL/dy = weights.
-double weighted_sum(const Matrix& y, const Matrix& weights) { return (y.cast<double>().array() * weights.cast<double>().array()).sum(); }
-
-TEST(Dense, GradientsMatchFiniteDifferences) {
-  std::mt19937 rng(1);
-  Dense layer(5, 4, "d");
-  layer.init(rng);
-  layer.bias.value = random_matrix(4, 1, rng);
-  Matrix x = random_matrix(5, 3, rng);
-  const Matrix w = random_matrix(4, 3, rng);
-  Matrix dx;
-  layer.backward(x, w, &dx);
-  auto loss = [&] { return weighted_sum(layer.forward(x), w); };
-  expect_gradient(&layer.weight.value, layer.weight.grad, loss, "weight");
-  expect_gradient(&layer.bias.value, layer.bias.grad, loss, "bias");
-  expect_gradient(&x, dx, loss, "input");
-}
-
 TEST(Dense, RejectsEmptySizes) { EXPECT_THROW(Dense(0, 3, "d"), std::invalid_argument); }
-
-TEST(LayerNorm, GradientsMatchFiniteDifferences) {
-  std::mt19937 rng(2);
-  LayerNorm norm(6, "n");
-  norm.gain.value = random_matrix(6, 1, rng);
-  norm.bias.value = random_matrix(6, 1, rng);
-  Matrix x = random_matrix(6, 4, rng, 2.0f);
-  const Matrix w = random_matrix(6, 4, rng);
-  LayerNorm::Cache cache;
-  norm.forward(x, &cache);
-  Matrix dx;
-  norm.backward(cache, w, &dx);
-  auto loss = [&] { return weighted_sum(norm.forward(x, nullptr), w); };
-  expect_gradient(&norm.gain.value, norm.gain.grad, loss, "gain");
-  expect_gradient(&norm.bias.value, norm.bias.grad, loss, "bias");
-  expect_gradient(&x, dx, loss, "input", 1e-2f, 5e-3);
-}
 
 TEST(LayerNorm, NormalisesEachSample) {
   std::mt19937 rng(3);
   LayerNorm norm(16, "n");
   const Matrix y = norm.forward(random_matrix(16, 5, rng, 3.0f).array() + 7.0f, nullptr);
   for (int b = 0; b < 5; ++b) {
+    // Float sums of 16 values of O(1): rounding ~1e-6, so 1e-5 on the mean. The variance is
+    // var / (var + 1e-5) for inputs of variance ~9, 1 - 1e-6, plus rounding: 1e-3 is generous.
     EXPECT_NEAR(y.col(b).mean(), 0.0f, 1e-5f);
     EXPECT_NEAR((y.col(b).array() - y.col(b).mean()).square().mean(), 1.0f, 1e-3f);
   }
@@ -72,33 +31,13 @@ TEST(Silu, ValuesAndDerivative) {
   Matrix x(1, 3);
   x << -2.0f, 0.0f, 3.0f;
   const Matrix y = silu(x);
+  // 1e-6: a few float ulps of values of order 1 (6e-8 each), whatever exp's vectorisation.
   EXPECT_NEAR(y(0, 0), -2.0f / (1.0f + std::exp(2.0f)), 1e-6f);
   EXPECT_EQ(y(0, 1), 0.0f);
   Matrix dy = Matrix::Ones(1, 3);
   silu_backward(x, &dy);
-  EXPECT_NEAR(dy(0, 1), 0.5f, 1e-6f);  // silu'(0) = 1/2
-  for (int k = 0; k < 3; ++k) {
-    Matrix up = x, down = x;
-    up(0, k) += 1e-3f;
-    down(0, k) -= 1e-3f;
-    EXPECT_NEAR(dy(0, k), (silu(up)(0, k) - silu(down)(0, k)) / 2e-3f, 1e-3f);
-  }
-}
-
-TEST(Mlp, GradientsMatchFiniteDifferencesWithSkipInput) {
-  std::mt19937 rng(4);
-  Mlp mlp({7, 3, 8, 2, 5}, "m");
-  mlp.init(rng, 0.5f);
-  Matrix x = random_matrix(7, 4, rng), s = random_matrix(3, 4, rng);
-  const Matrix w = random_matrix(5, 4, rng);
-  Mlp::Cache cache;
-  mlp.forward(x, &s, &cache);
-  Matrix dx, ds;
-  mlp.backward(cache, w, &dx, &ds);
-  auto loss = [&] { return weighted_sum(mlp.forward(x, &s, nullptr), w); };
-  for (Parameter* p : mlp.parameters()) expect_gradient(&p->value, p->grad, loss, p->name.c_str(), 1e-2f, 5e-3);
-  expect_gradient(&x, dx, loss, "input", 1e-2f, 5e-3);
-  expect_gradient(&s, ds, loss, "skip", 1e-2f, 5e-3);
+  EXPECT_NEAR(dy(0, 1), 0.5f, 1e-6f);  // silu'(0) = 1/2, to a few float ulps
+  // The derivative elsewhere is checked against finite differences in double (gradcheck_nn.cpp).
 }
 
 TEST(Mlp, InitialisationIsReproducibleFromTheSeed) {
@@ -136,6 +75,8 @@ TEST(Mlp, OverfitsATinyBatch) {
     mlp.backward(cache, 2.0f * d / 8.0f, nullptr, nullptr);
     adam.step();
   }
+  // Four unit-variance targets per sample: the loss starts near 4 per sample. 1500 Adam steps
+  // on 8 samples memorise them: below 1e-3 means learned, not just fitted to the mean (~4 left).
   EXPECT_GT(first, 1.0);
   EXPECT_LT(last, 1e-3);
 }
@@ -150,6 +91,7 @@ TEST(Adam, BothVariantsFindTheMinimumOfAQuadratic) {
       p.grad = 2.0f * (p.value - target);
       adam.step();
     }
+    // From 2.3 away at steps of at most 0.05: 1e-3 is within a fiftieth of one step.
     EXPECT_LT((p.value.col(0) - target).norm(), 1e-3f) << (adamax ? "adamax" : "adam");
     EXPECT_EQ(adam.steps(), 2000);
   }
@@ -161,6 +103,7 @@ TEST(ClipGradNorm, ScalesToTheLimitAndReportsTheNormBefore) {
   b.resize(1, 1);
   a.grad(0, 0) = 3.0f;
   b.grad(0, 0) = 4.0f;
+  // Float values of O(1): 1e-6 is a few ulps (6e-8); FLOAT_EQ is 4 ulps.
   EXPECT_FLOAT_EQ(clip_grad_norm({&a, &b}, 1.0f), 5.0f);
   EXPECT_NEAR(std::hypot(a.grad(0, 0), b.grad(0, 0)), 1.0f, 1e-6f);
   EXPECT_FLOAT_EQ(clip_grad_norm({&a, &b}, 10.0f), 1.0f);  // below the limit: unchanged

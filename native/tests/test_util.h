@@ -3,8 +3,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <random>
 #include <sstream>
+#include <string>
 
 #include <Eigen/Core>
 #include <gtest/gtest.h>
@@ -93,24 +95,29 @@ inline Eigen::MatrixXf random_normal(std::mt19937& rng, int rows, int cols, floa
   return m;
 }
 
-// Checks the analytic gradient of a scalar loss() with respect to a float matrix m by central
-// differences over every entry (step h * max(1, |m_k|), loss in double): returns the worst
-// |numeric - analytic| / max(1, |numeric|), and its entry's index in *where when given.
-template <class F>
-double worst_gradient_error(Eigen::MatrixXf* m, const Eigen::MatrixXf& analytic, F loss, float h,
-                            Eigen::Index* where = nullptr) {
+// Checks the analytic gradient of a scalar loss() with respect to a matrix m (float or double,
+// nn::Matrix of either flavour) by central differences over every entry, step h * max(1, |m_k|)
+// (divided by the difference of the two values m actually held), loss in double: returns the
+// worst |numeric - analytic| / max(1, |numeric|), and its entry's index in *where when given.
+// With the networks in double (gradcheck_*.cpp) its error is the truncation, about
+// h^2 |f'''| / 6, plus the rounding, about 1e-16 |loss| / h.
+template <class M, class F>
+double worst_gradient_error(M* m, const M& analytic, F loss, double h, Eigen::Index* where = nullptr) {
+  using S = typename M::Scalar;
   EXPECT_EQ(analytic.rows(), m->rows());
   EXPECT_EQ(analytic.cols(), m->cols());
   if (analytic.size() != m->size()) return 1e300;
   double worst = 0.0;
   for (Eigen::Index k = 0; k < m->size(); ++k) {
-    const float v = m->data()[k], step = h * std::max(1.0f, std::abs(v));
-    m->data()[k] = v + step;
+    const S v = m->data()[k];
+    const S up_value = static_cast<S>(v + h * std::max(1.0, std::abs(static_cast<double>(v))));
+    const S down_value = static_cast<S>(v - (up_value - v));
+    m->data()[k] = up_value;
     const double up = loss();
-    m->data()[k] = v - step;
+    m->data()[k] = down_value;
     const double down = loss();
     m->data()[k] = v;
-    const double numeric = (up - down) / (2.0 * step);
+    const double numeric = (up - down) / (static_cast<double>(up_value) - static_cast<double>(down_value));
     const double err = std::abs(numeric - analytic.data()[k]) / std::max(1.0, std::abs(numeric));
     if (err > worst) {
       worst = err;
@@ -118,6 +125,13 @@ double worst_gradient_error(Eigen::MatrixXf* m, const Eigen::MatrixXf& analytic,
     }
   }
   return worst;
+}
+
+// Prints a finite-difference check's worst error beside its tolerance (the margin shows in the
+// test's output) and expects it below.
+inline void expect_fd_error_below(double worst, double tolerance, const std::string& what) {
+  std::printf("[ fd error ] %-52s worst %.2e, tolerance %.1e\n", what.c_str(), worst, tolerance);
+  EXPECT_LT(worst, tolerance) << what;
 }
 
 // A random unit vector.
