@@ -12,7 +12,7 @@ endif()
 option(GRAMMAR_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(GRAMMAR_BUILD_PYTHON "Build the pybind11 module" OFF)
 option(GRAMMAR_SANITIZE "Build with address and undefined-behaviour sanitizers" OFF)
-option(GRAMMAR_NATIVE_ARCH "Tune for this machine (-march=native); off for portable wheels" OFF)
+option(GRAMMAR_NATIVE_ARCH "Tune for this machine (-march=native): an opt-in for local benchmarks, CI builds without it" OFF)
 
 add_compile_options(-Wall -Wextra -Wpedantic)
 if(GRAMMAR_SANITIZE)

@@ -9,7 +9,10 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/install_deps.sh
 
 jobs=$(nproc)
-cmake -S . -B build/native -G Ninja -DCMAKE_BUILD_TYPE=Release -DGRAMMAR_BUILD_TESTS=ON -DGRAMMAR_NATIVE_ARCH=ON
+# The portable configuration, the one that ships (no -march=native: -DGRAMMAR_NATIVE_ARCH=ON is for
+# local benchmarks only). The tests include the finite-difference checks against the library's
+# double flavour (grammar_core_double).
+cmake -S . -B build/native -G Ninja -DCMAKE_BUILD_TYPE=Release -DGRAMMAR_BUILD_TESTS=ON -DGRAMMAR_NATIVE_ARCH=OFF
 cmake --build build/native -j "$jobs"
 ctest --test-dir build/native --output-on-failure -j "$jobs"
 

@@ -1,5 +1,12 @@
 // Tests of the BVH reader and BVH forward kinematics: inline files, hand-computed poses,
 // real files, every kind of malformed input, and random mutations of a real header.
+//
+// Tolerances: 1e-12 for double rounding of rotation matrices built from degrees; 1e-9 for
+// positions in centimetres through a chain of joints (values up to 100, so 1e-14 relative).
+// Physical bounds: the Bandai excerpt's hips at 90.27 cm are its first frame's position channels
+// (read to the file's two decimals); a human body is 120 to 160 cm from toes to head, its head
+// more than 30 cm above the hips; CMU's subject, in its units of 5.64 cm, is 20 to 32 tall
+// (about 26.5). The parse time bound is 30x a release build's.
 #include "grammar/bvh.h"
 
 #include <chrono>

@@ -1,5 +1,13 @@
 // The 2D initialiser on the CMU walk seen by a synthetic camera: accuracy in the camera's frame,
 // robustness to outliers and missing keypoints, the camera model, bad input.
+//
+// Tolerances: 1e-9 for double rounding of pixel coordinates (values ~1e3) and unit normals.
+// Physical bounds, for a walk 3 to 4 m from a 1920 x 1080 camera with 3 px keypoint noise:
+// joints within 15 cm of the truth after removing the (monocular, ambiguous) mean position, the
+// depth within 8% (what 3 px on a body ~400 px tall allows), reprojections within 8 px on
+// average (noise 3 px plus the prior's pull); outliers cost at most 5 cm, and the robust loss
+// beats least squares by 2 cm; gaps cost at most 3 cm where the person is seen; the ground
+// normal within 2 degrees and the camera height within 3 cm (the feet's resting height spread).
 #include "grammar/init2d.h"
 #include "grammar/fit2d.h"
 

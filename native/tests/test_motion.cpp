@@ -1,5 +1,13 @@
 // Tests of motion.h: anti-aliased resampling of clips and signals, T-pose trimming, slicing, the
 // floor estimate, contact labels and joint velocities, on clips made by hand with known motion.
+//
+// Everything is double. Tolerances: 0.0 for values copied through; 1e-15 .. 1e-12 for double
+// rounding (2.2e-16) of metre-sized values after a filter or a few rotations; 1e-9 for
+// velocities (differences times the frame rate) and angles from acos near 0, which amplify that
+// rounding up to 1e4 times. The filter's bounds come from its Gaussian's gain, worked out beside
+// each (theory, then a margin of about 1.5x); the floor's 2 mm is the toes' resting jitter of
+// +-1.5 mm (walking_toes) plus margin, 4 mm for a single frame's toe (jitter plus the
+// estimate's own 2 mm).
 #include "grammar/motion.h"
 
 #include <algorithm>

@@ -1,6 +1,16 @@
 // Tests of retarget.h on real capture: CMU 01_01 (MotionBuilder rig, as assimp's test models ship
 // it) and the Bandai Namco fixture in native/tests/data, plus an unknown rig. Each file is read and
 // retargeted once for the whole suite.
+//
+// Tolerances: 1e-12 for double rounding (2.2e-16) of metre-sized positions through FK; 1e-9 for
+// bone lengths and values that went through a solve or an angle (acos/log lose digits), and 1e-7
+// rad for angles of a rotation compared with itself after a round trip (log near 0). Physical
+// bounds: the fitted rig reproduces the source's joints to 1 cm on average and 5 cm at worst (a
+// joint mapped to the wrong bone is off by a bone length, 10 cm or more); thigh and shin 0.3 to
+// 0.55 m, heights 1.1 to 1.9 m, toes 4 cm ahead of the ankles: adult anatomy with wide margins;
+// resting toes 2 +- 0.5 cm above the floor (the toe clearance of FloorOptions, and the cluster
+// gap's spread); a unit ratio within 0.02 of the scale asked for (the fit adjusts bone lengths
+// by up to a few per cent). Shares of frames (0.3, 0.8, 0.95) are the walk's own, with margin.
 #include "grammar/retarget.h"
 
 #include <algorithm>

@@ -1,4 +1,16 @@
 // Tests for rotation.h: exp/log, Jacobians against finite differences, 6D, quaternions, projection.
+//
+// Everything is double and none of it depends on the CPU beyond the last bits. Tolerances:
+// - 0.0: copies and exact identities (a column read back, hat's antisymmetry).
+// - 1e-15 .. 1e-13: a few to a few hundred double ulps (2.2e-16) of O(1) values: one or two
+//   products of 3 x 3 matrices, or the two sides of a series switch that agree to O(theta^4).
+// - 1e-12: log, acos and atan2 lose up to 1e4 ulps near 0 and near pi.
+// - 1e-7 on angles of 1e-9 (absolute floor 0): the same loss, relative to the tiny angle.
+// - 1e-8 and 1e-7: central differences of step h = 1e-6 (test_util.h): truncation h^2 |f'''| / 6
+//   ~ 1e-13, rounding 1e-16 / h = 1e-10, amplified up to 100x by log near pi (J_r^{-1} grows as
+//   1 / (pi - theta), hence its 1e-7).
+// - 3e-3: the projection of a rotation plus noise of 1e-3 per entry (Frobenius ~3e-3) moves it by
+//   at most the noise.
 #include "grammar/rotation.h"
 
 #include <cmath>

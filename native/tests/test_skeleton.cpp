@@ -1,4 +1,12 @@
 // Tests for skeleton.h: topology, the template body, forward kinematics and its backward pass.
+//
+// Everything is double. Tolerances: 0.0 for copies and exact identities; 1e-15 for a few double
+// ulps (2.2e-16) of metre-sized positions after a chain of up to 8 rotations; 1e-7 and 1e-6 (with
+// an absolute floor of 1e-3 row by row) for central differences of step 1e-6 (test_util.h):
+// truncation h^2 |f'''| / 6 ~ 1e-12, rounding 1e-16 |L| / h ~ 1e-9 for the O(10) losses here.
+// The template body's bounds are anatomical: an adult's T-pose, pelvis-to-head height 1.4 to
+// 1.7 m, toes more than 5 cm ahead of the ankles, wrists within 5 cm of shoulder height and more
+// than 1.2 m apart, the ankle within 6 cm of the header's example.
 #include "grammar/skeleton.h"
 
 #include <cctype>

@@ -1,6 +1,12 @@
 // Tests of state.h: the canonical frame, the 339-number motion state and its layout, training
 // transitions (and their invariance to where the clip is on the floor and which way it faces),
 // and interaction states with a tilted ground plane.
+//
+// Everything is double. Tolerances: 0.0 for values copied through; 1e-14 .. 1e-12 for double
+// rounding (2.2e-16) after a few rotations of metre-sized positions and an atan2 for the yaw;
+// 1e-9 for velocities, which are central differences of positions times the frame rate (up to
+// 120 Hz here), so their rounding is up to 1e3 times larger; the thresholds a difference must
+// exceed (0.01 .. 0.1 m, m/s) are the offsets the tests apply themselves, far above rounding.
 #include "grammar/state.h"
 
 #include <cmath>

@@ -207,7 +207,7 @@ TEST_F(WeightFileTest, EveryTruncationIsAFileError) {
   const std::string p = path("full.grmw");
   write_weight_file(p, small_file());
   const std::string bytes = read_bytes(p);
-  ASSERT_GT(bytes.size(), 40u);
+  ASSERT_GT(bytes.size(), 40u);  // magic 8, version 4, kind, counts, one tensor, CRC: over 40 bytes
   for (size_t n = 0; n < bytes.size(); ++n) {
     SCOPED_TRACE("truncated to " + std::to_string(n) + " of " + std::to_string(bytes.size()) + " bytes");
     expect_read_error(bytes.substr(0, n), {});
@@ -284,6 +284,8 @@ TEST_F(WeightFileTest, HugeDeclaredSizesFailBeforeAllocating) {
                     {"the kind declares", "only"});
   expect_read_error(Bytes().header().str("k").u32(0xFFFFFFFFu).u32(0).with_crc(), {"4294967295 metadata entries"});
   expect_read_error(Bytes().header().str("k").u32(0).u32(0xFFFFFFFFu).with_crc(), {"4294967295 tensors"});
+  // Refusing sizes before allocating is instant (milliseconds); allocating what they claim would
+  // take seconds or fail: 2 s tells the two apart even under sanitizers.
   EXPECT_LT(std::chrono::steady_clock::now() - start, std::chrono::seconds(2));
 }
 
