@@ -7,6 +7,8 @@ Invokes bpy.ops.grammar.reconstruct as a click does, watches its progress, cance
 panel's Cancel button), checks that the scene is as it was, then invokes it again, lets it finish
 and undoes it. Everything it saw goes to REPORT.json; the caller judges it.
 """
+# The 120 s limit is far above a reconstruction of the short test track (seconds); progress 30 is
+# where the rollout starts on the bar.
 import json
 import os
 import sys

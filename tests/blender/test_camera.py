@@ -1,5 +1,9 @@
 """A reconstruction from 2D keypoints: the camera object it adds sees the armature where the
 fit's own camera (K, R, t) puts it, so the render through it lines up with the video."""
+# Tolerances: relative 1e-6 for the focal length (float32 in Blender); 1e-3 m for joints read back
+# from Blender's float32 bones; 0.5 px for reprojection through Blender's camera (float32 matrices
+# on 1920 px); 5 cm for the lower toe's 10th percentile around its 2 cm clearance (a 2D fit's
+# depth ambiguity).
 from __future__ import annotations
 
 import bpy

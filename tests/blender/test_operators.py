@@ -1,4 +1,7 @@
 """The add-on's operators and functions: registration, import, bad input, cancel, undo."""
+# Tolerances: 1e-5 .. 1e-3 m for positions and joints read back from Blender (float32 matrices of
+# metre-sized values, composed along the armature's chain); 0.15 m for a knee from noisy input
+# (the test walk's noise level); progress 0.3 is where the rollout starts on the bar.
 from __future__ import annotations
 
 import threading

@@ -1,4 +1,8 @@
 """What a reconstruction puts into the scene: objects, bones, keys, the motion itself, the ground, BVH export."""
+# Tolerances: 1e-6 for values stored as float32 custom properties and F-curves; 1e-3 m for bone
+# heads read back through Blender's float32 matrices (2e-3 after a BVH export's 6 digits); 2 cm
+# for a planted sole above the ground (the fit's contact cleanup, 4 mm, plus the foot bone's own
+# geometry); a walk has a foot down in more than half its frames.
 from __future__ import annotations
 
 

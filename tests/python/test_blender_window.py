@@ -2,6 +2,7 @@
 screen): progress, Cancel leaving the scene as it was, a finished reconstruction, its undo. The
 work is done by tests/blender/modal_in_window.py inside Blender; this test starts it and judges
 its report. Needs the add-on's packages (scripts/build_addon.sh), Xvfb and Blender."""
+# The progress bound (30 to 100): the rollout's share of the progress bar starts at 30%.
 import json
 import os
 import pathlib

@@ -1,5 +1,9 @@
 """The BVH reader through the bindings: a real CMU file, a hand-checked inline file, malformed
 input (each error a grammar.FileFormatError naming the file and line) and rig detection."""
+# Tolerances: 1e-12 for double rounding of positions and rotations built from degrees (values up
+# to 100 cm, 2.2e-16 relative); 1e-9 for bone lengths (a norm of such differences); 0.01 Hz on
+# 120 Hz, the file's frame time printed to 7 digits (0.0083333 s); allclose's default 1e-7 where
+# a value is read straight from the file.
 from __future__ import annotations
 
 import pathlib

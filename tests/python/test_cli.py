@@ -1,5 +1,7 @@
 """The `grammar` command line, run as `python -m grammar.cli` in a child process (the environment,
 PYTHONPATH included, passed through). Exit codes: 0 success, 1 bad input, 2 usage error."""
+# Tolerances: 1e-12 for the npz round trip (float64, exact up to the last bits), 1e-9 for joints
+# recomputed by FK from what was written (double rounding through a chain of rotations).
 from __future__ import annotations
 
 import os

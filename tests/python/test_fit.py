@@ -1,6 +1,12 @@
 """grammar.fit_joints3d and `grammar fit` on real capture (CMU 01_01, resampled to 30 Hz) with
 noise: it cleans the noise, keeps long tracks seamless across windows, reports progress, can be
 cancelled, and turns bad input into clear errors."""
+# Tolerances: 1e-9 for results that must be the same computation (double rounding). The rest are
+# physical, against the noise the tests add: a fit removes at least 25% (the rollout, 40% for the
+# initialiser at 60 Hz) of the joints' noise error; across window seams the acceleration stays
+# within 1.5x of the 99th percentile elsewhere (a seam jumps by several times); one frame fits to
+# 5 cm; a tilted ground gives the same fit within 5 mm and heights within 1 cm (the solver's
+# convergence tolerance at metre scale, not rounding).
 from __future__ import annotations
 
 import threading

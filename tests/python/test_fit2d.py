@@ -1,5 +1,11 @@
 """grammar.fit_keypoints2d and `grammar fit --keypoints2d` on the shipped 2D example: a synthetic
 OpenPose track of the CMU walk seen by a known camera (examples/cmu_01_01_openpose/camera.json)."""
+# Tolerances: 1e-9 for orthonormality and round trips (double rounding); 1e-6 for a fit that must
+# scale exactly with the skeleton (the same solve, up to the solver's relative tolerance). Physical
+# bounds for the shipped 2D example (1920 x 1080, f = 1400 px): the camera's up axis within 4
+# degrees, the body 1.0 to 1.8 m tall, the lower toe 2 +- 1 cm above the fitted floor (the toe
+# clearance), reprojections within 15 px in the median (the track's detector-like noise and the
+# monocular depth ambiguity).
 from __future__ import annotations
 
 import json

@@ -1,4 +1,7 @@
 """2D keypoint importers: every layout and file kind, several people, gaps, malformed files."""
+# Tolerances: 1e-6 px for coordinates copied from float32 files (float32 keeps 7 digits of
+# values up to ~2000 px); frame counts and rates of the shipped video track within their known
+# ranges (260 to 267 frames, 20 to 35 fps: its frame times jitter).
 import json
 import os
 import pathlib

@@ -1,5 +1,12 @@
 """Motion capture to training data (grammar.convert_bvh) on real files, and the states computed
 from a converted clip (interaction states, motion states)."""
+# Tolerances: 1e-12 for double rounding of metre-sized values; 1e-9 for values through FK, a
+# velocity (a difference times the frame rate) or a solve; relative 1e-5 and 1e-4 for a frame
+# time and unit printed to 7 digits in the file. Physical bounds on CMU 01_01 and the Bandai
+# fixture: the retargeted rig within 1 cm of the source's joints on average and 10 cm at worst
+# (a wrong bone mapping is off by a bone length); resting toes 0 to 4 cm above the floor, 2 +-
+# 0.7 cm in the median (the toe clearance of 2 cm); toes at rest 30% of a walk or more; contact
+# shares 0.2 to 0.98; frame counts within one frame of the resampling's rounding.
 from __future__ import annotations
 
 import math

@@ -1,6 +1,11 @@
 """The motion model from Python: bindings (shapes, refusals), the weight file, `grammar train`
 (a short real run, then a resume), `grammar sample`, and the world tracking of rollouts, on the
 shipped CMU walk (examples/cmu_01_01_walk.bvh)."""
+# Tolerances: the networks run in float: 1e-5 for rotation matrices' orthonormality (float ulps,
+# 1.2e-7, after a few products), 1e-4 m for joints tracked through a rollout (float rounding of
+# metre-sized values over a few steps), 1e-6 m for heights copied through float. Physical bounds
+# on the shipped walk: penetration under 0.5 cm, bone drift under 0.01 cm (joints are FK of fixed
+# bones: only rounding), foot skating 0 to 20 cm/s (a walk's toes slide a little while planted).
 from __future__ import annotations
 
 import csv

@@ -2,6 +2,11 @@
 against a direct density, the weight-file tensor layout against the exact per-component density, the
 write/read round trip, refusal of bad input, and the shipped models/pose_prior.grmw against a single
 Gaussian on the real data set's validation split (skipped when build/data/motion_v1.grmd is absent)."""
+# Tolerances: EM on 6000 samples of a known mixture recovers its means to 0.08, weights to 0.03
+# and covariances to 0.12: a few standard errors of estimates from that many samples. 1e-9 ..
+# 1e-12 (relative or absolute) where the same density is computed two ways in double; 1e-6 and
+# 1e-4 after the float32 weight file (7 digits; a log-density of O(100) loses 4 of them);
+# log K + 1e-3 is the bound of the min-over-components approximation of the NLL.
 from __future__ import annotations
 
 import math

@@ -1,5 +1,9 @@
 """The SMPL-22 skeleton through the Python bindings: names, topology, template body, batched
 forward kinematics, its analytic backward pass, and argument checking."""
+# Tolerances: 1e-15 .. 1e-13 for double rounding (2.2e-16) of metre-sized positions through a
+# chain of up to 8 rotations; 1e-7 and 1e-6 (relative 1e-5) for central differences of step
+# h = 1e-6: truncation h^2 ~ 1e-12, rounding 1e-16 / h = 1e-10 on O(10) losses. Physical bounds:
+# the template is 1.4 to 1.7 m tall and its bones longer than 1 cm.
 from __future__ import annotations
 
 import re
