@@ -11,7 +11,7 @@ function(grammar_add_test name core)
     GRAMMAR_SHARED_DATA="${PROJECT_SOURCE_DIR}/../shared/data"
     GRAMMAR_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/data"
     GRAMMAR_MODELS="${PROJECT_SOURCE_DIR}/models")
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 ${ARGN})
 endfunction()
 
 file(GLOB GRAMMAR_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
@@ -22,5 +22,7 @@ endforeach()
 file(GLOB GRAMMAR_GRADCHECK_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/gradcheck_*.cpp)
 foreach(src ${GRAMMAR_GRADCHECK_SOURCES})
   get_filename_component(name ${src} NAME_WE)
-  grammar_add_test(${name} grammar_core_double)
+  # Batches of a few columns: OpenMP threads only contend with ctest's parallel jobs (one
+  # thread runs gradcheck_model 4x faster on a loaded 2-core machine).
+  grammar_add_test(${name} grammar_core_double PROPERTIES ENVIRONMENT OMP_NUM_THREADS=1)
 endforeach()
