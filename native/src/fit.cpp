@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <memory>
 #include <string>
 
@@ -881,22 +882,6 @@ MotionClip smooth_motion(const MotionClip& clip, double sigma) {
 
 namespace {
 
-// Runs the enclosed code on n threads (OpenMP and Eigen), restoring the previous count after.
-class ScopedThreads {
- public:
-  explicit ScopedThreads(int n) : omp_(omp_get_max_threads()), eigen_(Eigen::nbThreads()) {
-    omp_set_num_threads(n);
-    Eigen::setNbThreads(n);
-  }
-  ~ScopedThreads() {
-    omp_set_num_threads(omp_);
-    Eigen::setNbThreads(eigen_);
-  }
-
- private:
-  int omp_, eigen_;
-};
-
 // Contact labels of a motion without the model: motion.h's height and speed thresholds, on the
 // motion smoothed over a few frames first (a noisy track's speeds are mostly noise).
 RowMatrix heuristic_contacts(const MotionClip& clip) { return contact_labels(smooth_motion(clip, 3.0)); }
@@ -915,6 +900,22 @@ double observed_distance(const RowMatrix& joints, const RowMatrix& observed) {
 }
 
 }  // namespace
+
+std::string describe(const WindowReport& window) {
+  switch (window.outcome) {
+    case WindowOutcome::kKept: return "kept";
+    case WindowOutcome::kRanAway: {
+      if (!std::isfinite(window.error_ratio)) return "ran away from the observations";
+      char text[96];
+      std::snprintf(text, sizeof text, "ran away: data error %.3g times the initialiser's", window.error_ratio);
+      return text;
+    }
+    case WindowOutcome::kNonFinite: return "non-finite rollout";
+    case WindowOutcome::kCancelled: return "cancelled";
+    case WindowOutcome::kNotFitted: return "not fitted";
+  }
+  return "unknown";
+}
 
 namespace fit_internal {
 
@@ -961,10 +962,19 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
     }
     result->contacts = contacts;
   };
-  if (!model || T < 2 || options.iterations == 0 || result->cancelled) return finish(*init, heuristic_contacts(*init));
-
+  if (!model) return finish(*init, heuristic_contacts(*init));
   const std::vector<int> starts = window_starts(T, options.window, options.overlap);
   result->windows = static_cast<int>(starts.size());
+  // Every window keeps the initialiser's motion, for one reason.
+  auto fall_back = [&](WindowOutcome why) {
+    WindowReport report;
+    report.outcome = why;
+    result->window_reports.assign(starts.size(), report);
+    result->fallbacks = result->windows;
+    return finish(*init, heuristic_contacts(*init));
+  };
+  if (result->cancelled) return fall_back(WindowOutcome::kCancelled);
+  if (T < 2 || options.iterations == 0) return fall_back(WindowOutcome::kNotFitted);
   const int W = std::min(T, options.window);
   const bool single = starts.size() == 1;
   std::vector<MotionClip> window_clips;
@@ -1046,7 +1056,7 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
       result->timings.solver += seconds_since(solve_start);
       if (progress.cancelled) {
         result->cancelled = true;
-        return finish(*init, heuristic_contacts(*init));
+        return fall_back(WindowOutcome::kCancelled);
       }
     }
     std::vector<MotionClip> clips;
@@ -1056,7 +1066,7 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
     // training data, and more often on 2D ones) is worse than what it started from: such a window
     // keeps the initialiser's. 2D windows compare pixels, each motion seen by its own camera.
     const Camera fitted_camera = optimise_camera ? objective.camera(params.data()) : data->camera;
-    std::vector<bool> ran_away(last - first, false);
+    std::vector<WindowReport> reports(last - first);
     for (int k = first; k < last; ++k) {
       const MotionClip window_init = slice(*init, starts[k], starts[k] + W);
       double fitted, initial;
@@ -1067,9 +1077,15 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
         fitted = observed_distance(clips[k - first].joints, windows[k - first]);
         initial = observed_distance(window_init.joints, windows[k - first]);
       }
-      ran_away[k - first] = !(fitted <= options.fallback_ratio * initial);
+      WindowReport& report = reports[k - first];
+      report.error_ratio = fitted / initial;
+      if (!std::isfinite(fitted) || !clips[k - first].joints.allFinite() || !contacts[k - first].allFinite())
+        report.outcome = WindowOutcome::kNonFinite;
+      else if (!(fitted <= options.fallback_ratio * initial))
+        report.outcome = WindowOutcome::kRanAway;
     }
-    const int kept = static_cast<int>(std::count(ran_away.begin(), ran_away.end(), false));
+    const int kept = static_cast<int>(
+        std::count_if(reports.begin(), reports.end(), [](const WindowReport& r) { return r.kept(); }));
     // The fitted camera stands if most windows stand; the initialiser's motion then moves with
     // it (it stays where its camera saw it), else the windows that stand move to the first camera.
     Eigen::Isometry3d to_kept = Eigen::Isometry3d::Identity();
@@ -1085,7 +1101,8 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
       }
     }
     for (int k = first; k < last; ++k) {
-      if (ran_away[k - first]) {
+      result->window_reports.push_back(reports[k - first]);
+      if (!reports[k - first].kept()) {
         clips[k - first] = slice(*init, starts[k], starts[k] + W);
         contacts[k - first] = heuristic_contacts(clips[k - first]);
         ++result->fallbacks;
@@ -1123,6 +1140,7 @@ FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatr
                           " columns");
   if (observed.rows() < 1) throw InvalidArgument("observed joints: no frames");
   check_fit_options(options);
+  check_model(model, prior);
   const Eigen::Isometry3d to_plane = plane_frame(ground);
   const int T = static_cast<int>(observed.rows());
   WindowData data;

@@ -144,6 +144,7 @@ Fit2DResult fit_keypoints2d(MotionModel* model, const PosePrior& prior, const Ro
                             const Fit2DOptions& options, const FitCallback& callback) {
   const auto start = Clock::now();
   fit_internal::check_fit_options(options.fit);
+  fit_internal::check_model(model, prior);
   Fit2DResult out;
   FitResult& result = out.fit;
   Init2DOptions init_options = options.init;

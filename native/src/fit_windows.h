@@ -2,9 +2,27 @@
 // (fit_joints3d, fit_keypoints2d): what its windows are fitted to, and the loop over batches.
 #pragma once
 
+#include <omp.h>
+
 #include "grammar/fit.h"
 
 namespace grammar::fit_internal {
+
+// Runs the enclosed code on n threads (OpenMP and Eigen), restoring the previous count after.
+class ScopedThreads {
+ public:
+  explicit ScopedThreads(int n) : omp_(omp_get_max_threads()), eigen_(Eigen::nbThreads()) {
+    omp_set_num_threads(n);
+    Eigen::setNbThreads(n);
+  }
+  ~ScopedThreads() {
+    omp_set_num_threads(omp_);
+    Eigen::setNbThreads(eigen_);
+  }
+
+ private:
+  int omp_, eigen_;
+};
 
 // What the windows are fitted to, in a world whose ground is z = 0.
 struct WindowData {
@@ -17,12 +35,16 @@ struct WindowData {
 
 // Fits the rollout to data starting from init (the initialiser's motion in the world; moved with
 // the camera when that is optimised) and fills result's clip (cleaned up), contacts, windows,
-// fallbacks and timings. With no model, or result->cancelled already set, the clip is init.
+// fallbacks, window_reports and timings. With no model, or result->cancelled already set, the
+// clip is init (no windows without a model; with one, every window reports why).
 void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, MotionClip* init,
                  const FitOptions& options, const FitCallback& callback, FitResult* result);
 
 // Throws InvalidArgument for options the fit cannot run with.
 void check_fit_options(const FitOptions& options);
+
+// Throws InvalidArgument saying what is wrong when model (not null) fails check_rollout.
+void check_model(MotionModel* model, const PosePrior& prior);
 
 // A motion moved rigidly by A (trans, root orientation and joints; the body is unchanged).
 MotionClip moved(const MotionClip& clip, const Eigen::Isometry3d& A);

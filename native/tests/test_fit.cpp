@@ -3,6 +3,7 @@
 // joints; the window layout; the plane frame; the initialiser's accuracy on noisy joints.
 #include "grammar/fit.h"
 
+#include <algorithm>
 #include <fstream>
 #include <numeric>
 #include <memory>
@@ -404,6 +405,106 @@ TEST(ContactCleanup, KeepsCleanMotionThroughHalfTurnsAndWithoutContactsLeavesItA
   ContactCleanupOptions bad;
   bad.slide_sigma = 0;
   EXPECT_THROW(clean_contacts(truth, walk()->contacts.topRows(150), bad), InvalidArgument);
+}
+
+// The per-window record of whole fits (FitResult::window_reports) and the model check every fit
+// runs first (check_rollout), on the shipped GraMMaR model.
+const std::string kShippedModel = GRAMMAR_MODELS "/grammar.grmw";
+
+MotionModel shipped_model() { return MotionModel::from_weight_file(read_weight_file(kShippedModel), kShippedModel); }
+
+// A fit short enough for a test (on 100 frames: two windows, starting at 0 and 10).
+FitOptions quick_fit() {
+  FitOptions o;
+  o.iterations = 5;
+  o.warmup_iterations = 0;
+  o.init.max_iterations = 3;
+  return o;
+}
+
+int not_kept(const FitResult& r) {
+  return static_cast<int>(std::count_if(r.window_reports.begin(), r.window_reports.end(),
+                                        [](const WindowReport& w) { return !w.kept(); }));
+}
+
+TEST(FitWindows, EveryWindowReportsWhetherItsRolloutWasKeptAndWhy) {
+  REQUIRE_WALK();
+  MotionModel model = shipped_model();
+  const RowMatrix obs = noisy(slice(walk()->clip, 100, 200).joints, 0.04, 5);
+  FitOptions o = quick_fit();
+  const FitResult fit = fit_joints3d(&model, shipped_prior(), obs, Plane(0, 0, 1, 0), o);
+  ASSERT_EQ(fit.windows, 2);
+  ASSERT_EQ(fit.window_reports.size(), 2u);
+  EXPECT_EQ(not_kept(fit), fit.fallbacks);
+  for (const WindowReport& w : fit.window_reports) {
+    ASSERT_TRUE(std::isfinite(w.error_ratio));
+    // Kept exactly when the data error stayed within fallback_ratio times the initialiser's.
+    EXPECT_EQ(w.kept(), w.error_ratio <= o.fallback_ratio) << describe(w);
+    EXPECT_EQ(describe(w) == "kept", w.kept());
+  }
+
+  // No rollout can match noisy observations exactly: with a ratio of 0 every window falls back,
+  // saying by how much it missed.
+  o.fallback_ratio = 0.0;
+  const FitResult forced = fit_joints3d(&model, shipped_prior(), obs, Plane(0, 0, 1, 0), o);
+  EXPECT_EQ(forced.fallbacks, 2);
+  for (const WindowReport& w : forced.window_reports) {
+    EXPECT_EQ(w.outcome, WindowOutcome::kRanAway);
+    EXPECT_GT(w.error_ratio, 0.0);
+    EXPECT_EQ(describe(w).rfind("ran away: data error ", 0), 0u) << describe(w);
+  }
+
+  // Cancelled in the rollout stage: every window says so.
+  const FitResult cancelled = fit_joints3d(&model, shipped_prior(), obs, Plane(0, 0, 1, 0), quick_fit(),
+                                           [](const FitReport& r) { return r.stage < 2; });
+  EXPECT_TRUE(cancelled.cancelled);
+  EXPECT_EQ(cancelled.fallbacks, 2);
+  for (const WindowReport& w : cancelled.window_reports) EXPECT_EQ(describe(w), "cancelled");
+
+  o = quick_fit();
+  o.iterations = 0;
+  const FitResult unfitted = fit_joints3d(&model, shipped_prior(), obs, Plane(0, 0, 1, 0), o);
+  ASSERT_EQ(unfitted.window_reports.size(), 2u);
+  for (const WindowReport& w : unfitted.window_reports) EXPECT_EQ(describe(w), "not fitted");
+
+  // No model, no prior: no windows.
+  const FitResult none = fit_joints3d(nullptr, shipped_prior(), obs, Plane(0, 0, 1, 0), quick_fit());
+  EXPECT_EQ(none.windows, 0);
+  EXPECT_TRUE(none.window_reports.empty());
+}
+
+TEST(FitWindows, AModelWithGarbageWeightsIsRefusedBeforeTheFit) {
+  REQUIRE_WALK();
+  MotionModel good = shipped_model();
+  const RolloutCheck sound = check_rollout(&good, shipped_prior());
+  EXPECT_TRUE(sound.ok()) << sound.problem;
+  // Measured: 0.085 m and 0.36 m/s against limits of 0.5 m and 3 m/s; half the limits leaves
+  // room for rounding and still fails if the check or the model changes much.
+  EXPECT_LT(sound.max_distance, 0.5 * sound.distance_limit);
+  EXPECT_LT(sound.max_speed, 0.5 * sound.speed_limit);
+
+  // The decoder's output weights scaled by 1e30: the file is valid (the checksum is the
+  // writer's), the model is not. (A weight before a layer norm may be scaled freely: the norm
+  // takes the scale out again.)
+  WeightFile file = read_weight_file(kShippedModel);
+  bool scaled = false;
+  for (auto& [name, tensor] : file.tensors)
+    if (name == "decoder.out.weight") {
+      tensor *= 1e30f;
+      scaled = true;
+    }
+  ASSERT_TRUE(scaled);
+  MotionModel broken = MotionModel::from_weight_file(file, "broken.grmw");
+  const RolloutCheck check = check_rollout(&broken, shipped_prior());
+  EXPECT_FALSE(check.ok());
+  EXPECT_NE(check.problem.find("the weights are broken"), std::string::npos) << check.problem;
+  const RowMatrix obs = noisy(slice(walk()->clip, 100, 130).joints, 0.04, 6);
+  try {
+    fit_joints3d(&broken, shipped_prior(), obs, Plane(0, 0, 1, 0), quick_fit());
+    ADD_FAILURE() << "the broken model was not refused";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("motion model refused: "), std::string::npos) << e.what();
+  }
 }
 
 }  // namespace

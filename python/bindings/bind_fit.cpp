@@ -142,6 +142,15 @@ py::dict py_convert::fit_result_dict(const FitResult& r) {
   d["cancelled"] = r.cancelled;
   d["windows"] = r.windows;
   d["fallbacks"] = r.fallbacks;
+  py::list kept, reasons, ratios;
+  for (const WindowReport& w : r.window_reports) {
+    kept.append(w.kept());
+    reasons.append(describe(w));
+    ratios.append(w.error_ratio);
+  }
+  d["window_kept"] = kept;
+  d["window_reason"] = reasons;
+  d["window_error_ratio"] = ratios;
   return d;
 }
 
@@ -219,7 +228,9 @@ void wrap_fit(py::module_& m) {
      "The whole fit at 30 Hz (grammar.fit_joints3d is the friendly front end). model None: the\n"
      "initialiser alone. callback(dict(batch, batches, stage, iteration, cost)) after each L-BFGS\n"
      "iteration; returning False cancels (the result is then the initialiser's, cancelled=True).\n"
-     "Returns dict(clip, contacts T x 9, init_clip, timings, cancelled). Releases the GIL.");
+     "Returns dict(clip, contacts T x 9, init_clip, timings, cancelled, windows, fallbacks, window_kept,\n"
+     "window_reason, window_error_ratio (per window)). Raises ValueError for a model that fails\n"
+     "check_rollout. Releases the GIL.");
 
   py::class_<RolloutObjective>(m, "RolloutObjective",
                                "The fitter's objective on a batch of equal-length windows, for tests and benchmarks.")
@@ -259,6 +270,26 @@ void wrap_fit(py::module_& m) {
         std::vector<Eigen::MatrixXd> c(contacts.begin(), contacts.end());
         return py::make_tuple(clips, c);
       }, py::arg("parameters"), "The rolled-out motions (MotionClip per window) and contact probabilities.");
+
+  m.def("check_rollout", [](MotionModel* model, const PosePrior& prior) {
+    RolloutCheck c;
+    {
+      py::gil_scoped_release release;
+      c = check_rollout(model, prior);
+    }
+    py::dict d;
+    d["ok"] = c.ok();
+    d["problem"] = c.problem;
+    d["max_distance"] = c.max_distance;
+    d["max_speed"] = c.max_speed;
+    d["frames"] = c.frames;
+    d["distance_limit"] = c.distance_limit;
+    d["speed_limit"] = c.speed_limit;
+    return d;
+  }, py::arg("model"), py::arg("prior"),
+     "The sanity check every fit runs first (fit.h's check_rollout): the model's rollout from a body\n"
+     "standing still. Returns dict(ok, problem (words; empty when ok), max_distance (m), max_speed\n"
+     "(m/s), frames, distance_limit, speed_limit).");
 
   m.def("window_starts", &window_starts, py::arg("frames"), py::arg("window"), py::arg("overlap"));
 }

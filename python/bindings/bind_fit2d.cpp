@@ -71,6 +71,7 @@ void wrap_fit2d(py::module_& m) {
       "The whole fit of 2D keypoints at 30 Hz with the ground unknown (grammar.fit_keypoints2d is the\n"
       "friendly front end). options: FitOptions' fields (weights over keypoint_fit_weights()), init2d={...},\n"
       "optimise_ground. Returns dict(clip, contacts, init_clip (world, ground z = 0), timings, cancelled,\n"
-      "windows, fallbacks, camera_K, camera_R, camera_t (world to camera), ground_camera,\n"
-      "initial_ground_camera). callback as fit_joints3d's. Releases the GIL.");
+      "windows, fallbacks, window_kept, window_reason, window_error_ratio, camera_K, camera_R, camera_t\n"
+      "(world to camera), ground_camera, initial_ground_camera). callback as fit_joints3d's. Raises\n"
+      "ValueError for a model that fails check_rollout. Releases the GIL.");
 }

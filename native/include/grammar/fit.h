@@ -14,6 +14,8 @@
 #pragma once
 
 #include <functional>
+#include <limits>
+#include <string>
 #include <vector>
 
 #include "grammar/camera.h"
@@ -49,7 +51,8 @@ struct FitOptions {
   // its accelerations are otherwise about 3x those of real motion, which the model never saw.
   double start_smoothing = 2.0;
   // A window whose fitted joints end up further from the observations than this times the
-  // initialiser's (on average) ran away; it keeps the initialiser's motion (FitResult::fallbacks).
+  // initialiser's (on average) ran away; it keeps the initialiser's motion (FitResult::fallbacks,
+  // FitResult::window_reports).
   double fallback_ratio = 1.1;
   // The fitted motion is finally cleaned where it touches the ground (clean_contacts in init.h):
   // feet at their contact height and still while in contact.
@@ -72,15 +75,54 @@ struct FitTimings {
   int evaluations = 0;
 };
 
+// What became of one rollout window: its fitted rollout kept, or the initialiser's motion kept in
+// its place, and why.
+enum class WindowOutcome {
+  kKept,       // the fitted rollout
+  kRanAway,    // its data error ended above FitOptions::fallback_ratio times the initialiser's
+  kNonFinite,  // the rollout or its data error came out NaN or infinite
+  kCancelled,  // the callback stopped the fit before the window was done
+  kNotFitted,  // no rollout iterations (FitOptions::iterations 0) or a track under 2 frames
+};
+
+struct WindowReport {
+  WindowOutcome outcome = WindowOutcome::kKept;
+  // Mean data error of the fitted rollout over the initialiser's (metres or pixels, as the data
+  // term's); NaN where it was not measured.
+  double error_ratio = std::numeric_limits<double>::quiet_NaN();
+  bool kept() const { return outcome == WindowOutcome::kKept; }
+};
+
+// The outcome in words: "kept", "ran away: data error 3.2 times the initialiser's",
+// "non-finite rollout", "cancelled", "not fitted".
+std::string describe(const WindowReport& window);
+
 struct FitResult {
   MotionClip clip;     // the fitted motion in the input's world frame, at the input's rate
   RowMatrix contacts;  // T x 9 contact probabilities (kContactJoints order)
   InitResult init;     // the initialiser's motion (also the result when the model is null)
   FitTimings timings;
   bool cancelled = false;  // the callback stopped it: clip holds the initialiser's motion
-  int windows = 0;         // rollout windows fitted
-  int fallbacks = 0;       // of which kept the initialiser's motion (see FitOptions::fallback_ratio)
+  int windows = 0;         // rollout windows (0 when the model is null: no prior)
+  int fallbacks = 0;       // of which kept the initialiser's motion: those whose report is not kept
+  std::vector<WindowReport> window_reports;  // one per window, in time order
 };
+
+// A cheap check, run before every fit, that a motion model's rollouts are sane: the model rolls
+// out `frames` steps from a body standing still (the prior's mean skeleton in its rest pose, toes
+// on the floor) with the latents the fit starts from (the encoders' means, in closed loop), and
+// no joint may get further than distance_limit from where it started or move faster than
+// speed_limit. The shipped models stay within a fifth of both; weights that are garbage (a
+// layer scaled or negated) give non-finite numbers or joints that fly off within a few steps.
+struct RolloutCheck {
+  int frames = 0;
+  double distance_limit = 0, speed_limit = 0;  // m, m/s
+  double max_distance = 0;  // m: the furthest any joint got from its starting place
+  double max_speed = 0;     // m/s: the fastest any joint moved between two steps
+  std::string problem;      // empty when the rollout is sane, else what is wrong, in words
+  bool ok() const { return problem.empty(); }
+};
+RolloutCheck check_rollout(MotionModel* model, const PosePrior& prior);
 
 // The loss terms of one evaluation, summed over windows, before weighting.
 struct FitTerms {
@@ -180,7 +222,8 @@ class RolloutObjective {
 
 // The whole fit of a track of observed joints (T x 66, NaN where missing) at 30 Hz on a known
 // ground plane: the initialiser, then the rollout optimisation window by window. model null
-// returns the initialiser's motion (`--prior none`). Throws InvalidArgument for bad input.
+// returns the initialiser's motion (`--prior none`). Throws InvalidArgument for bad input, and
+// for a model that fails check_rollout.
 FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatrix& observed,
                        const Plane& ground = Plane(0, 0, 1, 0), const FitOptions& options = {},
                        const FitCallback& callback = nullptr);
