@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import tempfile
 from typing import Callable
 
 import numpy as np
@@ -55,9 +56,23 @@ def load_prior(name: str):
     key = (d, name)
     if key not in _cache:
         pose = _native.PosePrior.load(os.path.join(d, "pose_prior.grmw"))
-        model = None if name == "none" else _native.MotionModel.load(os.path.join(d, f"{name}.grmw"))
+        model = None
+        if name != "none":
+            path = os.path.join(d, f"{name}.grmw")
+            model = _native.MotionModel.load(path)
+            check_model(model, pose, path)
         _cache[key] = (model, pose)
     return _cache[key]
+
+
+def check_model(model, pose, path: str) -> dict:
+    """The sanity check every fit runs first (_native.check_rollout: the model's rollout from a
+    body standing still stays finite and near where it started); raises ValueError naming the
+    file when the model fails it. Returns the check's numbers."""
+    check = _native.check_rollout(model, pose)
+    if not check["ok"]:
+        raise ValueError(f"{path}: motion model refused: {check['problem']}")
+    return check
 
 
 @dataclasses.dataclass
@@ -68,8 +83,13 @@ class FitResult:
     joints T x 22 x 3, contacts T x 9 (probabilities, CONTACT_JOINT_NAMES order), interaction
     T x 22 x 2 (signed distance to the ground and its rate), ground (nx, ny, nz, d), offsets 22 x 3
     and bone_lengths 22 (pelvis 0) of the fitted skeleton, fps, prior, timings (seconds; also the
-    number of rollout windows and of those that kept the initialiser's motion because their
-    rollout ran away, `fallbacks`) and whether it was cancelled. `initial` holds the initialiser's joints (T x 22 x 3).
+    number of rollout windows and of those that kept the initialiser's motion, `fallbacks`) and
+    whether it was cancelled. `initial` holds the initialiser's joints (T x 22 x 3).
+    window_kept (bools) and window_reason (words: "kept", "ran away: data error 1.4 times the
+    initialiser's", "non-finite rollout", "cancelled", "not fitted") say per rollout window
+    whether the prior's rollout was kept or the initialiser's motion stands in its place, and
+    why; both are empty when no prior was used and None for result files that predate them.
+    prior_kept counts the kept windows and prior_summary() says it in a line.
     For 2D keypoints also the camera: camera_K (3 x 3 intrinsics), camera_R and camera_t (world to
     camera, OpenCV axes: x right, y down, z forward) and `joints_camera` (T x 22 x 3 in its frame)."""
     trans: np.ndarray
@@ -89,10 +109,43 @@ class FitResult:
     camera_K: np.ndarray | None = None
     camera_R: np.ndarray | None = None
     camera_t: np.ndarray | None = None
+    window_kept: np.ndarray | None = None
+    window_reason: tuple | None = None
 
     @property
     def num_frames(self) -> int:
         return len(self.trans)
+
+    @property
+    def prior_kept(self) -> int | None:
+        """How many rollout windows kept the prior's rollout (None where not recorded)."""
+        return None if self.window_kept is None else int(np.count_nonzero(self.window_kept))
+
+    @property
+    def windows(self) -> int | None:
+        return None if self.window_kept is None else len(self.window_kept)
+
+    def prior_summary(self) -> str:
+        """One line on the prior: "prior kept on 3 of 4 windows; the initialiser's motion stands in
+        for the others (window 2: ran away: data error 1.4 times the initialiser's)"."""
+        if self.window_kept is None:
+            return "prior kept: not recorded (a result file without window records)"
+        if self.windows == 0:
+            return f"prior not used (prior {self.prior!r}): the motion is the initialiser's"
+        text = f"prior kept on {self.prior_kept} of {self.windows} windows"
+        by_reason: dict[str, list[int]] = {}
+        for i, (kept, reason) in enumerate(zip(self.window_kept, self.window_reason)):
+            if not kept:
+                by_reason.setdefault(reason, []).append(i + 1)
+        if not by_reason:
+            return text
+        parts = []
+        for reason, numbers in list(by_reason.items())[:4]:
+            listed = ", ".join(map(str, numbers[:6])) + (f" and {len(numbers) - 6} more" if len(numbers) > 6 else "")
+            parts.append(f"window{'s' if len(numbers) > 1 else ''} {listed}: {reason}")
+        if len(by_reason) > 4:
+            parts.append(f"{sum(len(v) for v in list(by_reason.values())[4:])} more windows")
+        return text + "; the initialiser's motion stands in for the others (" + "; ".join(parts) + ")"
 
     @property
     def joints_camera(self) -> np.ndarray | None:
@@ -144,22 +197,62 @@ class FitResult:
         return cls(trans=trans, root_orient=root, pose_body=body, joints=clip.joints, contacts=contacts,
                    interaction=interaction, ground=ground, offsets=offsets, bone_lengths=np.linalg.norm(offsets, axis=1),
                    fps=float(fps), prior=prior, initial=initial, timings={},
-                   cancelled=bool(data["cancelled"]) if "cancelled" in data else False, **camera)
+                   cancelled=bool(data["cancelled"]) if "cancelled" in data else False, **camera,
+                   **_window_records(data))
 
     def save(self, path: str) -> None:
-        """Writes the result as .npz with DESIGN.md's fields (atomically)."""
-        tmp = path + ".tmp.npz"
+        """Writes the result as .npz with DESIGN.md's fields, atomically (write_npz_atomically)."""
         camera = {}
         if self.camera_R is not None:
             camera = dict(camera_K=self.camera_K, camera_R=self.camera_R, camera_t=self.camera_t,
                           joints_camera=self.joints_camera)
-        np.savez(tmp, **camera, trans=self.trans, root_orient=self.root_orient, pose_body=self.pose_body, joints=self.joints,
+        if self.window_kept is not None:
+            camera.update(window_kept=np.asarray(self.window_kept, dtype=bool),
+                          window_reason=np.array(list(self.window_reason), dtype=np.str_))
+        write_npz_atomically(path, **camera, trans=self.trans, root_orient=self.root_orient, pose_body=self.pose_body, joints=self.joints,
                  contacts=self.contacts, interaction=self.interaction, ground=self.ground,
                  bone_lengths=self.bone_lengths, offsets=self.offsets, fps=np.float64(self.fps),
                  joint_names=np.array(_native.JOINT_NAMES), contact_joint_names=np.array(
                      [_native.JOINT_NAMES[j] for j in _native.CONTACT_JOINTS]),
                  initial_joints=self.initial, prior=np.array(self.prior), cancelled=np.bool_(self.cancelled))
+
+
+def _window_records(data) -> dict:
+    """window_kept and window_reason of a result file, checked; none for older files."""
+    if "window_kept" not in data and "window_reason" not in data:
+        return {}
+    if "window_kept" not in data or "window_reason" not in data:
+        raise ValueError("a result file needs both 'window_kept' and 'window_reason', or neither")
+    kept, reason = np.asarray(data["window_kept"]), np.asarray(data["window_reason"])
+    if kept.ndim != 1 or kept.dtype != np.bool_:
+        raise ValueError(f"'window_kept' must be one bool per window, got {kept.dtype} of shape {kept.shape}")
+    if reason.ndim != 1 or reason.dtype.kind != "U" or len(reason) != len(kept):
+        raise ValueError(f"'window_reason' must be one string per window ({len(kept)}), got {reason.dtype} "
+                         f"of shape {reason.shape}")
+    return dict(window_kept=kept, window_reason=tuple(str(r) for r in reason))
+
+
+def write_npz_atomically(path: str, **arrays) -> None:
+    """np.savez to path (exactly: no .npz added) through a temporary file of a unique name in the
+    same folder, renamed over path when complete: readers see the old file or the new one, two
+    writers never share a temporary file, and a failed write leaves nothing behind."""
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.", suffix=".tmp.npz")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make results private to their writer
         os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
 
 
 def check_joints(joints) -> np.ndarray:
@@ -337,7 +430,8 @@ def _result(r: dict, fps: float, T_in: int, resampled: bool, ground: np.ndarray,
         interaction=_native.interaction_states(final, ground), ground=ground, offsets=offsets,
         bone_lengths=np.linalg.norm(offsets, axis=1), fps=float(fps), prior=prior,
         initial=fit_length(init.joints), timings=dict(r["timings"], windows=r["windows"], fallbacks=r["fallbacks"]),
-        cancelled=bool(r["cancelled"]), **camera)
+        cancelled=bool(r["cancelled"]), window_kept=np.array(r["window_kept"], dtype=bool),
+        window_reason=tuple(r["window_reason"]), **camera)
 
 
 def check_keypoints2d(points, confidence=None, weights=None):

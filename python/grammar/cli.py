@@ -150,6 +150,8 @@ def _cmd_fit(args) -> int:
     t = result.timings
     print(f"wrote {args.out}: {result.num_frames} frames in {t.get('total', 0):.1f} s "
           f"(initialiser {t.get('initialiser', 0):.1f} s)")
+    # What became of the prior, even with --quiet: a fallback changes what the file holds.
+    print(f"fit: {result.prior_summary()}", file=sys.stderr)
     return 0
 
 
