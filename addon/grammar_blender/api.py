@@ -110,6 +110,10 @@ def write(result, name: str, frame_start: int, context=None, video: str = "") ->
         bpy.ops.object.mode_set(mode="OBJECT")
     collection = scene_writer.write_result(result, context.scene, name, frame_start, context.view_layer,
                                            video=bpy.path.abspath(video) if video else "")
+    if result.window_kept is not None:  # what became of the prior, for the operator's reports
+        collection["grammar_windows"] = result.windows
+        collection["grammar_prior_kept"] = result.prior_kept
+        collection["grammar_prior_summary"] = result.prior_summary()
     for obj in context.view_layer.objects:
         obj.select_set(False)
     armature = collection.objects[f"{name}_armature"] if f"{name}_armature" in collection.objects else None
@@ -117,6 +121,14 @@ def write(result, name: str, frame_start: int, context=None, video: str = "") ->
         armature.select_set(True)
         context.view_layer.objects.active = armature
     return collection
+
+
+def prior_report(collection) -> tuple[str, bool]:
+    """(the prior's summary line, whether some window fell back to the initialiser's motion) of a
+    result written by write(); ("", False) where the result has no window records."""
+    if "grammar_prior_summary" not in collection:
+        return "", False
+    return str(collection["grammar_prior_summary"]), collection["grammar_prior_kept"] < collection["grammar_windows"]
 
 
 def reconstruct(filepath: str, *, prior: str = "grammar", ground: str = "known", quality: str = "standard",

@@ -20,6 +20,15 @@ def job_running() -> bool:
     return _job is not None and not _job.done
 
 
+def report_added(operator, collection, detail: str = "") -> None:
+    """The INFO line on a new collection with what became of the prior ("prior kept on K of N
+    windows"), and a WARNING with the counts and the reasons when some window fell back."""
+    summary, fell_back = api.prior_report(collection)
+    operator.report({"INFO"}, f"GraMMaR: added {collection.name}{detail}" + (f"; {summary}" if summary else ""))
+    if fell_back:
+        operator.report({"WARNING"}, f"GraMMaR: {summary}")
+
+
 def _redraw(context) -> None:
     for window in context.window_manager.windows:
         for area in window.screen.areas:
@@ -73,7 +82,7 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
         except (ValueError, RuntimeError, OSError) as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        self.report({"INFO"}, f"GraMMaR: added {collection.name}")
+        report_added(self, collection)
         return {"FINISHED"}
 
     def invoke(self, context, event):
@@ -125,7 +134,7 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
             self.report({"ERROR"}, f"GraMMaR: could not write the result: {e}")
             return {"CANCELLED"}
         t = _job.result.timings.get("total", 0.0)
-        self.report({"INFO"}, f"GraMMaR: added {collection.name} ({_job.result.num_frames} frames in {t:.1f} s)")
+        report_added(self, collection, f" ({_job.result.num_frames} frames in {t:.1f} s)")
         return {"FINISHED"}
 
     def cancel_job(self, context):
@@ -192,7 +201,7 @@ class GRAMMAR_OT_import_track(bpy.types.Operator, ImportHelper):
             s.frame_start, s.frame_end = 1, track.num_frames
             if track.is_result:
                 collection = api.import_result(self.filepath, context=context)
-                self.report({"INFO"}, f"GraMMaR: added {collection.name}")
+                report_added(self, collection)
             else:
                 collection = api.write_track(track, context=context)
                 self.report({"INFO"}, f"GraMMaR: {track.num_frames} frames at {track.fps:g} fps; "
