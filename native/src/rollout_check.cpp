@@ -12,11 +12,13 @@
 namespace grammar {
 namespace {
 
-// A third of a second: the closed-loop encoding costs about 1 ms a step on one core, and every
-// broken model tried flies off within it.
+// A third of a second: the closed-loop encoding costs about 1 ms a step on one core, and the
+// broken models tried (output layers scaled by 10 to 1e30, layers negated, a layer scaled by 1e30
+// before its norm, which then overflows) leave the bounds within it. A layer scaled by less
+// before its norm changes next to nothing (the norm takes the scale out) and passes.
 constexpr int kFrames = 10;
 // A body standing still: the shipped models move a joint by at most 0.09 m and 0.6 m/s here.
-// Garbage weights go from 0.57 m or 2.8 m/s (an encoder layer negated) to infinity.
+// Those broken models: from 0.57 m or 2.8 m/s (an encoder layer negated) to infinity.
 constexpr double kDistanceLimit = 0.5;  // m
 constexpr double kSpeedLimit = 3.0;     // m/s
 
