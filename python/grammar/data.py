@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 from . import _native, dataset
+from .atomic import atomic_write
 from .mocap import convert_bvh
 
 ARCHIVES = ("bandai-namco-1", "bandai-namco-2", "cmu-acrnn-dance-martial", "cmu-131-bvh11")
@@ -67,8 +68,7 @@ def unpack(data_dir: str, raw_dir: str) -> None:
         os.makedirs(dest, exist_ok=True)
         with tarfile.open(src) as tar:
             tar.extractall(dest, filter="data")
-        with open(marker, "w") as f:
-            f.write(stamp)
+        atomic_write(marker, lambda f: f.write(stamp), mode="w")
 
 
 def split_of(collection: str, rel: str) -> str:
@@ -181,8 +181,7 @@ def build(out_dir: str, data_dir: str | None = None, force: bool = False, worker
                   np.concatenate([c.clip.joints[a:b] for c, a, b in pieces]),
                   np.concatenate([c.contacts[a:b] for c, a, b in pieces]))
     summary = summarize(results, failures, time.time() - started)
-    with open(summary_path, "w") as f:
-        json.dump(summary, f, indent=1)
+    atomic_write(summary_path, lambda f: json.dump(summary, f, indent=1), mode="w")
     print(f"wrote {dataset_path} ({start} frames) and {summary_path}", file=sys.stderr)
     return summary
 

@@ -93,10 +93,8 @@ def write(path: str, fps: float, clips: list[ClipInfo], trans, rotations, joints
         blob += b"\0" * _pad(len(blob))
         blob += a.tobytes()
     blob += struct.pack("<I", zlib.crc32(blob))
-    tmp = path + ".tmp"
-    with open(tmp, "wb") as f:
-        f.write(blob)
-    os.replace(tmp, path)
+    from .atomic import atomic_write
+    atomic_write(path, lambda f: f.write(blob))
 
 
 def read(path: str) -> MotionDataset:

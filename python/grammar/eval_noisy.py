@@ -201,11 +201,9 @@ def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=
 
 def write_results(prefix: str, record: dict, md: str) -> None:
     """PREFIX.json and PREFIX.md, and the Markdown on stdout."""
-    os.makedirs(os.path.dirname(os.path.abspath(prefix)) or ".", exist_ok=True)
-    with open(prefix + ".json", "w") as f:
-        json.dump(record, f, indent=1)
-    with open(prefix + ".md", "w") as f:
-        f.write(md)
+    from .atomic import atomic_write
+    atomic_write(prefix + ".json", lambda f: json.dump(record, f, indent=1), mode="w")
+    atomic_write(prefix + ".md", lambda f: f.write(md), mode="w")
     print(md)
 
 

@@ -165,8 +165,8 @@ def main(argv=None) -> int:
     results = [evaluate(m, s, a.seed) for m in a.models]
     text = json.dumps(results, indent=1, default=float)
     if a.json:
-        with open(a.json, "w") as f:
-            f.write(text)
+        from .atomic import atomic_write
+        atomic_write(a.json, lambda f: f.write(text), mode="w")
     print(text)
     return 0
 

@@ -145,7 +145,8 @@ def plot_rig_frames(clips: Sequence[tuple[str, object]], path: str | os.PathLike
                Line2D([], [], color="k", lw=1, label="ground z = 0")]
     fig.legend(handles=handles, loc="upper center", ncol=len(handles), frameon=False)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / (3.6 * len(clips))))
-    fig.savefig(path, dpi=110)
+    from .atomic import atomic_write
+    atomic_write(path, lambda f: fig.savefig(f, dpi=110, format=os.path.splitext(path)[1][1:] or "png"))
     plt.close(fig)
     return fig
 

@@ -74,7 +74,8 @@ def main(argv=None) -> int:
                  f"{', rollouts without the fallback' if a.no_fallback else ''}; "
                  "each pose is centred on the true pelvis; green rings: contact; black line: the floor", y=0.995)
     fig.tight_layout()
-    fig.savefig(a.png, dpi=80)
+    from .atomic import atomic_write
+    atomic_write(a.png, lambda f: fig.savefig(f, dpi=80, format="png"))
     plt.close(fig)
     print(f"wrote {a.png}: clip {piece['name']}")
     return 0

@@ -78,7 +78,8 @@ def sample_strip(models: list[str], png: str, data: str, seconds: float = 5.0, s
     fig.suptitle(f"{seconds:g} s sampled from the conditional priors (temperature {temperature:g}, seed {seed}); "
                  "green rings: predicted contact; black line: the floor", y=0.995)
     fig.tight_layout()
-    fig.savefig(png, dpi=90)
+    from .atomic import atomic_write
+    atomic_write(png, lambda f: fig.savefig(f, dpi=90, format="png"))
     plt.close(fig)
 
 
@@ -166,13 +167,13 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     val = train.load_split(dataset.read(a.data), "val")
     results = [evaluate.evaluate(m, val) for m in a.models]
+    from .atomic import atomic_write
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump(results, f, indent=1, default=float)
+        atomic_write(a.json, lambda f: json.dump(results, f, indent=1, default=float), mode="w")
     if a.cards:
         for m, r in zip(a.models, results):
-            with open(os.path.splitext(m)[0] + ".md", "w") as f:
-                f.write(model_card(m, r))
+            card = model_card(m, r)
+            atomic_write(os.path.splitext(m)[0] + ".md", lambda f: f.write(card), mode="w")
     if a.png:
         sample_strip(a.models, a.png, a.data, temperature=a.temperature)
     print(tables(results))

@@ -389,9 +389,8 @@ def main(argv=None) -> int:
                    train_frames_total=len(train_all), val_frames=len(val), seconds=round(time.time() - t0, 1),
                    weights=[round(float(w), 6) for w in gmm["weights"]], **res)
     json_path = os.path.splitext(a.out)[0] + ".json"
-    with open(json_path, "w") as f:
-        json.dump(summary, f, indent=1)
-        f.write("\n")
+    from .atomic import atomic_write
+    atomic_write(json_path, lambda f: (json.dump(summary, f, indent=1), f.write("\n")), mode="w")
     print(f"wrote {a.out} and {json_path}")
     return 0
 

@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 from . import _native, dataset
+from .atomic import atomic_write
 
 # Network sizes for two CPU cores; "medium" is the shipped one (see docs/MODEL.md for the sweep).
 SIZES = {
@@ -184,12 +185,11 @@ def train(sets: dict, out: str, variant: str = "grammar", size: str = "medium", 
 
 
 def _write_log(path: str, rows: list) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w", newline="") as f:
+    def write(f):
         w = csv.DictWriter(f, fieldnames=LOG_FIELDS, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
-    os.replace(tmp, path)
+    atomic_write(path, write, mode="w")
 
 
 def plot_losses(rows: list, png: str, title: str = "") -> None:
@@ -225,5 +225,5 @@ def plot_losses(rows: list, png: str, title: str = "") -> None:
     ax.set_title("validation terms")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(png, dpi=90)
+    atomic_write(png, lambda f: fig.savefig(f, dpi=90, format="png"))
     plt.close(fig)
