@@ -324,6 +324,27 @@ Token read_labelled(Lexer& lex, std::initializer_list<std::string_view> words, c
   return lex.next();
 }
 
+// A frame may wrap over several lines, but no line may hold values of two frames: a line with
+// extra values would otherwise shift every later frame's channels. Fails on `line`, where
+// `frame` ended after `on_line` values and `extra` more follow.
+[[noreturn]] void fail_frame_inside_line(const Lexer& lex, int line, size_t frame, size_t row_size, size_t on_line,
+                                         size_t extra) {
+  const std::string f = "frame " + std::to_string(frame) + " (counting from 0): ";
+  if (on_line == row_size) {
+    lex.fail(line, f + "expected " + std::to_string(row_size) + " values on its line, got " +
+                       std::to_string(on_line + extra));
+  }
+  lex.fail(line, f + "expected " + std::to_string(row_size) + " values, but its last line holds " +
+                     std::to_string(extra) + " more after them (a line must not hold values of two frames)");
+}
+
+// How many words follow on `line` (the lexer is a copy).
+size_t words_left_on_line(Lexer lex, int line) {
+  size_t n = 0;
+  while (lex.word_follows_on_line(line)) lex.next(), ++n;
+  return n;
+}
+
 void parse_motion(Lexer& lex, int num_channels, BvhMotion* m) {
   const Token motion = lex.next();
   if (!equals_ignoring_case(motion.text, "MOTION")) {
@@ -350,8 +371,16 @@ void parse_motion(Lexer& lex, int num_channels, BvhMotion* m) {
   std::vector<double> values;
   values.reserve(std::min(expected, lex.bytes_left() / 2 + 1));  // each value takes 2+ bytes
   const size_t row_size = static_cast<size_t>(num_channels);
+  int last_line = 0;      // the line of the value read last
+  size_t on_line = 0;     // values of the current frame on that line
   while (values.size() < expected) {
     const Token t = lex.next();
+    const bool frame_done = !values.empty() && values.size() % row_size == 0;
+    if (frame_done && !t.text.empty() && t.line == last_line) {
+      fail_frame_inside_line(lex, t.line, values.size() / row_size - 1, row_size, on_line,
+                             1 + words_left_on_line(lex, t.line));
+    }
+    on_line = (t.line == last_line && !frame_done) ? on_line + 1 : 1;
     if (t.text.empty()) {
       lex.fail(t.line, "truncated motion: expected " + std::to_string(num_frames) + " frames of " +
                            std::to_string(num_channels) + " values, got end of file after " +
@@ -367,6 +396,11 @@ void parse_motion(Lexer& lex, int num_channels, BvhMotion* m) {
       lex.fail(t.line, "NaN, infinite or out-of-range value " + describe(t) + " in " + where);
     }
     values.push_back(v);
+    last_line = t.line;
+  }
+  if (expected > 0 && lex.word_follows_on_line(last_line)) {
+    fail_frame_inside_line(lex, last_line, static_cast<size_t>(num_frames) - 1, row_size, on_line,
+                           words_left_on_line(lex, last_line));
   }
   m->frames = Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>(
       values.data(), static_cast<Eigen::Index>(num_frames), num_channels);

@@ -307,6 +307,24 @@ TEST(BvhErrors, TruncatedMotion) {
                     {"truncated", "2 frames of 9 values", "1 complete frames", "14 values"});
 }
 
+// A frame line with extra or missing values used to shift every later frame's channels silently
+// (the motion was read as one stream); now the line is refused, naming frame, expected and got.
+TEST(BvhErrors, FrameLineWithExtraValues) {
+  expect_file_error(replaced(kTwoJoints, "10 20 30 90 0 0 0 0 0\n", "10 20 30 90 0 0 0 0 0 7 8 9\n"), 19,
+                    {"frame 0 (counting from 0)", "expected 9 values on its line, got 12"});
+  expect_file_error(replaced(kTwoJoints, "1 2 3 0 90 0 30 0 0\n", "1 2 3 0 90 0 30 0 0 7 8 9\n"), 20,
+                    {"frame 1 (counting from 0)", "expected 9 values on its line, got 12"});
+  // A wrapped frame whose last line runs into the next frame's values.
+  expect_file_error(replaced(kTwoJoints, "10 20 30 90 0 0 0 0 0\n1 2 3", "10 20 30 90\n0 0 0 0 0 1 2 3"), 20,
+                    {"frame 0", "its last line holds 9 more"});
+}
+
+TEST(BvhErrors, FrameLineWithMissingValues) {
+  // Two values missing from frame 0: frame 1's first two values would complete it.
+  expect_file_error(replaced(kTwoJoints, "10 20 30 90 0 0 0 0 0\n", "10 20 30 90 0 0 0\n"), 20,
+                    {"frame 0", "its last line holds 7 more"});
+}
+
 TEST(BvhErrors, TruncatedHierarchy) {
   const std::string text = kTwoJoints;
   expect_file_error(text.substr(0, text.find("JOINT B")), 6, {"unbalanced braces", "joint 'A'", "end of file"});

@@ -50,8 +50,11 @@ struct BvhMotion {
 // Parses BVH text. `source` names it in errors. Throws FileError (file, line, what was wrong)
 // for any malformed input: truncated motion, a channel count that does not match its names,
 // unknown channel names, numbers that do not parse, NaN or infinite values, bad frame time.
-// Values are read as a stream (line breaks do not matter); any text after the number of frames
-// that "Frames:" declares is ignored, as other readers do (assimp's Boxing_Toes.bvh has one more).
+// A frame may wrap over several lines, but each frame ends at the end of a line: a line with
+// values of two frames (extra or missing values, which would shift every later frame's channels)
+// is an error naming the line, the frame, and the values expected and found. Lines after the
+// number of frames that "Frames:" declares are ignored, as other readers do (assimp's
+// Boxing_Toes.bvh has one more).
 BvhMotion parse_bvh(const std::string& text, const std::string& source);
 // Reads and parses a file; FileError also when it cannot be opened.
 BvhMotion read_bvh(const std::string& path);
