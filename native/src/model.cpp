@@ -154,6 +154,37 @@ Normalization compute_normalization(const Transitions& data) {
 
 // ---- the model ----
 
+namespace {
+
+// The layer sizes of each network of a configuration (the baseline has no interaction networks).
+struct Networks {
+  nn::MlpConfig motion_encoder, motion_prior, interaction_encoder, interaction_prior, decoder;
+};
+
+Networks networks(const ModelConfig& c) {
+  const int Lm = c.latent_motion, Lg = c.interaction ? c.latent_interaction : 0;
+  const int g = c.interaction ? kInteractionStateSize : 0;
+  Networks n;
+  n.motion_encoder = {2 * kMotionStateSize, 0, c.hidden, c.depth, 2 * Lm};
+  n.motion_prior = {kMotionStateSize, 0, c.hidden, c.depth, 2 * Lm};
+  n.interaction_encoder = {2 * kInteractionStateSize, 0, c.interaction_hidden, c.depth, 2 * Lg};
+  n.interaction_prior = {kInteractionStateSize, 0, c.interaction_hidden, c.depth, 2 * Lg};
+  n.decoder = {kMotionStateSize + g, Lm + Lg, c.decoder_hidden, c.decoder_depth, kResidualSize + g + kContactOut};
+  return n;
+}
+
+// How many numbers a configuration's networks hold, before building them.
+std::int64_t config_parameter_count(const ModelConfig& c) {
+  const Networks n = networks(c);
+  std::int64_t count = nn::Mlp::parameter_count(n.motion_encoder) + nn::Mlp::parameter_count(n.motion_prior) +
+                       nn::Mlp::parameter_count(n.decoder);
+  if (c.interaction)
+    count += nn::Mlp::parameter_count(n.interaction_encoder) + nn::Mlp::parameter_count(n.interaction_prior);
+  return count;
+}
+
+}  // namespace
+
 MotionModel::MotionModel(const ModelConfig& config, const Normalization& normalization)
     : config_(config), norm_(normalization) {
   auto check = [](const Vector& v, int n, const char* what) {
@@ -175,19 +206,14 @@ MotionModel::MotionModel(const ModelConfig& config, const Normalization& normali
   const int Lm = config.latent_motion, Lg = config.latent_interaction;
   if (Lm <= 0 || (config.interaction && Lg <= 0))
     throw InvalidArgument("latent sizes must be positive, got " + std::to_string(Lm) + " and " + std::to_string(Lg));
-  motion_encoder_ = nn::Mlp({2 * kMotionStateSize, 0, config.hidden, config.depth, 2 * Lm}, "motion_encoder");
-  motion_prior_ = nn::Mlp({kMotionStateSize, 0, config.hidden, config.depth, 2 * Lm}, "motion_prior");
-  const int g_in = config.interaction ? kInteractionStateSize : 0;
-  const int g_out = config.interaction ? kInteractionStateSize : 0;
+  const Networks n = networks(config);
+  motion_encoder_ = nn::Mlp(n.motion_encoder, "motion_encoder");
+  motion_prior_ = nn::Mlp(n.motion_prior, "motion_prior");
   if (config.interaction) {
-    interaction_encoder_ =
-        nn::Mlp({2 * kInteractionStateSize, 0, config.interaction_hidden, config.depth, 2 * Lg}, "interaction_encoder");
-    interaction_prior_ =
-        nn::Mlp({kInteractionStateSize, 0, config.interaction_hidden, config.depth, 2 * Lg}, "interaction_prior");
+    interaction_encoder_ = nn::Mlp(n.interaction_encoder, "interaction_encoder");
+    interaction_prior_ = nn::Mlp(n.interaction_prior, "interaction_prior");
   }
-  decoder_ = nn::Mlp({kMotionStateSize + g_in, latent_size(), config.decoder_hidden, config.decoder_depth,
-                      kResidualSize + g_out + kContactOut},
-                     "decoder");
+  decoder_ = nn::Mlp(n.decoder, "decoder");
 }
 
 void MotionModel::init(uint64_t seed) {
@@ -690,6 +716,19 @@ MotionModel MotionModel::from_weight_file(const WeightFile& file, const std::str
   if ((n.x_std.array() <= 0).any() || (n.dx_std.array() <= 0).any() ||
       (c.interaction && ((n.g_std.array() <= 0).any() || (n.dg_std.array() <= 0).any())))
     throw FileError(source, 0, "normalisation holds a standard deviation that is not positive");
+  // The architecture keys decide how much is allocated: a file whose keys ask for more numbers
+  // than its tensors hold (8192 wide and 64 deep: 17 GB) is refused before anything is built.
+  std::int64_t stored = 0;
+  for (const auto& [name, m] : file.tensors) stored += static_cast<std::int64_t>(m.size());
+  const std::int64_t needed = config_parameter_count(c);
+  if (needed > stored)
+    throw FileError(source, 0, "architecture keys '" + c.describe() + "' (hidden " + std::to_string(c.hidden) +
+                                   ", depth " + std::to_string(c.depth) + ", decoder_hidden " +
+                                   std::to_string(c.decoder_hidden) + ", decoder_depth " +
+                                   std::to_string(c.decoder_depth) + ", interaction_hidden " +
+                                   std::to_string(c.interaction_hidden) + ") need " + std::to_string(needed) +
+                                   " weights, but the file's tensors hold only " + std::to_string(stored) +
+                                   " numbers: the keys do not match the tensors");
   MotionModel model(c, n);
   for (nn::Parameter* p : model.parameters()) {
     if (!file.has_tensor(p->name)) throw FileError(source, 0, "missing tensor '" + p->name + "'");

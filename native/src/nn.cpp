@@ -137,6 +137,16 @@ Mlp::Mlp(const MlpConfig& config, const std::string& name) : config_(config) {
   dense_.emplace_back(width + config.skip, config.output, name + ".out");
 }
 
+std::int64_t Mlp::parameter_count(const MlpConfig& c) {
+  std::int64_t count = 0;
+  std::int64_t width = c.input;
+  for (int i = 0; i < c.depth; ++i) {
+    count += (width + c.skip) * c.hidden + c.hidden + 2 * static_cast<std::int64_t>(c.hidden);  // dense, norm
+    width = c.hidden;
+  }
+  return count + (width + c.skip) * c.output + c.output;
+}
+
 void Mlp::init(std::mt19937& rng, float output_gain) {
   for (size_t i = 0; i + 1 < dense_.size(); ++i) dense_[i].init(rng);
   dense_.back().init(rng, output_gain);

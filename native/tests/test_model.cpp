@@ -258,6 +258,16 @@ TEST(MotionModel, RefusesWeightFilesThatDoNotFit) {
   for (auto& kv : arch.metadata)
     if (kv.first == "hidden") kv.second = "lots";
   EXPECT_NE(message(arch).find("'hidden'"), std::string::npos);
+  // Architecture keys within their ranges that ask for far more weights than the file holds
+  // (8192 wide, 64 deep: 17 GB) are refused before anything is allocated (it was std::bad_alloc).
+  WeightFile huge = good;
+  for (auto& kv : huge.metadata) {
+    if (kv.first == "hidden") kv.second = "8192";
+    if (kv.first == "depth") kv.second = "64";
+  }
+  const std::string huge_message = message(huge);
+  for (const char* part : {"m.grmw", "hidden 8192", "depth 64", "do not match the tensors"})
+    EXPECT_NE(huge_message.find(part), std::string::npos) << part << " not in: " << huge_message;
 }
 
 TrainOptions short_run() {

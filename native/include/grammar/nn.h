@@ -15,6 +15,7 @@
 //   mlp.backward(cache, dy, &dx, nullptr);               // grads land in mlp.parameters()
 #pragma once
 
+#include <cstdint>
 #include <random>
 #include <string>
 #include <vector>
@@ -95,6 +96,8 @@ class Mlp {
  public:
   Mlp() = default;
   Mlp(const MlpConfig& config, const std::string& name);
+  // How many numbers (weights, biases, norm gains) an Mlp of this configuration holds.
+  static std::int64_t parameter_count(const MlpConfig& config);
   // He initialisation; the output layer's weights are scaled by output_gain.
   void init(std::mt19937& rng, float output_gain = 1.0f);
 
