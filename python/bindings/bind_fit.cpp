@@ -35,66 +35,70 @@ constexpr std::pair<const char*, double FitTerms::*> kTermFields[] = {
 }  // namespace
 
 FitWeights py_convert::weights_from(const py::dict& d, const FitWeights& base) {
-  return options_over<FitWeights>(base, d,
-                                       {{"data", &FitWeights::data},
-                                        {"motion_prior", &FitWeights::motion_prior},
-                                        {"initial_prior", &FitWeights::initial_prior},
-                                        {"joint_consistency", &FitWeights::joint_consistency},
-                                        {"bone_length", &FitWeights::bone_length},
-                                        {"contact_velocity", &FitWeights::contact_velocity},
-                                        {"contact_height", &FitWeights::contact_height},
-                                        {"prior_consistency", &FitWeights::prior_consistency}},
-                                       {}, "fit weight", [](FitWeights&, const std::string&, py::handle) { return false; });
+  using W = FitWeights;
+  return options_over<W>(base, d,
+                         {{"data", &W::data, kNonNegative},
+                          {"motion_prior", &W::motion_prior, kNonNegative},
+                          {"initial_prior", &W::initial_prior, kNonNegative},
+                          {"joint_consistency", &W::joint_consistency, kNonNegative},
+                          {"bone_length", &W::bone_length, kNonNegative},
+                          {"contact_velocity", &W::contact_velocity, kNonNegative},
+                          {"contact_height", &W::contact_height, kNonNegative},
+                          {"prior_consistency", &W::prior_consistency, kNonNegative}},
+                         {}, "fit weight", [](W&, const std::string&, py::handle) { return false; });
 }
 
 namespace {
 
 InitOptions init_from(const py::dict& d) {
-  return options_from_dict<InitOptions>(d,
-                                        {{"joint_sigma", &InitOptions::joint_sigma},
-                                         {"pose_prior_weight", &InitOptions::pose_prior_weight},
-                                         {"translation_smoothness", &InitOptions::translation_smoothness},
-                                         {"rotation_smoothness", &InitOptions::rotation_smoothness},
-                                         {"function_tolerance", &InitOptions::function_tolerance},
-                                         {"rest_pose_sigma", &InitOptions::rest_pose_sigma}},
-                                        {{"max_iterations", &InitOptions::max_iterations},
-                                         {"chunk_frames", &InitOptions::chunk_frames},
-                                         {"bone_frames", &InitOptions::bone_frames},
-                                         {"threads", &InitOptions::threads}},
-                                        "initialiser option");
+  using I = InitOptions;
+  return options_from_dict<I>(d,
+                              {{"joint_sigma", &I::joint_sigma, kPositive},
+                               {"pose_prior_weight", &I::pose_prior_weight, kNonNegative},
+                               {"translation_smoothness", &I::translation_smoothness, kPositive},
+                               {"rotation_smoothness", &I::rotation_smoothness, kPositive},
+                               {"function_tolerance", &I::function_tolerance, {0.0, 1.0}},
+                               {"rest_pose_sigma", &I::rest_pose_sigma, kPositive}},
+                              {{"max_iterations", &I::max_iterations, kIterations},
+                               {"chunk_frames", &I::chunk_frames, kChunk},
+                               {"bone_frames", &I::bone_frames, {1.0, kHuge}},
+                               {"threads", &I::threads, {0.0, 1024.0}}},
+                              "initialiser option");
 }
 
 ContactCleanupOptions cleanup_from(const py::dict& d) {
   using C = ContactCleanupOptions;
   return options_from_dict<C>(d,
-                              {{"threshold", &C::threshold},
-                               {"toe_height", &C::toe_height},
-                               {"other_height", &C::other_height},
-                               {"stay_sigma", &C::stay_sigma},
-                               {"contact_sigma", &C::contact_sigma},
-                               {"slide_sigma", &C::slide_sigma},
-                               {"translation_smoothness", &C::translation_smoothness},
-                               {"rotation_smoothness", &C::rotation_smoothness}},
-                              {{"max_iterations", &C::max_iterations}, {"chunk_frames", &C::chunk_frames}},
+                              {{"threshold", &C::threshold, {0.0, 1.0}},
+                               {"toe_height", &C::toe_height, {0.0, 1.0}},
+                               {"other_height", &C::other_height, {0.0, 1.0}},
+                               {"stay_sigma", &C::stay_sigma, kPositive},
+                               {"contact_sigma", &C::contact_sigma, kPositive},
+                               {"slide_sigma", &C::slide_sigma, kPositive},
+                               {"translation_smoothness", &C::translation_smoothness, kPositive},
+                               {"rotation_smoothness", &C::rotation_smoothness, kPositive}},
+                              {{"max_iterations", &C::max_iterations, kIterations},
+                               {"chunk_frames", &C::chunk_frames, kChunk}},
                               "contact clean-up option");
 }
 
 }  // namespace
 
 FitOptions py_convert::fit_options_from(const py::dict& d, const FitOptions& base) {
-  return options_over<FitOptions>(
-      base, d, {{"start_smoothing", &FitOptions::start_smoothing}, {"fallback_ratio", &FitOptions::fallback_ratio}},
-      {{"window", &FitOptions::window},
-       {"overlap", &FitOptions::overlap},
-       {"warmup_frames", &FitOptions::warmup_frames},
-       {"warmup_iterations", &FitOptions::warmup_iterations},
-       {"iterations", &FitOptions::iterations},
-       {"batch_windows", &FitOptions::batch_windows}},
-      "fit option", [](FitOptions& o, const std::string& key, py::handle value) {
-        if (key == "weights") o.weights = weights_from(value.cast<py::dict>(), o.weights);
-        else if (key == "init") o.init = init_from(value.cast<py::dict>());
-        else if (key == "cleanup") o.cleanup = cleanup_from(value.cast<py::dict>());
-        else if (key == "clean_contacts") o.clean_contacts = value.cast<bool>();
+  using F = FitOptions;
+  return options_over<F>(
+      base, d, {{"start_smoothing", &F::start_smoothing, {0.0, 1000.0}}, {"fallback_ratio", &F::fallback_ratio, kPositive}},
+      {{"window", &F::window, {2.0, 100000.0}},
+       {"overlap", &F::overlap, {0.0, 100000.0}},
+       {"warmup_frames", &F::warmup_frames, {0.0, 100000.0}},
+       {"warmup_iterations", &F::warmup_iterations, kIterations},
+       {"iterations", &F::iterations, kIterations},
+       {"batch_windows", &F::batch_windows, {1.0, 10000.0}}},
+      "fit option", [](F& o, const std::string& key, py::handle value) {
+        if (key == "weights") o.weights = weights_from(option_dict(value, "fit option", key), o.weights);
+        else if (key == "init") o.init = init_from(option_dict(value, "fit option", key));
+        else if (key == "cleanup") o.cleanup = cleanup_from(option_dict(value, "fit option", key));
+        else if (key == "clean_contacts") o.clean_contacts = option_bool(value, "fit option", key);
         else return false;
         return true;
       });

@@ -23,8 +23,8 @@ Fit2DOptions fit2d_options_from(const py::dict& given) {
   py::dict d;  // given less the keys handled here (a copy: the caller's dict stays as it is)
   for (auto item : given) {
     const std::string key = py::str(item.first);
-    if (key == "init2d") o.init = init2d_from(item.second.cast<py::dict>());
-    else if (key == "optimise_ground") o.optimise_ground = item.second.cast<bool>();
+    if (key == "init2d") o.init = init2d_from(option_dict(item.second, "fit option", key));
+    else if (key == "optimise_ground") o.optimise_ground = option_bool(item.second, "fit option", key);
     else d[item.first] = item.second;
   }
   o.fit = fit_options_from(d, o.fit);

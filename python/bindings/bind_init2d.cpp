@@ -17,13 +17,14 @@ using namespace grammar::py_convert;
 Init2DOptions py_convert::init2d_from(const py::dict& d) {
   using O = Init2DOptions;
   return options_from_dict<O>(d,
-                              {{"pixel_sigma", &O::pixel_sigma},
-                               {"refine_sigma", &O::refine_sigma},
-                               {"pose_prior_weight", &O::pose_prior_weight},
-                               {"translation_smoothness", &O::translation_smoothness},
-                               {"rotation_smoothness", &O::rotation_smoothness},
-                               {"height", &O::height}},
-                              {{"max_iterations", &O::max_iterations}, {"chunk_frames", &O::chunk_frames}},
+                              {{"pixel_sigma", &O::pixel_sigma, kPositive},
+                               {"refine_sigma", &O::refine_sigma, kNonNegative},
+                               {"pose_prior_weight", &O::pose_prior_weight, kNonNegative},
+                               {"translation_smoothness", &O::translation_smoothness, kPositive},
+                               {"rotation_smoothness", &O::rotation_smoothness, kPositive},
+                               {"height", &O::height, {0.0, 3.0}}},
+                              {{"max_iterations", &O::max_iterations, kIterations},
+                               {"chunk_frames", &O::chunk_frames, kChunk}},
                               "2D initialiser option");
 }
 

@@ -6,6 +6,7 @@
 #include <utility>
 
 #include <cmath>
+#include <cstdio>
 #include <string>
 #include <vector>
 
@@ -92,24 +93,105 @@ class PythonProgress {
   bool interrupted_ = false;
 };
 
+// The values an option may take: [lo, hi], or (lo, hi] where open_below. Every field of every
+// options dict has one, so a bad value is refused at the front door, naming the field, the value
+// and the range, instead of reaching Ceres or the fitter.
+struct Range {
+  double lo, hi;
+  bool open_below = false;
+  bool contains(double v) const { return std::isfinite(v) && (open_below ? v > lo : v >= lo) && v <= hi; }
+  std::string describe() const;
+};
+constexpr double kHuge = 1e6;
+inline constexpr Range kPositive{0.0, kHuge, true};   // sigmas, smoothness scales (0, 1e6]
+inline constexpr Range kNonNegative{0.0, kHuge};      // weights, heights [0, 1e6]
+inline constexpr Range kIterations{0.0, 100000.0};    // optimiser iterations [0, 100000]
+inline constexpr Range kChunk{3.0, 1000000.0};        // frames per solved chunk
+
+inline std::string format_number(double v) {
+  char text[32];
+  std::snprintf(text, sizeof text, "%.6g", v);
+  return text;
+}
+
+inline std::string Range::describe() const {
+  return (open_below ? "(" : "[") + format_number(lo) + ", " + format_number(hi) + "]";
+}
+
 // An options struct from a dict of its fields: each key names a double field in `doubles`, an int
-// field in `ints`, or is taken by `other(options, key, value)` (for nested and odd fields); any
-// other key throws "unknown <what> '<key>'". Fields not in the dict keep their defaults.
+// field in `ints` (each with its Range), or is taken by `other(options, key, value)` (for nested
+// and odd fields); any other key throws "unknown <what> '<key>'", a value of the wrong type or
+// outside its range "<what> '<key>': expected ..., got ...". Fields not in the dict keep their
+// defaults.
 template <class T>
-using DoubleFields = std::initializer_list<std::pair<const char*, double T::*>>;
+struct DoubleField {
+  const char* name;
+  double T::*field;
+  Range range;
+};
 template <class T>
-using IntFields = std::initializer_list<std::pair<const char*, int T::*>>;
+struct IntField {
+  const char* name;
+  int T::*field;
+  Range range;
+};
+template <class T>
+using DoubleFields = std::initializer_list<DoubleField<T>>;
+template <class T>
+using IntFields = std::initializer_list<IntField<T>>;
+
+inline std::string shown_value(py::handle value) {
+  std::string s = py::repr(value);
+  return s.size() > 40 ? s.substr(0, 40) + "..." : s;
+}
+
+// A number of an options dict, checked: a real number (an integer for ints) within its range.
+inline double option_number(py::handle value, const Range& range, bool integer, const std::string& what,
+                            const std::string& key) {
+  const bool is_bool = PyBool_Check(value.ptr());
+  const bool ok_type = !is_bool && (integer ? PyIndex_Check(value.ptr()) != 0
+                                            : PyNumber_Check(value.ptr()) && !PyComplex_Check(value.ptr()));
+  double v = std::nan("");
+  if (ok_type) {
+    try {
+      v = integer ? static_cast<double>(value.cast<long long>()) : value.cast<double>();
+    } catch (const py::cast_error&) {
+      v = std::nan("");
+    }
+  }
+  if (!ok_type || !range.contains(v))
+    throw InvalidArgument(what + " '" + key + "': expected " + (integer ? "an integer" : "a number") + " in " +
+                          range.describe() + ", got " + shown_value(value));
+  return v;
+}
+
+// A nested options dict (the value of key), checked.
+inline py::dict option_dict(py::handle value, const std::string& what, const std::string& key) {
+  if (!py::isinstance<py::dict>(value))
+    throw InvalidArgument(what + " '" + key + "': expected a dict of options, got " + shown_value(value));
+  return py::reinterpret_borrow<py::dict>(value);
+}
+
+// A yes/no option (the value of key), checked.
+inline bool option_bool(py::handle value, const std::string& what, const std::string& key) {
+  if (!PyBool_Check(value.ptr()))
+    throw InvalidArgument(what + " '" + key + "': expected True or False, got " + shown_value(value));
+  return value.ptr() == Py_True;
+}
 
 // The fields named in d laid over o (the others keep o's values).
 template <class T, class Other>
 T options_over(T o, const py::dict& d, DoubleFields<T> doubles, IntFields<T> ints, const char* what, Other other) {
   for (auto item : d) {
+    if (!py::isinstance<py::str>(item.first))
+      throw InvalidArgument(std::string(what) + " names must be text, got " + shown_value(item.first));
     const std::string key = py::str(item.first);
     bool known = other(o, key, item.second);
-    for (const auto& [name, field] : doubles)
-      if (key == name) o.*field = item.second.template cast<double>(), known = true;
-    for (const auto& [name, field] : ints)
-      if (key == name) o.*field = item.second.template cast<int>(), known = true;
+    for (const auto& f : doubles)
+      if (key == f.name) o.*(f.field) = option_number(item.second, f.range, false, what, key), known = true;
+    for (const auto& f : ints)
+      if (key == f.name)
+        o.*(f.field) = static_cast<int>(option_number(item.second, f.range, true, what, key)), known = true;
     if (!known) throw InvalidArgument(std::string("unknown ") + what + " '" + key + "'");
   }
   return o;
