@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import _native
+from . import _native, limits
 
 FIT_RATE = 30.0
 PRIORS = ("grammar", "humor", "none")
@@ -164,8 +164,9 @@ class FitResult:
 
 def check_joints(joints) -> np.ndarray:
     """joints as a float array, checked: T x 22 x 3, some frames, no infinities, not everything missing,
-    and in metres (a span over 200 units is taken for centimetres or millimetres). Raises ValueError."""
-    a = np.asarray(joints, dtype=np.float64)
+    and in metres (a span over 200 units is taken for centimetres or millimetres; no value beyond
+    limits.MAX_COORDINATE_M; some frame spans limits.MIN_BODY_SPAN_M). Raises ValueError."""
+    a = limits.real_array(joints, "joints")
     if a.ndim != 3 or a.shape[1:] != (22, 3):
         raise ValueError(f"joints must be T x 22 x 3 (SMPL-22 joints, metres), got shape {a.shape}")
     if len(a) == 0:
@@ -180,17 +181,38 @@ def check_joints(joints) -> np.ndarray:
     if extent > 200.0:
         raise ValueError(f"joints span {extent:.0f} units: they look like centimetres or millimetres; "
                          "convert them to metres")
+    far = np.abs(seen).max()
+    if far > limits.MAX_COORDINATE_M:
+        t = int(np.argwhere(np.nan_to_num(np.abs(a)) == far)[0][0])
+        raise ValueError(f"joints: frame {t} has a joint {far:g} m from the origin; expected metres within "
+                         f"{limits.MAX_COORDINATE_M:g} m")
+    span = float(_frame_spans(a, missing).max())
+    if span < limits.MIN_BODY_SPAN_M:
+        raise ValueError(f"joints: no frame spans more than {span:.3g} m (all the joints at one point, such as all "
+                         f"zeros, is no body); expected a body of at least {limits.MIN_BODY_SPAN_M:g} m")
     return a
 
 
+def _frame_spans(a: np.ndarray, missing: np.ndarray) -> np.ndarray:
+    """The largest extent of each frame's seen joints (0 where fewer than two are seen)."""
+    lo = np.where(missing[..., None], np.inf, a).min(axis=1)
+    hi = np.where(missing[..., None], -np.inf, a).max(axis=1)
+    ext = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
+    return ext.max(axis=1)
+
+
 def _check_ground(ground) -> np.ndarray:
-    g = np.asarray(ground, dtype=np.float64).reshape(-1)
+    g = limits.real_array(ground, "ground").reshape(-1)
     if g.shape != (4,) or not np.isfinite(g).all():
         raise ValueError(f"ground must be 4 finite numbers (nx, ny, nz, d), got {ground!r}")
     n = np.linalg.norm(g[:3])
-    if n < 1e-9:
-        raise ValueError("ground normal is zero")
-    return g / n  # the plane n.p + d = 0 is the same after scaling
+    if not (np.isfinite(n) and n >= 1e-9):
+        raise ValueError(f"ground normal must be a non-zero, finite vector, got {ground!r}")
+    g = g / n  # the plane n.p + d = 0 is the same after scaling
+    if abs(g[3]) > limits.MAX_COORDINATE_M:
+        raise ValueError(f"ground: the plane lies {abs(g[3]):g} m from the origin; expected within "
+                         f"{limits.MAX_COORDINATE_M:g} m (nx, ny, nz, d in metres), got {ground!r}")
+    return g
 
 
 def _fill_gaps(a: np.ndarray) -> np.ndarray:
@@ -244,8 +266,10 @@ def estimate_ground(joints, fps: float = 30.0) -> np.ndarray:
 
 def fit_options(quality: str = "standard", options: dict | None = None) -> dict:
     """FitOptions for a quality preset (draft, standard, high) with `options` laid over it."""
-    if quality not in QUALITY:
+    if not isinstance(quality, str) or quality not in QUALITY:
         raise ValueError(f"unknown quality {quality!r}; expected one of {', '.join(QUALITY)}")
+    if options is not None and not isinstance(options, dict):
+        raise ValueError(f"options must be a dict of FitOptions fields, got {type(options).__name__}")
     merged = {k: dict(v) if isinstance(v, dict) else v for k, v in QUALITY[quality].items()}
     for k, v in (options or {}).items():
         merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
@@ -291,8 +315,9 @@ def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: 
     weights={...}, init={...}). Raises ValueError with what is wrong for bad input."""
     del seed
     a = check_joints(joints)
-    if not (np.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    fps = limits.check_fps(fps)
+    limits.check_frames(len(a), "joints")
+    limits.check_resampled_frames(len(a), fps, FIT_RATE, "joints")
     g = estimate_ground(a, fps) if isinstance(ground, str) and ground == "estimate" else _check_ground(ground)
     options = fit_options(quality, options)
     model, pose = load_prior(prior)
@@ -344,19 +369,24 @@ def check_keypoints2d(points, confidence=None, weights=None):
     """(points T x 22 x 2, confidence T x 22, weights 22) as float arrays, checked; points NaN and
     confidences 0 where a keypoint is missing. confidence defaults to 1 where points are finite,
     weights to 1 for every joint. Raises ValueError."""
-    p = np.asarray(points, dtype=np.float64)
+    p = limits.real_array(points, "keypoints")
     if p.ndim != 3 or p.shape[1:] != (22, 2):
         raise ValueError(f"keypoints must be T x 22 x 2 (SMPL-22 joints, pixels), got shape {p.shape}")
     if len(p) == 0:
         raise ValueError("keypoints: the track has no frames")
-    c = np.ones(p.shape[:2]) if confidence is None else np.asarray(confidence, dtype=np.float64)
+    c = np.ones(p.shape[:2]) if confidence is None else limits.real_array(confidence, "confidence")
     if c.shape != p.shape[:2]:
         raise ValueError(f"confidence must be T x 22 ({len(p)} x 22), got shape {c.shape}")
-    w = np.ones(22) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+    w = np.ones(22) if weights is None else limits.real_array(weights, "weights").reshape(-1)
     if w.shape != (22,) or not np.isfinite(w).all() or (w < 0).any():
         raise ValueError(f"weights must be 22 numbers >= 0, got shape {w.shape}")
     c = np.where(np.isfinite(c) & np.isfinite(p).all(axis=2), np.clip(np.nan_to_num(c), 0.0, 1.0), 0.0)
     p = np.where((c > 0)[..., None], p, np.nan)
+    far = np.nanmax(np.abs(p), initial=0.0)
+    if far > limits.MAX_PIXEL_COORDINATE:
+        t, j = np.argwhere(np.abs(p) == far)[0][:2]
+        raise ValueError(f"keypoints: frame {t}, joint {_native.JOINT_NAMES[j]} at {far:g} px; expected pixel "
+                         f"coordinates within {limits.MAX_PIXEL_COORDINATE:g}")
     if not ((c > 0) & (w > 0)).any():
         raise ValueError("keypoints: no joint with a weight is seen in any frame (all confidences are 0)")
     return p, c, w
@@ -374,18 +404,25 @@ def intrinsics_matrix(intrinsics=None, image_size=None) -> np.ndarray:
     """K from (fx, fy, cx, cy), or the default for an image of (width, height) pixels
     (grammar._native.default_intrinsics: focal length the larger side, centred)."""
     if intrinsics is not None:
-        f = np.asarray(intrinsics, dtype=np.float64).reshape(-1)
+        f = limits.real_array(intrinsics, "intrinsics").reshape(-1)
         if f.shape == (9,):
             f = f.reshape(3, 3)[[0, 1, 0, 1], [0, 1, 2, 2]]
-        if f.shape != (4,) or not np.isfinite(f).all() or f[0] <= 0 or f[1] <= 0:
-            raise ValueError(f"intrinsics must be fx, fy, cx, cy with positive focal lengths, got {intrinsics!r}")
+        if f.shape != (4,) or not np.isfinite(f).all():
+            raise ValueError(f"intrinsics must be fx, fy, cx, cy (pixels), got {intrinsics!r}")
+        for name, v in zip(("fx", "fy"), f[:2]):
+            if not limits.MIN_FOCAL_PX <= v <= limits.MAX_FOCAL_PX:
+                raise ValueError(f"intrinsics: focal length {name} = {v:g} px; expected {limits.MIN_FOCAL_PX:g} to "
+                                 f"{limits.MAX_FOCAL_PX:g} px")
+        for name, v in zip(("cx", "cy"), f[2:]):
+            if abs(v) > limits.MAX_PIXEL_COORDINATE:
+                raise ValueError(f"intrinsics: principal point {name} = {v:g} px; expected within "
+                                 f"{limits.MAX_PIXEL_COORDINATE:g} px")
         return np.array([[f[0], 0, f[2]], [0, f[1], f[3]], [0, 0, 1.0]])
     if image_size is None:
         raise ValueError("the camera is unknown: give the intrinsics (fx, fy, cx, cy) or the image size (W, H)")
-    size = np.asarray(image_size).reshape(-1)
-    if size.shape != (2,) or not (size > 0).all():
-        raise ValueError(f"image size must be two positive numbers W, H, got {image_size!r}")
-    return np.asarray(_native.default_intrinsics(int(size[0]), int(size[1])))
+    from .keypoints import check_image_size
+    width, height = check_image_size(image_size)
+    return np.asarray(_native.default_intrinsics(width, height))
 
 
 def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_size=None,
@@ -410,11 +447,11 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
         image_size = keypoints.image_size if image_size is None else image_size
     else:
         points, conf, w = check_keypoints2d(keypoints, confidence, weights)
-    fps = FIT_RATE if fps is None else float(fps)
-    if not (np.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    fps = FIT_RATE if fps is None else limits.check_fps(fps)
+    limits.check_frames(len(points), "keypoints")
+    limits.check_resampled_frames(len(points), fps, FIT_RATE, "keypoints")
     K = intrinsics_matrix(intrinsics, image_size)
-    if height is not None and not (np.isfinite(height) and 0.5 <= height <= 2.6):
+    if height is not None and not (np.isfinite(limits.number(height, "height")) and 0.5 <= height <= 2.6):
         raise ValueError(f"height must be the person's height in metres (0.5 to 2.6), got {height!r}")
     opts = fit_options(quality, options)
     init2d = dict(opts.pop("init2d", {}))

@@ -11,12 +11,13 @@ from . import _native
 
 def _cmd_data_build(args) -> int:
     from . import data
+    from .atomic import atomic_write, check_output_path
+    if args.report:
+        check_output_path(args.report, what="--report")
     summary = data.build(args.out, data_dir=args.data, force=args.force, workers=args.workers)
     if args.report:
-        os.makedirs(os.path.dirname(os.path.abspath(args.report)), exist_ok=True)
-        with open(args.report, "w") as f:
-            f.write(data.report(summary, "grammar data build" +
-                                f" --out {args.out} --report {args.report}") + _report_tail())
+        text = data.report(summary, "grammar data build" + f" --out {args.out} --report {args.report}") + _report_tail()
+        atomic_write(args.report, lambda f: f.write(text), mode="w")
         print(f"wrote {args.report}", file=sys.stderr)
     for split, s in summary["splits"].items():
         print(f"{split}: {s['clips']} clips, {s['frames']} frames, {s['hours']:.2f} h")
@@ -36,13 +37,18 @@ def _report_tail() -> str:
 
 def _cmd_data_convert(args) -> int:
     import numpy as np
+    from . import limits
+    from .atomic import atomic_write, check_output_path
     from .mocap import convert_bvh
-    cap = convert_bvh(args.bvh, fps=args.fps)
-    out = args.out if args.out.endswith(".npz") else args.out + ".npz"  # np.savez would add it
+    check_output_path(args.out)
+    out = check_output_path(args.out if args.out.endswith(".npz") else args.out + ".npz", ".npz")
+    fps = 0.0 if args.fps is None else limits.check_fps(args.fps, "--fps")
+    cap = convert_bvh(args.bvh, fps=fps)
     c = cap.clip
-    np.savez(out, trans=c.trans, root_orient=c.rotations[:, 0], pose_body=c.rotations[:, 1:].reshape(len(c), 63),
-             joints=c.joints, contacts=cap.contacts.astype(np.float32), offsets=c.offsets, fps=c.fps,
-             ground=np.array([0.0, 0.0, 1.0, 0.0]), joint_names=np.array(_native.JOINT_NAMES))
+    atomic_write(out, lambda f: np.savez(
+        f, trans=c.trans, root_orient=c.rotations[:, 0], pose_body=c.rotations[:, 1:].reshape(len(c), 63),
+        joints=c.joints, contacts=cap.contacts.astype(np.float32), offsets=c.offsets, fps=c.fps,
+        ground=np.array([0.0, 0.0, 1.0, 0.0]), joint_names=np.array(_native.JOINT_NAMES)))
     print(f"{args.bvh}: rig {cap.rig}, {len(c)} frames at {c.fps:g} Hz, mean retarget error "
           f"{100 * cap.fk_error.mean():.2f} cm -> {out}")
     return 0
@@ -75,6 +81,8 @@ def _cmd_train(args) -> int:
 
 def _cmd_sample(args) -> int:
     from . import rollout
+    from .atomic import check_output_path
+    check_output_path(args.out)
     out = rollout.sample_to_file(args.model, args.out, seconds=args.seconds, seed=args.seed, start=args.start,
                                 data=args.data, count=args.count, temperature=args.temperature)
     print(f"wrote {out}")
@@ -107,9 +115,13 @@ def _numbers(text: str | None, count: int, what: str):
 
 def _cmd_fit(args) -> int:
     import time
-    from . import api, tracks
+    from . import api, limits, tracks
+    from .atomic import check_output_path
     if (args.joints3d is None) == (args.keypoints2d is None):
         raise ValueError("give one track: --joints3d (3D joints) or --keypoints2d (2D keypoints, with --format)")
+    check_output_path(args.out, ".npz")  # before the fit, not after it
+    if args.fps is not None:
+        limits.check_fps(args.fps, "--fps")
     options = api.fit_options(args.quality)
     state = {"last": 0.0}
 
@@ -129,10 +141,11 @@ def _cmd_fit(args) -> int:
         from .keypoints import read_keypoints
         if args.format is None:
             raise ValueError("--keypoints2d needs --format (openpose, openpose25b, openpose18, coco17 or mediapipe)")
-        size = _numbers(args.image_size, 2, "--image-size")
-        kp = read_keypoints(args.keypoints2d, args.format, fps=args.fps or 30.0, person=args.person,
-                            camera=args.camera, image_size=tuple(int(v) for v in size) if size else None)
-        if args.fps:
+        from .keypoints import check_image_size
+        size = check_image_size(_numbers(args.image_size, 2, "--image-size"), "--image-size")
+        kp = read_keypoints(args.keypoints2d, args.format, fps=args.fps if args.fps is not None else 30.0,
+                            person=args.person, camera=args.camera, image_size=size)
+        if args.fps is not None:
             kp.fps = args.fps
         say(f"fit: {kp.num_frames} frames of {args.format} keypoints at {kp.fps:g} fps, prior {args.prior}, "
             f"quality {args.quality}")
@@ -144,8 +157,9 @@ def _cmd_fit(args) -> int:
         track = tracks.read_track(args.joints3d)
         ground = _parse_ground(args.ground)
         say(f"fit: {track.num_frames} frames at {track.fps:g} fps, prior {args.prior}, quality {args.quality}")
-        result = api.fit_joints3d(track.joints, args.fps or track.fps, ground=ground, prior=args.prior,
-                                  seed=args.seed, progress=progress, quality=args.quality)
+        fps = args.fps if args.fps is not None else track.fps
+        result = api.fit_joints3d(track.joints, fps, ground=ground, prior=args.prior, seed=args.seed,
+                                  progress=progress, quality=args.quality)
     result.save(args.out)
     t = result.timings
     print(f"wrote {args.out}: {result.num_frames} frames in {t.get('total', 0):.1f} s "
@@ -167,7 +181,7 @@ def parser() -> argparse.ArgumentParser:
     c = d.add_parser("convert", help="retarget one BVH file to an SMPL-22 .npz at 30 Hz, floor at z = 0")
     c.add_argument("bvh")
     c.add_argument("--out", required=True)
-    c.add_argument("--fps", type=float, default=0.0, help="the file's real frame rate, if its header is wrong")
+    c.add_argument("--fps", type=float, default=None, help="the file's real frame rate, if its header is wrong")
     c.set_defaults(func=_cmd_data_convert)
     t = sub.add_parser("train", help="train the motion model (GraMMaR or the HuMoR baseline) on the data set")
     t.add_argument("--data", default="build/data/motion_v1.grmd", help="data set file (grammar data build)")

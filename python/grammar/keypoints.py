@@ -37,7 +37,7 @@ import re
 
 import numpy as np
 
-from . import _native
+from . import _native, limits
 
 # Detector joint names, in each layout's order.
 LAYOUTS = {
@@ -146,10 +146,13 @@ def read_keypoints(path: str, format: str, fps: float = 30.0, person: int | None
                    camera: int | None = None, image_size=None) -> Keypoints2D:
     """Reads a 2D keypoint track (see the module's text) and maps it onto SMPL-22."""
     path = os.fspath(path)
-    if format not in LAYOUTS:
+    if not isinstance(format, str) or format not in LAYOUTS:
         raise ValueError(f"unknown keypoint format {format!r}; expected one of {', '.join(FORMATS)}")
-    if not (np.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    for name, value in (("person", person), ("camera", camera)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0):
+            raise ValueError(f"{name} must be a whole number, 0 or more, got {value!r}")
+    fps = limits.check_fps(fps)
+    size = check_image_size(image_size)
     if not os.path.exists(path):
         raise KeypointFormatError(f"{path}: no such file or folder")
     K = len(LAYOUTS[format])
@@ -159,27 +162,56 @@ def read_keypoints(path: str, format: str, fps: float = 30.0, person: int | None
         frames = _coco_json(path, K)
     elif path.lower().endswith(".csv"):
         frames, fps_file = _caliscope_csv(path, camera)
-        fps = fps_file or fps
+        if fps_file is not None:
+            try:
+                fps = limits.check_fps(fps_file, "the frame rate its frame_time column gives")
+            except ValueError as e:
+                raise KeypointFormatError(f"{path}: {e}") from None
     else:
-        frames = _mediapipe_json(path, K, image_size)
+        frames = _mediapipe_json(path, K, size)
     if not frames:
         raise KeypointFormatError(f"{path}: no frames")
     raw = _follow(frames, K, person, path)
     points, confidence, weights = to_smpl(raw, format)
     if not (confidence > 0).any():
         raise KeypointFormatError(f"{path}: no keypoint has a positive confidence in any frame")
-    size = tuple(int(v) for v in image_size) if image_size is not None else None
     return Keypoints2D(points, confidence, weights, raw, format, float(fps), size, path)
 
 
+def check_image_size(image_size, what: str = "image_size") -> tuple | None:
+    """(W, H) as whole pixels, checked: two numbers from 1 to limits.MAX_IMAGE_SIDE (None stays None)."""
+    if image_size is None:
+        return None
+    try:
+        size = limits.real_array(image_size, what).reshape(-1)
+    except ValueError:
+        size = np.array([])
+    if size.shape != (2,) or not (np.isfinite(size).all() and (size >= 1).all() and
+                                  (size <= limits.MAX_IMAGE_SIDE).all()):
+        raise ValueError(f"{what} must be two numbers W, H from 1 to {limits.MAX_IMAGE_SIDE} pixels, "
+                         f"got {image_size!r}")
+    return int(round(size[0])), int(round(size[1]))
+
+
 def _person_array(path: str, frame: int, values, K: int) -> np.ndarray:
-    a = np.asarray(values, dtype=np.float64)
+    """One person's K x 3 (x, y, confidence) from a list of 3K numbers, checked."""
+    if not isinstance(values, (list, tuple, np.ndarray)):
+        raise KeypointFormatError(f"{path}, frame {frame}: expected a list of {3 * K} numbers (x, y, confidence "
+                                  f"per keypoint), got {type(values).__name__}")
+    try:
+        a = limits.real_array(values, "keypoints")
+    except ValueError as e:
+        raise KeypointFormatError(f"{path}, frame {frame}: {e}") from None
     if a.size != 3 * K:
         raise KeypointFormatError(f"{path}, frame {frame}: expected {K} keypoints (x, y, confidence: {3 * K} "
                                   f"numbers), got {a.size} numbers")
     a = a.reshape(K, 3)
     if not np.isfinite(a).all():
         raise KeypointFormatError(f"{path}, frame {frame}: NaN or infinite keypoint values")
+    far = np.abs(a[:, :2]).max()
+    if far > limits.MAX_PIXEL_COORDINATE:
+        raise KeypointFormatError(f"{path}, frame {frame}: a keypoint at {far:g} px; expected pixel coordinates "
+                                  f"within {limits.MAX_PIXEL_COORDINATE:g}")
     return a
 
 
@@ -203,14 +235,15 @@ def _openpose_folder(path: str, K: int) -> list:
         numbered.append((int(digits[-1]) if digits else len(numbered), f))
     numbered.sort()
     first = numbered[0][0]
+    _check_span(path, "the frame numbers in its file names", first, numbered[-1][0])
     frames = [[] for _ in range(numbered[-1][0] - first + 1)]
     for number, f in numbered:
         data = _load_json(f)
         if not isinstance(data, dict) or not isinstance(data.get("people"), list):
             raise KeypointFormatError(f"{f}: no 'people' list (not an OpenPose keypoint file)")
-        for p in data["people"]:
-            if "pose_keypoints_2d" not in p:
-                raise KeypointFormatError(f"{f}: a person without 'pose_keypoints_2d'")
+        for k, p in enumerate(data["people"]):
+            if not isinstance(p, dict) or "pose_keypoints_2d" not in p:
+                raise KeypointFormatError(f"{f}: person {k} is {_shown(p)}, not an object with 'pose_keypoints_2d'")
             frames[number - first].append(_person_array(f, number, p["pose_keypoints_2d"], K))
     return frames
 
@@ -224,16 +257,19 @@ def _coco_json(path: str, K: int) -> list:
     if data and isinstance(data[0], dict) and "keypoints" in data[0] and "instances" not in data[0]:
         by_image: dict = {}
         for k, d in enumerate(data):
-            if "keypoints" not in d:
+            if not isinstance(d, dict) or "keypoints" not in d:
                 raise KeypointFormatError(f"{path}: detection {k} has no 'keypoints'")
-            by_image.setdefault(d.get("image_id", k), []).append(_person_array(path, d.get("image_id", k),
-                                                                                d["keypoints"], K))
+            image_id = _image_id(path, k, d.get("image_id", k))
+            by_image.setdefault(image_id, []).append(_person_array(path, image_id, d["keypoints"], K))
+        kinds = {isinstance(i, str) for i in by_image}
+        if len(kinds) > 1:
+            raise KeypointFormatError(f"{path}: image_id mixes numbers and text; expected one or the other")
         ids = sorted(by_image)
-        if all(isinstance(i, (int, float)) for i in ids):
-            ids_int = [int(i) for i in ids]
-            frames = [[] for _ in range(ids_int[-1] - ids_int[0] + 1)]
+        if kinds == {False}:  # numbers: frames by number, missing numbers are empty frames
+            _check_span(path, "image_id", ids[0], ids[-1])
+            frames = [[] for _ in range(ids[-1] - ids[0] + 1)]
             for i in ids:
-                frames[int(i) - ids_int[0]] = by_image[i]
+                frames[i - ids[0]] = by_image[i]
             return frames
         return [by_image[i] for i in ids]
     frames = []
@@ -243,6 +279,8 @@ def _coco_json(path: str, K: int) -> list:
             raise KeypointFormatError(f"{path}, frame {k}: no 'instances' list")
         people = []
         for inst in instances:
+            if not isinstance(inst, dict):
+                raise KeypointFormatError(f"{path}, frame {k}: an instance is {_shown(inst)}, not an object")
             try:
                 xy = np.asarray(inst["keypoints"], dtype=np.float64).reshape(K, 2)
                 scores = np.asarray(inst.get("keypoint_scores", np.ones(K)), dtype=np.float64).reshape(K)
@@ -261,13 +299,16 @@ def _mediapipe_json(path: str, K: int, image_size) -> list:
     frames = []
     for k, frame in enumerate(data):
         landmarks = frame.get("landmarks", frame.get("pose_landmarks")) if isinstance(frame, dict) else frame
-        if landmarks is None or len(landmarks) == 0:
+        if landmarks is None or (isinstance(landmarks, list) and len(landmarks) == 0):
             frames.append([])
             continue
+        if not isinstance(landmarks, list):
+            raise KeypointFormatError(f"{path}, frame {k}: expected a list of {K} landmarks or "
+                                      f"{{\"landmarks\": [...]}}, got {_shown(landmarks)}")
         try:
             a = np.array([[m["x"], m["y"], m.get("visibility", m.get("presence", 1.0))] for m in landmarks], float)
-        except (KeyError, TypeError):
-            raise KeypointFormatError(f"{path}, frame {k}: landmarks need 'x' and 'y'") from None
+        except (KeyError, TypeError, AttributeError, ValueError):
+            raise KeypointFormatError(f"{path}, frame {k}: landmarks need 'x' and 'y' numbers") from None
         if len(a) != K:
             raise KeypointFormatError(f"{path}, frame {k}: expected {K} landmarks, got {len(a)}")
         if np.nanmax(np.abs(a[:, :2])) <= 1.5:  # normalised coordinates
@@ -295,6 +336,12 @@ def _caliscope_csv(path: str, camera: int | None):
                                  float(r["img_loc_y"]), float(r["frame_time"]) if r.get("frame_time") else np.nan))
                 except (TypeError, ValueError):
                     raise KeypointFormatError(f"{path}, line {number}: not a number where one was expected") from None
+                if rows[-1][2] < 0:
+                    raise KeypointFormatError(f"{path}, line {number}: point_id {rows[-1][2]}; expected a landmark "
+                                              "number from 0 (MediaPipe's 0 to 32)")
+                if not np.isfinite(rows[-1][3:5]).all() or np.abs(rows[-1][3:5]).max() > limits.MAX_PIXEL_COORDINATE:
+                    raise KeypointFormatError(f"{path}, line {number}: img_loc ({rows[-1][3]:g}, {rows[-1][4]:g}) "
+                                              f"is not a pixel position within {limits.MAX_PIXEL_COORDINATE:g}")
     except OSError as e:
         raise KeypointFormatError(f"{path}: cannot read it ({e})") from None
     if not rows:
@@ -307,8 +354,11 @@ def _caliscope_csv(path: str, camera: int | None):
         camera = ports[0]
     if camera not in ports:
         raise KeypointFormatError(f"{path}: no camera {camera}; it holds {ports}")
-    a = a[(a[:, 0] == camera) & (a[:, 2] < 33)]
+    a = a[(a[:, 0] == camera) & (a[:, 2] < 33)]  # higher point_ids: hand or face landmarks
+    if not len(a):
+        raise KeypointFormatError(f"{path}: camera {camera} has no pose landmarks (point_id 0 to 32)")
     first, last = int(a[:, 1].min()), int(a[:, 1].max())
+    _check_span(path, "frame_index", first, last)
     frames = [[] for _ in range(last - first + 1)]
     raw = np.zeros((last - first + 1, 33, 3))
     seen = np.zeros(last - first + 1, bool)
@@ -325,6 +375,28 @@ def _caliscope_csv(path: str, camera: int | None):
     steps = steps[np.isfinite(steps) & (steps > 0)]
     fps = float(1.0 / np.median(steps)) if len(steps) else None
     return frames, fps
+
+
+def _check_span(path: str, what: str, first: int, last: int) -> None:
+    """Frames numbered first to last are allocated as a list: at most limits.MAX_FRAMES of them."""
+    if last - first + 1 > limits.MAX_FRAMES:
+        raise KeypointFormatError(f"{path}: {what} run from {first} to {last}, over the limit of "
+                                  f"{limits.MAX_FRAMES} frames")
+
+
+def _image_id(path: str, k: int, image_id):
+    """A COCO detection's image_id: a whole number or text."""
+    if isinstance(image_id, float) and image_id.is_integer():
+        image_id = int(image_id)
+    if isinstance(image_id, bool) or not isinstance(image_id, (int, str)):
+        raise KeypointFormatError(f"{path}: detection {k} has image_id {_shown(image_id)}; expected a whole "
+                                  "number or text")
+    return image_id
+
+
+def _shown(value) -> str:
+    text = json.dumps(value) if not isinstance(value, np.ndarray) else repr(value)
+    return text if len(text) <= 40 else text[:40] + "..."
 
 
 def _size(person: np.ndarray) -> float:

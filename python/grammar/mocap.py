@@ -10,7 +10,7 @@ import dataclasses
 
 import numpy as np
 
-from . import _native
+from . import _native, limits
 
 TARGET_FPS = 30.0
 
@@ -39,10 +39,22 @@ MIN_SEGMENT_S = 0.5     # shorter glitch-free pieces are dropped (training windo
 def convert_bvh(path: str, fps: float = 0.0, target_fps: float = TARGET_FPS) -> CaptureClip:
     """Converts one BVH file. ``fps`` overrides the header's frame rate (0: trust the header).
 
-    Raises ``grammar.FileFormatError`` for malformed files and unknown rigs."""
+    Raises ``grammar.FileFormatError`` for malformed files and unknown rigs, ValueError for a frame
+    rate or length outside grammar.limits."""
+    fps = 0.0 if limits.number(fps, "fps") == 0 else limits.check_fps(fps)
     motion = _native.read_bvh(path)
+    if fps == 0.0:
+        try:
+            limits.check_fps(1.0 / motion.frame_time, "the frame rate its Frame Time gives")
+        except ValueError as e:
+            raise _native.FileFormatError(f"{path}: {e}") from None
     rt = _native.retarget_bvh(motion, fps=fps)
     clip = rt.clip
+    try:
+        limits.check_frames(len(clip), "the motion")
+        limits.check_resampled_frames(len(clip), clip.fps, target_fps, "the motion")
+    except ValueError as e:
+        raise _native.FileFormatError(f"{path}: {e}") from None
     floor = _native.estimate_floor(clip)
     clip = _native.shift_vertically(clip, -floor)
     source = rt.source_joints.copy()

@@ -173,15 +173,24 @@ def sample_to_file(model_path: str, out: str, seconds: float = 5.0, seed: int = 
                    data: str | None = None, count: int = 1, temperature: float = 0.0) -> str:
     """`grammar sample`: generate `count` motions of `seconds` from real initial states, on the
     subject's skeleton (see rollout's offsets)."""
-    if seconds <= 0 or seconds > 3600:
-        raise ValueError(f"seconds: expected (0, 3600], got {seconds}")
-    model = _native.MotionModel.load(model_path)
+    from . import limits
+    from .atomic import atomic_write, check_output_path
+    seconds = limits.number(seconds, "seconds")
+    if not 0 < seconds <= 3600:
+        raise ValueError(f"seconds: expected a duration in (0, 3600], got {seconds!r}")
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
+        raise ValueError(f"count: expected a whole number of motions, 1 or more, got {count!r}")
     steps = max(1, int(round(seconds * 30)))
+    limits.check_frames(count * steps, f"count {count} x {seconds:g} seconds")
+    temperature = limits.number(temperature, "temperature")
+    if not 0 <= temperature <= 10:
+        raise ValueError(f"temperature: expected a scale from 0 to 10, got {temperature!r}")
+    check_output_path(out, what="out")
+    out = check_output_path(out if out.endswith(".npz") else out + ".npz", ".npz", what="out")
+    model = _native.MotionModel.load(model_path)
     rng = np.random.default_rng(seed)
     if start:
-        with np.load(start) as f:
-            rotations = np.concatenate([f["root_orient"][:, None], f["pose_body"].reshape(-1, 21, 3)], axis=1)
-            clip = _native.MotionClip(float(f["fps"]), f["offsets"], f["trans"], rotations)
+        clip = _start_clip(start)
         if abs(clip.fps - 30.0) > 1e-6:
             clip = _native.resample(clip, 30.0)
         if len(clip) < 3:
@@ -203,13 +212,25 @@ def sample_to_file(model_path: str, out: str, seconds: float = 5.0, seed: int = 
             offs.append(c.offsets)
         x0, g0, offsets = np.concatenate(xs), np.concatenate(gs), np.stack(offs)
     r = rollout(model, x0, g0, steps, seed=seed, temperature=temperature, offsets=offsets)
-    out = out if out.endswith(".npz") else out + ".npz"
-    os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
     poses = [to_pose(r, b) for b in range(count)]
     fields = poses[0] if count == 1 else {k: np.stack([p[k] for p in poses])
                                           for k in ("trans", "root_orient", "pose_body", "joints", "contacts",
                                                     "interaction")}
     fields.update(ground=np.array([0.0, 0.0, 1.0, 0.0]), fps=30.0, joint_names=np.array(_native.JOINT_NAMES),
                   model=os.path.basename(model_path), seed=seed)
-    np.savez(out, **fields)
+    atomic_write(out, lambda f: np.savez(f, **fields))
     return out
+
+
+def _start_clip(start: str):
+    """The motion of a --start file: a result of `grammar data convert` or `grammar fit`."""
+    from .tracks import read_track
+    if str(start).lower().endswith(".bvh"):
+        raise ValueError(f"{start}: a BVH file; convert it first (grammar data convert {start} --out START.npz)")
+    track = read_track(start)
+    if not track.is_result:
+        raise ValueError(f"{start}: joints only; an initial state needs a motion file with trans, root_orient, "
+                         "pose_body and offsets (`grammar data convert` or `grammar fit` writes one)")
+    r = track.result
+    rotations = np.concatenate([r.root_orient[:, None], r.pose_body.reshape(-1, 21, 3)], axis=1)
+    return _native.MotionClip(r.fps, r.offsets, r.trans, rotations)

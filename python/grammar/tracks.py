@@ -19,10 +19,13 @@ import os
 
 import numpy as np
 
-from . import _native
+from . import _native, limits
 
 DEFAULT_FPS = 30.0
 _RESULT_FIELDS = ("trans", "root_orient", "pose_body", "offsets")
+# Arrays of a track or result file that must hold numbers (checked before any is used).
+_NUMERIC_FIELDS = _RESULT_FIELDS + ("joints", "fps", "contacts", "interaction", "ground", "initial_joints",
+                                    "bone_lengths", "camera_K", "camera_R", "camera_t")
 
 
 class TrackFormatError(ValueError):
@@ -59,9 +62,11 @@ def read_track(path: str, fps: float | None = None) -> Track:
     else:
         raise TrackFormatError(f"{path}: unknown track format {ext or '(no extension)'!r}; expected .npz or .csv")
     if fps is not None:
-        if not (np.isfinite(fps) and fps > 0):
-            raise TrackFormatError(f"{path}: fps must be a positive number, got {fps!r}")
-        track.fps = float(fps)
+        try:
+            fps = limits.check_fps(fps)
+        except ValueError as e:
+            raise TrackFormatError(f"{path}: {e}") from None
+        track.fps = fps
         if track.result is not None:
             track.result.fps = float(fps)
     return track
@@ -72,11 +77,18 @@ def _read_npz(path: str) -> Track:
         with np.load(path, allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
     except Exception as e:  # zipfile.BadZipFile, ValueError (pickled arrays), OSError
-        raise TrackFormatError(f"{path}: not a readable .npz file ({e})") from None
+        raise TrackFormatError(f"{path}: not a readable .npz file ({_npz_problem(e)})") from None
+    for name in _NUMERIC_FIELDS:
+        if name in data:
+            try:
+                limits.real_array(data[name], repr(name))
+            except ValueError as e:
+                raise TrackFormatError(f"{path}: {e}") from None
     fps = _fps_field(path, data)
     if all(k in data for k in _RESULT_FIELDS):
         from .api import FitResult
         try:
+            limits.check_frames(len(np.atleast_1d(data["trans"])), "the result")
             result = FitResult.from_arrays(data, fps)
         except ValueError as e:
             raise TrackFormatError(f"{path}: {e}") from None
@@ -95,12 +107,17 @@ def _fps_field(path: str, data: dict) -> float:
     if "fps" not in data:
         return DEFAULT_FPS
     try:
-        fps = float(np.asarray(data["fps"]).reshape(-1)[0])
-    except (ValueError, IndexError, TypeError):
-        raise TrackFormatError(f"{path}: 'fps' is not a number: {data['fps']!r}") from None
-    if not (np.isfinite(fps) and fps > 0):
-        raise TrackFormatError(f"{path}: 'fps' must be positive, got {fps}")
-    return fps
+        return limits.check_fps(data["fps"], "'fps'")
+    except ValueError as e:
+        raise TrackFormatError(f"{path}: {e}") from None
+
+
+def _npz_problem(e: Exception) -> str:
+    """What np.load's error means, in words (its pickle message speaks of allow_pickle)."""
+    text = str(e)
+    if "pickle" in text.lower():
+        return "it holds pickled Python objects, which are never loaded; save plain arrays"
+    return text or type(e).__name__
 
 
 def _read_csv(path: str) -> Track:
@@ -122,8 +139,10 @@ def _read_csv(path: str) -> Track:
                     fps = float(value)
                 except ValueError:
                     raise TrackFormatError(f"{path}, line {number}: fps {value.strip()!r} is not a number") from None
-                if not (np.isfinite(fps) and fps > 0):
-                    raise TrackFormatError(f"{path}, line {number}: fps must be positive, got {fps}")
+                try:
+                    fps = limits.check_fps(fps)
+                except ValueError as e:
+                    raise TrackFormatError(f"{path}, line {number}: {e}") from None
             continue
         rows.append((number, next(csv.reader([line]))))
     if not rows:
@@ -176,6 +195,7 @@ def _is_number(s: str) -> bool:
 def _checked(path: str, joints: np.ndarray) -> np.ndarray:
     from .api import check_joints
     try:
+        limits.check_frames(len(joints), "the track")
         return check_joints(joints)
     except ValueError as e:
         raise TrackFormatError(f"{path}: {e}") from None
