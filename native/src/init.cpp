@@ -156,6 +156,8 @@ InitResult fit_initial(const RowMatrix& observed, double fps, const PosePrior& p
   if (prior.dim() != 3 * kNumBodyJoints) throw InvalidArgument("pose prior must be over 63 numbers");
   if (!(o.joint_sigma > 0 && o.translation_smoothness > 0 && o.rotation_smoothness > 0 && o.chunk_frames >= 3))
     throw InvalidArgument("initialiser options: sigmas must be positive and chunks at least 3 frames");
+  if (o.max_iterations < 0)  // Ceres would refuse the solve and leave the first guess
+    throw InvalidArgument("initialiser options: max_iterations must be >= 0, got " + std::to_string(o.max_iterations));
   // A joint counts as missing when any of its coordinates is NaN; infinities are errors.
   RowMatrix obs = observed;
   for (int t = 0; t < T; ++t)
@@ -212,6 +214,9 @@ MotionClip clean_contacts(const MotionClip& clip, const RowMatrix& contacts, con
                           std::to_string(contacts.rows()) + " x " + std::to_string(contacts.cols()));
   if (!(o.stay_sigma > 0 && o.contact_sigma > 0 && o.slide_sigma > 0 && o.chunk_frames >= 3))
     throw InvalidArgument("contact clean-up options: sigmas must be positive and chunks at least 3 frames");
+  if (o.max_iterations < 0)
+    throw InvalidArgument("contact clean-up options: max_iterations must be >= 0, got " +
+                          std::to_string(o.max_iterations));
   // Rotations as a continuous path (nearest_axis_angle).
   RowMatrix rotations = clip.rotations;
   for (int t = 1; t < T; ++t)

@@ -242,6 +242,8 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
   if (!(o.pixel_sigma > 0 && o.refine_sigma >= 0 && o.translation_smoothness > 0 && o.rotation_smoothness > 0 && o.chunk_frames >= 3 &&
         o.height >= 0))
     throw InvalidArgument("2D initialiser options: sigmas must be positive, the height not negative, chunks >= 3");
+  if (o.max_iterations < 0)
+    throw InvalidArgument("2D initialiser options: max_iterations must be >= 0, got " + std::to_string(o.max_iterations));
   RowMatrix conf = confidence;
   for (int t = 0; t < T; ++t)
     for (int j = 0; j < kNumJoints; ++j) {

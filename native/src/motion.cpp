@@ -108,8 +108,8 @@ std::vector<double> sample_times(int frames_in, double fps_in, double fps_out) {
 }
 
 void check_rates(int frames, double fps_in, double fps_out) {
-  if (!(fps_in > 0) || !(fps_out > 0))
-    throw InvalidArgument("frame rates must be positive, got " + std::to_string(fps_in) + " and " +
+  if (!(fps_in > 0) || !(fps_out > 0) || !std::isfinite(fps_in) || !std::isfinite(fps_out))
+    throw InvalidArgument("frame rates must be positive and finite, got " + std::to_string(fps_in) + " and " +
                           std::to_string(fps_out));
   if (frames < 1) throw InvalidArgument("cannot resample an empty clip");
 }

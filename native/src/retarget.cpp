@@ -237,6 +237,9 @@ Rig detect_rig(const BvhMotion& motion) {
 }
 
 RetargetResult retarget_bvh(const BvhMotion& motion, const RetargetOptions& options) {
+  if (!(options.fps >= 0) || !std::isfinite(options.fps))  // inf crashed the resampling below
+    throw InvalidArgument("retarget: fps must be 0 (the header's rate) or a positive frame rate, got " +
+                          std::to_string(options.fps));
   RetargetResult result;
   result.rig = detect_rig(motion);
   const RigSpec& spec = spec_of(result.rig);

@@ -337,6 +337,15 @@ TEST(Initialiser, OneFrameAndBadInput) {
   RowMatrix inf = one;
   inf(0, 4) = std::numeric_limits<double>::infinity();
   EXPECT_THROW(fit_initial(inf, 30.0, PosePrior::standard_normal()), InvalidArgument);
+  // Ceres refuses max_iterations < 0 ("Invalid configuration") and the first guess came back.
+  InitOptions negative;
+  negative.max_iterations = -1;
+  try {
+    fit_initial(one, 30.0, PosePrior::standard_normal(), negative);
+    ADD_FAILURE() << "no InvalidArgument for max_iterations -1";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("max_iterations must be >= 0, got -1"), std::string::npos) << e.what();
+  }
 }
 
 TEST(Initialiser, StopsWhenTheCallbackSaysSo) {
@@ -404,6 +413,9 @@ TEST(ContactCleanup, KeepsCleanMotionThroughHalfTurnsAndWithoutContactsLeavesItA
   ContactCleanupOptions bad;
   bad.slide_sigma = 0;
   EXPECT_THROW(clean_contacts(truth, walk()->contacts.topRows(150), bad), InvalidArgument);
+  ContactCleanupOptions negative;
+  negative.max_iterations = -1;
+  EXPECT_THROW(clean_contacts(truth, walk()->contacts.topRows(150), negative), InvalidArgument);
 }
 
 }  // namespace

@@ -192,6 +192,16 @@ def test_data_convert_bad_fps(tmp_path, capsys, fps):
               parts=["--fps must be a frame rate from 1 to 1000 Hz", fps])
 
 
+def test_native_frame_rates_must_be_finite():
+    """`--fps inf` reached the native retargeting, whose resampling then crashed (a segfault)."""
+    motion = grammar.read_bvh(str(BANDAI))
+    with pytest.raises(ValueError, match="retarget: fps must be 0 .* or a positive frame rate, got inf"):
+        grammar.retarget_bvh(motion, fps=float("inf"))
+    clip = grammar.retarget_bvh(motion).clip
+    with pytest.raises(ValueError, match="frame rates must be positive and finite"):
+        grammar.resample(clip, float("inf"))
+
+
 @pytest.mark.parametrize("fps", ["0", "-30", "nan"])
 def test_fit_bad_fps(track_npz, tmp_path, capsys, fps):
     cli_error(capsys, "fit", "--joints3d", track_npz, "--fps", fps, "--out", tmp_path / "fit.npz", "--quiet",
