@@ -20,6 +20,7 @@
 // to about 1e-9 instead of being swamped by float rounding. Weight files stay float32.
 #pragma once
 
+#include <cstdint>
 #include <random>
 #include <string>
 #include <vector>
@@ -111,6 +112,8 @@ class Mlp {
  public:
   Mlp() = default;
   Mlp(const MlpConfig& config, const std::string& name);
+  // How many numbers (weights, biases, norm gains) an Mlp of this configuration holds.
+  static std::int64_t parameter_count(const MlpConfig& config);
   // He initialisation; the output layer's weights are scaled by output_gain.
   void init(std::mt19937& rng, Scalar output_gain = 1);
 
