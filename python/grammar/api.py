@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tempfile
 from typing import Callable
 
 import numpy as np
 
 from . import _native, limits
+from .atomic import atomic_write
 
 FIT_RATE = 30.0
 PRIORS = ("grammar", "humor", "none")
@@ -201,7 +201,7 @@ class FitResult:
                    **_window_records(data))
 
     def save(self, path: str) -> None:
-        """Writes the result as .npz with DESIGN.md's fields, atomically (write_npz_atomically)."""
+        """Writes the result as .npz with DESIGN.md's fields, atomically (grammar.atomic)."""
         camera = {}
         if self.camera_R is not None:
             camera = dict(camera_K=self.camera_K, camera_R=self.camera_R, camera_t=self.camera_t,
@@ -209,12 +209,12 @@ class FitResult:
         if self.window_kept is not None:
             camera.update(window_kept=np.asarray(self.window_kept, dtype=bool),
                           window_reason=np.array(list(self.window_reason), dtype=np.str_))
-        write_npz_atomically(path, **camera, trans=self.trans, root_orient=self.root_orient, pose_body=self.pose_body, joints=self.joints,
+        atomic_write(path, lambda f: np.savez(f, **camera, trans=self.trans, root_orient=self.root_orient, pose_body=self.pose_body, joints=self.joints,
                  contacts=self.contacts, interaction=self.interaction, ground=self.ground,
                  bone_lengths=self.bone_lengths, offsets=self.offsets, fps=np.float64(self.fps),
                  joint_names=np.array(_native.JOINT_NAMES), contact_joint_names=np.array(
                      [_native.JOINT_NAMES[j] for j in _native.CONTACT_JOINTS]),
-                 initial_joints=self.initial, prior=np.array(self.prior), cancelled=np.bool_(self.cancelled))
+                 initial_joints=self.initial, prior=np.array(self.prior), cancelled=np.bool_(self.cancelled)))
 
 
 def _window_records(data) -> dict:
@@ -230,29 +230,6 @@ def _window_records(data) -> dict:
         raise ValueError(f"'window_reason' must be one string per window ({len(kept)}), got {reason.dtype} "
                          f"of shape {reason.shape}")
     return dict(window_kept=kept, window_reason=tuple(str(r) for r in reason))
-
-
-def write_npz_atomically(path: str, **arrays) -> None:
-    """np.savez to path (exactly: no .npz added) through a temporary file of a unique name in the
-    same folder, renamed over path when complete: readers see the old file or the new one, two
-    writers never share a temporary file, and a failed write leaves nothing behind."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.", suffix=".tmp.npz")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make results private to their writer
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def check_joints(joints) -> np.ndarray:
