@@ -12,18 +12,14 @@ endif()
 option(GRAMMAR_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(GRAMMAR_BUILD_PYTHON "Build the pybind11 module" OFF)
 option(GRAMMAR_SANITIZE "Build with address and undefined-behaviour sanitizers" OFF)
-option(GRAMMAR_NATIVE_ARCH "Tune for this machine (-march=native); off for portable wheels" OFF)
+option(GRAMMAR_NATIVE_ARCH "Tune for this machine (-march=native), for local benchmarks" OFF)
 
 add_compile_options(-Wall -Wextra -Wpedantic)
 if(GRAMMAR_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer)
   add_link_options(-fsanitize=address,undefined)
 endif()
-if(GRAMMAR_NATIVE_ARCH)
-  # AVX2/AVX-512 for Eigen's products (the trainer is 2-3x faster). GCC 12 warns falsely about
-  # Eigen's AVX-512 reductions under -Wall.
-  add_compile_options(-march=native -Wno-maybe-uninitialized -Wno-uninitialized -Wno-array-bounds)
-endif()
+include(cmake/grammar_arch.cmake)  # GRAMMAR_ARCH, the shipped CPU baseline
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED)

@@ -8,3 +8,8 @@ install(TARGETS _native DESTINATION grammar)
 # The shipped weights travel with the package (grammar.models_dir() finds them there).
 install(FILES ${PROJECT_SOURCE_DIR}/models/grammar.grmw ${PROJECT_SOURCE_DIR}/models/humor.grmw
               ${PROJECT_SOURCE_DIR}/models/pose_prior.grmw DESTINATION grammar/models)
+# The CPU level it was compiled for (GRAMMAR_MARCH, cmake/grammar_arch.cmake), which grammar/_cpu.py
+# checks before the module loads.
+file(GENERATE OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/_arch.py CONTENT
+     "# Written by python/CMakeLists.txt: the -march grammar._native was compiled for.\nMARCH = \"${GRAMMAR_MARCH}\"\n")
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/_arch.py DESTINATION grammar)

@@ -12,7 +12,15 @@ rotations as axis-angle (root orientation first, then the 21 local joint rotatio
     >>> model = grammar.MotionModel.load("models/grammar.grmw")  # the trained motion prior
     >>> mean, log_var = model.prior_motion(x_prev)              # B x 339 states in, B x 48 out
 """
-from ._native import (  # noqa: F401
+from . import _cpu
+
+try:
+    from ._arch import MARCH as _MARCH  # written by the build: the -march it compiled for
+except ImportError:  # a checkout without a build: nothing to check against
+    _MARCH = None
+_cpu.check(_MARCH)
+
+from ._native import (  # noqa: E402, F401
     CONTACT_JOINTS,
     INTERACTION_STATE_SIZE,
     JOINT_NAMES,
