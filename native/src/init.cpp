@@ -126,7 +126,6 @@ bool solve(const RowMatrix& obs, const PosePrior& prior, const InitOptions& o, c
   }
   ceres::Solver::Options options;
   options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
-  options.sparse_linear_algebra_library_type = ceres::EIGEN_SPARSE;  // not SuiteSparse
   options.max_num_iterations = o.max_iterations;
   options.num_threads = std::max(1, o.threads);
   options.function_tolerance = o.function_tolerance;
@@ -274,7 +273,6 @@ MotionClip clean_contacts(const MotionClip& clip, const RowMatrix& contacts, con
     problem.SetParameterBlockConstant(offsets);
     ceres::Solver::Options options;
     options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
-    options.sparse_linear_algebra_library_type = ceres::EIGEN_SPARSE;  // not SuiteSparse
     options.max_num_iterations = o.max_iterations;
     options.logging_type = ceres::SILENT;
     ceres::Solver::Summary summary;

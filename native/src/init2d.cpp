@@ -292,7 +292,6 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
         if (problem.HasParameterBlock(b)) problem.SetParameterBlockConstant(b);
     ceres::Solver::Options options;
     options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
-    options.sparse_linear_algebra_library_type = ceres::EIGEN_SPARSE;  // not SuiteSparse
     options.max_num_iterations = o.max_iterations;
     options.logging_type = ceres::SILENT;
     Progress progress;
