@@ -16,7 +16,7 @@ wheel_name=$(sed -n 's|^wheels = \["./wheels/\(.*\)"\]|\1|p' addon/grammar_blend
 plat=${wheel_name##*-}; plat=${plat%.whl}  # e.g. manylinux_2_36_x86_64
 rm -rf "$out/stage" "$out/raw" "$out/wheels" && mkdir -p "$out/raw" "$out/wheels"
 "$PY" -m pip wheel -q --disable-pip-version-check --no-deps --no-build-isolation -w "$out/raw" .
-"$PY" -m auditwheel repair -q --plat "$plat" -w "$out/wheels" "$out"/raw/*.whl
+"$PY" -m auditwheel repair --plat "$plat" -w "$out/wheels" "$out"/raw/*.whl
 [ -f "$out/wheels/$wheel_name" ] || { echo "build_addon: auditwheel made $(ls "$out/wheels"), the manifest names $wheel_name" >&2; exit 1; }
 
 "$PY" - "$out" "$version" "$wheel_name" <<'PY'
