@@ -361,8 +361,9 @@ void write_weight_file(const std::string& path, const WeightFile& file) {
   }
 }
 
-WeightFile read_weight_file(const std::string& path) {
-  const std::string data = read_all(path);
+WeightFile read_weight_file(const std::string& path) { return parse_weight_file(read_all(path), path); }
+
+WeightFile parse_weight_file(const std::string& data, const std::string& path) {
   if (data.empty()) throw FileError(path, 0, "the file is empty, not a GraMMaR weight file");
   if (data.size() < sizeof kMagic && std::memcmp(data.data(), kMagic, data.size()) == 0)
     throw FileError(path, 0, "truncated: " + bytes(data.size()) + " is too short for a GraMMaR weight file");

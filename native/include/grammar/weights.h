@@ -58,6 +58,8 @@ void write_weight_file(const std::string& path, const WeightFile& file);
 // anything the writer refuses (empty or duplicate names, non-UTF-8 text, non-finite values),
 // a checksum mismatch, and bytes after the checksum.
 WeightFile read_weight_file(const std::string& path);
+// The same checks on a weight file's bytes held in memory; `path` names them in errors.
+WeightFile parse_weight_file(const std::string& data, const std::string& path);
 
 // CRC-32 with the zlib / IEEE 802.3 polynomial; pass a previous result as `crc` to continue it
 // (crc32(b, nb, crc32(a, na)) == crc32 of a then b), as zlib.crc32(data, value) does.
