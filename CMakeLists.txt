@@ -25,6 +25,12 @@ if(GRAMMAR_NATIVE_ARCH)
   add_compile_options(-march=native -Wno-maybe-uninitialized -Wno-uninitialized -Wno-array-bounds)
 endif()
 
+option(GRAMMAR_FUZZ "Build only the libFuzzer harnesses of native/fuzz (clang, its own build folder)" OFF)
+if(GRAMMAR_FUZZ)
+  add_subdirectory(native/fuzz)
+  return()
+endif()
+
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED)
 find_package(Ceres 2.0 REQUIRED)
