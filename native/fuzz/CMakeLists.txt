@@ -14,7 +14,8 @@ set(src ${PROJECT_SOURCE_DIR}/native/src)
 add_library(grammar_fuzz_readers STATIC ${src}/bvh.cpp ${src}/weights.cpp ${src}/rotation.cpp)
 target_include_directories(grammar_fuzz_readers PUBLIC ${PROJECT_SOURCE_DIR}/native/include)
 target_link_libraries(grammar_fuzz_readers PUBLIC Eigen3::Eigen)
-target_compile_options(grammar_fuzz_readers PRIVATE ${GRAMMAR_FUZZ_FLAGS} -fsanitize=fuzzer-no-link -Wno-unknown-pragmas)
+target_compile_options(grammar_fuzz_readers PRIVATE ${GRAMMAR_FUZZ_FLAGS} -fsanitize=fuzzer-no-link
+                       -Wno-unknown-pragmas -Wno-unused-variable)  # OpenMP pragmas and their if() flags
 
 foreach(target fuzz_bvh fuzz_weights)
   add_executable(${target} ${target}.cpp)

@@ -345,6 +345,10 @@ void parse_motion(Lexer& lex, int num_channels, BvhMotion* m) {
     lex.fail(time_token.line, "expected a positive Frame Time in seconds, got " + describe(time_token));
   }
   m->frame_time = frame_time;
+  if (num_channels == 0 && num_frames > 0) {  // no values bound them: forward kinematics would allocate them all
+    lex.fail(frames_token.line, "the hierarchy has no channels, so its " + std::to_string(num_frames) +
+                                    " frames hold no motion");
+  }
 
   const size_t expected = static_cast<size_t>(num_frames) * static_cast<size_t>(num_channels);
   std::vector<double> values;
