@@ -295,7 +295,7 @@ def _caliscope_csv(path: str, camera: int | None):
                                  float(r["img_loc_y"]), float(r["frame_time"]) if r.get("frame_time") else np.nan))
                 except (TypeError, ValueError):
                     raise KeypointFormatError(f"{path}, line {number}: not a number where one was expected") from None
-    except OSError as e:
+    except (OSError, UnicodeDecodeError) as e:
         raise KeypointFormatError(f"{path}: cannot read it ({e})") from None
     if not rows:
         raise KeypointFormatError(f"{path}: no rows")
