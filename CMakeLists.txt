@@ -21,6 +21,12 @@ if(GRAMMAR_SANITIZE)
 endif()
 include(cmake/grammar_arch.cmake)  # GRAMMAR_ARCH, the shipped CPU baseline
 
+option(GRAMMAR_FUZZ "Build only the libFuzzer harnesses of native/fuzz (clang, its own build folder)" OFF)
+if(GRAMMAR_FUZZ)
+  add_subdirectory(native/fuzz)
+  return()
+endif()
+
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED)
 find_package(Ceres 2.0 REQUIRED)

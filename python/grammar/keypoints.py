@@ -342,7 +342,7 @@ def _caliscope_csv(path: str, camera: int | None):
                 if not np.isfinite(rows[-1][3:5]).all() or np.abs(rows[-1][3:5]).max() > limits.MAX_PIXEL_COORDINATE:
                     raise KeypointFormatError(f"{path}, line {number}: img_loc ({rows[-1][3]:g}, {rows[-1][4]:g}) "
                                               f"is not a pixel position within {limits.MAX_PIXEL_COORDINATE:g}")
-    except OSError as e:
+    except (OSError, UnicodeDecodeError) as e:
         raise KeypointFormatError(f"{path}: cannot read it ({e})") from None
     if not rows:
         raise KeypointFormatError(f"{path}: no rows")
