@@ -29,3 +29,9 @@ if(NOT GRAMMAR_MARCH MATCHES "^x86-64(-v2)?$")
   # GCC 12 warns falsely about Eigen's AVX2/AVX-512 reductions under -Wall.
   add_compile_options(-Wno-maybe-uninitialized -Wno-uninitialized -Wno-array-bounds)
 endif()
+# Debian's libceres.a, linked into every binary, is compiled for plain x86-64 (SSE2), where Eigen
+# aligns its arrays to 16 bytes; under AVX it would align ours to 32. Eigen's inline allocators and
+# fixed-size layouts from both sides then meet in one binary (the linker keeps one copy of each
+# inline function), so memory that one side allocated can be freed by the other: a fit with Ceres's
+# EIGEN_SPARSE solver aborted with "double free or corruption". One alignment on both sides.
+add_compile_definitions(EIGEN_MAX_ALIGN_BYTES=16)

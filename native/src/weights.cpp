@@ -11,10 +11,8 @@
 #include <system_error>
 #include <unordered_set>
 
-#if defined(__unix__) || defined(__APPLE__)
+#include <sys/stat.h>  // POSIX: mkstemp, fchmod, fsync for the atomic write
 #include <unistd.h>
-#define GRAMMAR_HAVE_FSYNC 1
-#endif
 
 #include "grammar/errors.h"
 
@@ -197,16 +195,22 @@ std::string serialize(const WeightFile& f) {
   return out;
 }
 
-// Writes bytes to a new file at `tmp` and flushes them to disk; returns errno, or 0.
-int write_and_sync(const std::string& tmp, const std::string& bytes) {
-  std::FILE* f = std::fopen(tmp.c_str(), "wb");
-  if (!f) return errno ? errno : EIO;
+// Writes bytes to a new file of a unique name beside `path` (path.XXXXXX, so that two writers of
+// the same file never share one) and flushes them to disk; sets *tmp to its name; returns errno, or 0.
+int write_and_sync(const std::string& path, const std::string& bytes, std::string* tmp) {
+  std::string name = path + ".XXXXXX";
+  const int fd = ::mkstemp(name.data());
+  if (fd < 0) return errno ? errno : EIO;
+  *tmp = name;
   int err = 0;
-  if (std::fwrite(bytes.data(), 1, bytes.size(), f) != bytes.size() || std::fflush(f) != 0) err = errno ? errno : EIO;
-#ifdef GRAMMAR_HAVE_FSYNC
-  if (!err && ::fsync(fileno(f)) != 0) err = errno ? errno : EIO;
-#endif
-  if (std::fclose(f) != 0 && !err) err = errno ? errno : EIO;
+  for (std::size_t done = 0; !err && done < bytes.size();) {
+    const ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
+    if (n < 0 && errno != EINTR) err = errno ? errno : EIO;
+    if (n > 0) done += static_cast<std::size_t>(n);
+  }
+  if (!err && ::fchmod(fd, 0644) != 0) err = errno ? errno : EIO;  // mkstemp's 0600 would hide it
+  if (!err && ::fsync(fd) != 0) err = errno ? errno : EIO;
+  if (::close(fd) != 0 && !err) err = errno ? errno : EIO;
   return err;
 }
 
@@ -347,11 +351,11 @@ void write_weight_file(const std::string& path, const WeightFile& file) {
   if (!problem.empty()) throw InvalidArgument("write_weight_file " + path + ": " + problem);
 
   const std::string bytes = serialize(file);
-  const std::string tmp = path + ".tmp";
+  std::string tmp;
   std::error_code ignored;
-  if (const int err = write_and_sync(tmp, bytes)) {
-    std::filesystem::remove(tmp, ignored);
-    throw FileError(path, 0, "cannot write " + tmp + ": " + error_text(err));
+  if (const int err = write_and_sync(path, bytes, &tmp)) {
+    if (!tmp.empty()) std::filesystem::remove(tmp, ignored);
+    throw FileError(path, 0, "cannot write " + (tmp.empty() ? path + ".XXXXXX" : tmp) + ": " + error_text(err));
   }
   std::error_code ec;
   std::filesystem::rename(tmp, path, ec);  // replaces path atomically

@@ -81,6 +81,18 @@ WeightFile small_file() {
   return ::testing::AssertionSuccess();
 }
 
+// Files beside `file` whose names start with its own and a dot: the writer's temporaries
+// (file.XXXXXX), and stale ones a test left there.
+int temporaries(const std::string& file) {
+  const fs::path f(file);
+  if (!fs::is_directory(f.parent_path())) return 0;
+  const std::string prefix = f.filename().string() + ".";
+  int n = 0;
+  for (const auto& entry : fs::directory_iterator(f.parent_path()))
+    n += entry.path().filename().string().rfind(prefix, 0) == 0;
+  return n;
+}
+
 class WeightFileTest : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -131,7 +143,7 @@ class WeightFileTest : public ::testing::Test {
       for (const char* part : parts) EXPECT_NE(std::string(e.what()).find(part), std::string::npos) << e.what();
     }
     EXPECT_FALSE(fs::exists(p));
-    EXPECT_FALSE(fs::exists(p + ".tmp"));
+    EXPECT_EQ(temporaries(p), 0);
   }
 
   fs::path dir_;
@@ -372,15 +384,16 @@ TEST_F(WeightFileTest, LookupsNameWhatIsMissing) {
 TEST_F(WeightFileTest, AtomicWriteReplacesAndLeavesNoTemporary) {
   const std::string p = path("w.grmw");
   write_weight_file(p, small_file());
-  EXPECT_FALSE(fs::exists(p + ".tmp"));
+  EXPECT_EQ(temporaries(p), 0);
 
-  // A stale temporary from a crashed writer is overwritten; the file is replaced as a whole.
+  // A stale temporary from a crashed writer is left alone (the temporary names are unique);
+  // the file is replaced as a whole.
   write_bytes(p + ".tmp", "half a file from a crash");
   WeightFile g = small_file();
   g.kind = "second";
   g.tensors.resize(1);
   write_weight_file(p, g);
-  EXPECT_FALSE(fs::exists(p + ".tmp"));
+  EXPECT_EQ(temporaries(p), 1);  // the stale one alone
   EXPECT_TRUE(same_contents(read_weight_file(p), g));
 
   // A write that cannot happen leaves nothing behind and names the file.
@@ -392,13 +405,13 @@ TEST_F(WeightFileTest, AtomicWriteReplacesAndLeavesNoTemporary) {
     EXPECT_EQ(e.file(), nowhere);
     EXPECT_NE(std::string(e.what()).find("cannot write"), std::string::npos) << e.what();
   }
-  EXPECT_FALSE(fs::exists(nowhere + ".tmp"));
+  EXPECT_EQ(temporaries(nowhere), 0);
 
   // The path is a directory: the rename fails and the temporary is removed.
   const std::string sub = path("sub");
   fs::create_directories(sub);
   EXPECT_THROW(write_weight_file(sub, g), FileError);
-  EXPECT_FALSE(fs::exists(sub + ".tmp"));
+  EXPECT_EQ(temporaries(sub), 0);
 }
 
 }  // namespace

@@ -65,7 +65,7 @@ def test_round_trip_keeps_order_shapes_and_exact_values(tmp_path):
     }
     path = tmp_path / "w.grmw"
     assert _native.write_weight_file(str(path), "grammar-cvae", metadata, tensors) is None
-    assert not (tmp_path / "w.grmw.tmp").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["w.grmw"]  # no temporary left
 
     got = _native.read_weight_file(str(path))
     assert set(got) == {"kind", "metadata", "tensors"}
@@ -148,7 +148,7 @@ def test_write_refuses_bad_arguments(tmp_path, kind, metadata, tensors, match):
     with pytest.raises(ValueError, match=match) as info:
         _native.write_weight_file(str(path), kind, metadata, tensors)
     assert not isinstance(info.value, grammar.FileFormatError)
-    assert not path.exists() and not (tmp_path / "refused.grmw.tmp").exists()
+    assert not list(tmp_path.iterdir())  # neither the file nor a temporary
 
 
 def test_write_to_missing_directory_raises_file_format_error(tmp_path):
