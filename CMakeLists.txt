@@ -19,13 +19,13 @@ if(GRAMMAR_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer)
   add_link_options(-fsanitize=address,undefined)
 endif()
-include(cmake/grammar_arch.cmake)  # GRAMMAR_ARCH, the shipped CPU baseline
-
+# The fuzz harnesses build the readers alone (plain x86-64, no Ceres), before the CPU baseline.
 option(GRAMMAR_FUZZ "Build only the libFuzzer harnesses of native/fuzz (clang, its own build folder)" OFF)
 if(GRAMMAR_FUZZ)
   add_subdirectory(native/fuzz)
   return()
 endif()
+include(cmake/grammar_arch.cmake)  # GRAMMAR_ARCH, the shipped CPU baseline
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED)
