@@ -84,10 +84,13 @@ ContactCleanupOptions cleanup_from(const py::dict& d) {
 
 }  // namespace
 
+// (0, 1e12]: 1e9 switches the fallback off (grammar.fit_report --no-fallback); 1e-9 forces it.
+constexpr Range kFallbackRatio{0.0, 1e12, true};
+
 FitOptions py_convert::fit_options_from(const py::dict& d, const FitOptions& base) {
   using F = FitOptions;
   return options_over<F>(
-      base, d, {{"start_smoothing", &F::start_smoothing, {0.0, 1000.0}}, {"fallback_ratio", &F::fallback_ratio, kPositive}},
+      base, d, {{"start_smoothing", &F::start_smoothing, {0.0, 1000.0}}, {"fallback_ratio", &F::fallback_ratio, kFallbackRatio}},
       {{"window", &F::window, {2.0, 100000.0}},
        {"overlap", &F::overlap, {0.0, 100000.0}},
        {"warmup_frames", &F::warmup_frames, {0.0, 100000.0}},

@@ -39,8 +39,8 @@ def test_a_fit_says_on_how_many_windows_the_prior_was_kept(empty_scene, grammar,
 
 def test_a_forced_fallback_is_a_warning_with_the_counts_and_the_reason(empty_scene, grammar, short, monkeypatch,
                                                                        capfd):
-    # A fitted rollout never matches noisy joints exactly: with fallback_ratio 0 every window falls back.
-    monkeypatch.setitem(grammar.api.QUALITY, "draft", dict(QUICK, fallback_ratio=0.0))
+    # A fitted rollout never matches noisy joints exactly: with fallback_ratio 1e-9 every window falls back.
+    monkeypatch.setitem(grammar.api.QUALITY, "draft", dict(QUICK, fallback_ratio=1e-9))
     capfd.readouterr()
     assert bpy.ops.grammar.reconstruct(filepath=short, quality="DRAFT") == {"FINISHED"}
     out = capfd.readouterr().out.splitlines()

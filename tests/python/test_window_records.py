@@ -102,8 +102,8 @@ def test_a_normal_fit_reports_kept_windows_consistent_with_its_fallbacks(walk, t
 
 def test_a_forced_fallback_is_reported_in_the_result_the_file_and_the_command_line(walk, tmp_path, monkeypatch,
                                                                                    capsys):
-    # A fitted rollout never matches noisy joints exactly: with fallback_ratio 0 every window falls back.
-    r = grammar.fit_joints3d(walk[100:270], 30.0, options=dict(QUICK, fallback_ratio=0.0, clean_contacts=False))
+    # A fitted rollout never matches noisy joints exactly: with fallback_ratio 1e-9 every window falls back.
+    r = grammar.fit_joints3d(walk[100:270], 30.0, options=dict(QUICK, fallback_ratio=1e-9, clean_contacts=False))
     assert r.windows == 2 and r.prior_kept == 0 and r.timings["fallbacks"] == 2
     assert all(reason.startswith("ran away: data error ") for reason in r.window_reason), r.window_reason
     assert r.prior_summary().startswith("prior kept on 0 of 2 windows; the initialiser's motion stands in for the "
@@ -115,7 +115,7 @@ def test_a_forced_fallback_is_reported_in_the_result_the_file_and_the_command_li
         assert f["window_kept"].tolist() == [False, False]
         assert all(s.startswith("ran away") for s in f["window_reason"].tolist())
 
-    monkeypatch.setitem(api.QUALITY, "draft", dict(QUICK, fallback_ratio=0.0))
+    monkeypatch.setitem(api.QUALITY, "draft", dict(QUICK, fallback_ratio=1e-9))
     src = tmp_path / "in.npz"
     np.savez(src, joints=walk[100:190], fps=30.0)
     out = tmp_path / "out.npz"
