@@ -336,6 +336,9 @@ def _caliscope_csv(path: str, camera: int | None):
                                  float(r["img_loc_y"]), float(r["frame_time"]) if r.get("frame_time") else np.nan))
                 except (TypeError, ValueError):
                     raise KeypointFormatError(f"{path}, line {number}: not a number where one was expected") from None
+                if max(abs(v) for v in rows[-1][:3]) > limits.MAX_FILE_INTEGER:
+                    raise KeypointFormatError(f"{path}, line {number}: port, frame_index or point_id is beyond "
+                                              f"{limits.MAX_FILE_INTEGER} (2^53)")
                 if rows[-1][2] < 0:
                     raise KeypointFormatError(f"{path}, line {number}: point_id {rows[-1][2]}; expected a landmark "
                                               "number from 0 (MediaPipe's 0 to 32)")

@@ -20,6 +20,9 @@ MAX_FPS = 1000.0
 # the span of frame numbers (OpenPose file numbers, COCO image_id, caliscope frame_index) against
 # it before allocating a frame list (an image_id of 10^12 allocated until MemoryError).
 MAX_FRAMES = 108_000
+# Frame numbers, ids and camera ports in a file: beyond 2^53 a float64 holds them inexactly (and
+# a caliscope port of 10^400 overflowed numpy's int64: found by the caliscope fuzz target).
+MAX_FILE_INTEGER = 2 ** 53
 
 # Metres: no joint or ground plane lies further from the origin (a track of 1e30 "fitted").
 MAX_COORDINATE_M = 10_000.0

@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import glob
 import os
 import resource
 import shutil
@@ -256,6 +257,20 @@ def openpose_folder(fdp, folder):
     return fmt
 
 
+def scratch_folder(name: str) -> str:
+    """A folder of this process's own for the files it writes: two runs of one target at once (CI's
+    smoke pass beside a campaign) must not share one, or one run's clean-up deletes the other's file.
+    Folders of runs that have ended are removed (libFuzzer exits without unwinding Python)."""
+    root = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+    for old in glob.glob(os.path.join(root, f"grammar-fuzz-{name}-*")):
+        pid = old.rsplit("-", 1)[-1]
+        if pid.isdigit() and not os.path.exists(f"/proc/{pid}"):
+            shutil.rmtree(old, ignore_errors=True)
+    work = os.path.join(root, f"grammar-fuzz-{name}-{os.getpid()}")
+    os.makedirs(work, exist_ok=True)
+    return work
+
+
 def main():
     if len(sys.argv) < 2 or sys.argv[1] not in TARGETS:
         sys.exit(f"usage: {sys.argv[0]} {{{','.join(TARGETS)}}} [libFuzzer flags] [CORPUS...]")
@@ -263,10 +278,7 @@ def main():
     filename, generate, read = TARGETS[name]
     resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT_BYTES, MEMORY_LIMIT_BYTES))
     warnings.simplefilter("ignore")  # numpy's RuntimeWarnings are not findings; the result's values are checked
-    # One folder per target, emptied at the start (libFuzzer exits without unwinding Python).
-    work = os.path.join("/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir(), f"grammar-fuzz-{name}")
-    shutil.rmtree(work, ignore_errors=True)
-    os.makedirs(work)
+    work = scratch_folder(name)
     path = os.path.join(work, filename)
 
     def one_input(data: bytes):

@@ -216,6 +216,15 @@ def test_mediapipe_negative_point_id(tmp_path):
         grammar.read_keypoints(path, format="mediapipe")
 
 
+def test_caliscope_port_beyond_2_to_the_53(tmp_path):
+    # Found by the caliscope fuzz target: a port of 10^80 overflowed numpy's int64 (OverflowError).
+    path = tmp_path / "xy.csv"
+    path.write_text("sync_index,port,frame_index,frame_time,point_id,img_loc_x,img_loc_y\n"
+                    f"0,0,0,0.0,0,10,10\n0,{10 ** 80},0,0.0,1,10,10\n")
+    with pytest.raises(grammar.KeypointFormatError, match=r"xy.csv, line 3: port, frame_index or point_id is beyond"):
+        grammar.read_keypoints(path, format="mediapipe")
+
+
 def test_keypoints_of_1e30_px(tmp_path):
     folder = write_openpose(tmp_path / "op", {0: {"people": [person(1e27)]}})
     with pytest.raises(grammar.KeypointFormatError, match=r"frame 0: a keypoint at .*e\+29 px"):
