@@ -22,14 +22,6 @@ namespace {
 
 using namespace grammar::test;
 
-RowMatrix noisy(const RowMatrix& joints, double sigma, uint32_t seed) {
-  std::mt19937 rng(seed);
-  std::normal_distribution<double> n(0.0, sigma);
-  RowMatrix out = joints;
-  for (Eigen::Index k = 0; k < out.size(); ++k) out.data()[k] += n(rng);
-  return out;
-}
-
 // Step 1e-5 per parameter. The objective is O(10 .. 1000) and its third derivatives reach about
 // 1e3 (latents through the 5-step rollout, state dimensions normalised by standard deviations
 // floored at 1e-2): truncation 1e-10 * 1e3 / 6 ~ 2e-8, rounding 1e-16 * 1e3 / 1e-5 = 1e-8.

@@ -37,14 +37,6 @@ using namespace grammar::fit_detail;
 
 const std::string kPosePrior = GRAMMAR_MODELS "/pose_prior.grmw";
 
-RowMatrix noisy(const RowMatrix& joints, double sigma, uint32_t seed) {
-  std::mt19937 rng(seed);
-  std::normal_distribution<double> n(0.0, sigma);
-  RowMatrix out = joints;
-  for (Eigen::Index k = 0; k < out.size(); ++k) out.data()[k] += n(rng);
-  return out;
-}
-
 double mean_joint_error(const RowMatrix& a, const RowMatrix& b) {
   double sum = 0;
   for (Eigen::Index t = 0; t < a.rows(); ++t)

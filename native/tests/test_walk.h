@@ -5,6 +5,7 @@
 
 #include <fstream>
 #include <memory>
+#include <random>
 #include <string>
 
 #include <gtest/gtest.h>
@@ -15,6 +16,15 @@
 #include "grammar/train.h"
 
 namespace grammar::test {
+
+// joints with Gaussian noise of sigma (m) added to every coordinate, drawn from seed.
+inline RowMatrix noisy(const RowMatrix& joints, double sigma, uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> n(0.0, sigma);
+  RowMatrix out = joints;
+  for (Eigen::Index k = 0; k < out.size(); ++k) out.data()[k] += n(rng);
+  return out;
+}
 
 inline const std::string kCmu0101 = "/usr/share/assimp/models/BVH/01_01.bvh";
 
