@@ -114,3 +114,25 @@ def joint():
 
 def pytest_report_header(config):
     return [f"grammar {grammar.__version__} from {os.path.dirname(grammar.__file__)}"]
+
+
+@pytest.fixture
+def check_window_records(tmp_path):
+    """check_window_records(result, windows): the per-window records of a fit agree with its
+    timings' counts and its summary line, each reason is one of the documented kinds, and they
+    survive a save and load."""
+    def check(r: grammar.FitResult, windows: int) -> None:
+        assert r.windows == r.timings["windows"] == windows and r.window_kept.dtype == bool
+        assert len(r.window_reason) == windows and r.windows - r.prior_kept == r.timings["fallbacks"]
+        for kept, reason in zip(r.window_kept, r.window_reason):
+            assert (reason == "kept") == kept
+            assert kept or reason.startswith(("ran away: data error ", "non-finite rollout")), reason
+        assert r.prior_summary().startswith(f"prior kept on {r.prior_kept} of {windows} windows")
+        path = str(tmp_path / "window_records.npz")
+        r.save(path)
+        back = grammar.FitResult.load(path)
+        np.testing.assert_array_equal(back.window_kept, r.window_kept)
+        assert back.window_reason == r.window_reason and back.prior_summary() == r.prior_summary()
+        with np.load(path) as f:
+            assert f["window_kept"].dtype == bool and f["window_reason"].dtype.kind == "U"
+    return check

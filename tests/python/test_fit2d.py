@@ -75,17 +75,8 @@ def test_a_clip_gives_motion_on_the_ground_seen_by_a_camera(fitted, example):
     assert r.ground.tolist() == [0.0, 0.0, 1.0, 0.0]
 
 
-def test_the_windows_say_what_became_of_the_prior(fitted, tmp_path):
-    r = fitted
-    assert r.windows == r.timings["windows"] == 2 and r.windows - r.prior_kept == r.timings["fallbacks"]
-    for kept, reason in zip(r.window_kept, r.window_reason):
-        assert (reason == "kept") == kept
-        assert kept or reason.startswith(("ran away: data error ", "non-finite rollout")), reason
-    assert r.prior_summary().startswith(f"prior kept on {r.prior_kept} of 2 windows")
-    path = str(tmp_path / "fit.npz")
-    r.save(path)
-    back = grammar.FitResult.load(path)
-    assert back.window_kept.tolist() == r.window_kept.tolist() and back.window_reason == r.window_reason
+def test_the_windows_say_what_became_of_the_prior(fitted, check_window_records):
+    check_window_records(fitted, windows=2)
 
 
 def test_the_camera_survives_save_and_load(fitted, tmp_path):

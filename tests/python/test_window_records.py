@@ -83,21 +83,9 @@ def test_a_model_with_garbage_weights_is_refused_with_the_file_named(walk, tmp_p
     assert grammar.fit_joints3d(walk[:30], 30.0, prior="humor", options=QUICK).windows == 1  # the others still fit
 
 
-def test_a_normal_fit_reports_kept_windows_consistent_with_its_fallbacks(walk, tmp_path):
+def test_a_normal_fit_reports_kept_windows_consistent_with_its_fallbacks(walk, check_window_records):
     r = grammar.fit_joints3d(walk[100:350], 30.0, options=QUICK)  # windows start at 0, 80 and 160
-    assert r.windows == r.timings["windows"] == 3 and r.window_kept.dtype == bool and len(r.window_reason) == 3
-    assert r.windows - r.prior_kept == r.timings["fallbacks"]
-    for kept, reason in zip(r.window_kept, r.window_reason):
-        assert (reason == "kept") == kept
-        assert kept or reason.startswith(("ran away: data error ", "non-finite rollout")), reason
-    assert r.prior_summary().startswith(f"prior kept on {r.prior_kept} of 3 windows")
-    path = str(tmp_path / "fit.npz")
-    r.save(path)
-    back = grammar.FitResult.load(path)
-    np.testing.assert_array_equal(back.window_kept, r.window_kept)
-    assert back.window_reason == r.window_reason and back.prior_summary() == r.prior_summary()
-    with np.load(path) as f:
-        assert f["window_kept"].dtype == bool and f["window_reason"].dtype.kind == "U"
+    check_window_records(r, windows=3)
 
 
 def test_a_forced_fallback_is_reported_in_the_result_the_file_and_the_command_line(walk, tmp_path, monkeypatch,
