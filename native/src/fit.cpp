@@ -11,6 +11,7 @@
 #include <omp.h>
 
 #include "grammar/errors.h"
+#include "grammar/init2d.h"
 #include "grammar/state.h"
 #include "fit_windows.h"
 
@@ -919,6 +920,13 @@ std::string describe(const WindowReport& window) {
 
 namespace fit_internal {
 
+void scale_motion(MotionClip* clip, double s) {
+  if (s == 1.0) return;
+  clip->trans *= s;
+  clip->offsets *= s;
+  clip->joints *= s;
+}
+
 MotionClip moved(const MotionClip& clip, const Eigen::Isometry3d& A) {
   MotionClip c = clip;
   for (int t = 0; t < c.num_frames(); ++t) {
@@ -1161,7 +1169,16 @@ FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatr
   });
   result.timings.initialiser = seconds_since(start);
   result.cancelled = result.init.cancelled;
+  if (model && options.normalise_size) {
+    result.body_scale = leg_length(result.init.clip.offsets) / leg_length(mean_skeleton(prior));
+    if (!(result.body_scale > 0.2 && result.body_scale < 5.0)) result.body_scale = 1.0;  // not a body: leave it
+  }
+  const double s = result.body_scale;
+  data.joints /= s;
+  scale_motion(&result.init.clip, 1.0 / s);
   fit_windows(model, prior, &data, &result.init.clip, options, callback, &result);
+  scale_motion(&result.clip, s);
+  scale_motion(&result.init.clip, s);
   result.clip = moved(result.clip, to_plane.inverse());
   result.init.clip = moved(result.init.clip, to_plane.inverse());
   result.timings.total = seconds_since(start);

@@ -48,6 +48,8 @@ void check_model(MotionModel* model, const PosePrior& prior);
 
 // A motion moved rigidly by A (trans, root orientation and joints; the body is unchanged).
 MotionClip moved(const MotionClip& clip, const Eigen::Isometry3d& A);
+// Scales a motion's translation, bones and joints by s about the origin.
+void scale_motion(MotionClip* clip, double s);
 
 // Mean pixel distance of joints (T x 66 in the world, frames first.. of data) to data's
 // keypoints as `camera` sees them, weighted by the keypoints' weights.

@@ -25,11 +25,6 @@ Eigen::Vector2d Camera::project(const Vec3& world) const {
   return q.head<2>() / q(2);
 }
 
-double skeleton_height(const Offsets& offsets) {
-  const JointPositions p = forward_kinematics(Vec3::Zero(), JointRotations::Zero(), offsets).positions;
-  return p(kHead, 2) - std::min(p(kLeftFoot, 2), p(kRightFoot, 2)) + 0.17;
-}
-
 Offsets mean_skeleton(const PosePrior& prior) {
   Offsets offsets = prior.bone_directions();
   for (int j = 1; j < kNumJoints; ++j) offsets.row(j) *= prior.mean_bone_lengths()(j);

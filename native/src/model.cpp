@@ -1,6 +1,7 @@
 #include "grammar/model.h"
 
 #include <cmath>
+#include <random>
 #include <sstream>
 
 #include "grammar/errors.h"
@@ -131,6 +132,27 @@ Matrix residual_targets(const Matrix& x_prev, const Matrix& x_next) {
     }
   }
   return r;
+}
+
+void perturb_conditioning(Transitions* batch, const Normalization& n, double scale, uint64_t seed) {
+  if (scale <= 0) return;
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  std::uniform_real_distribution<double> uniform(0.0, 1.0);
+  for (Eigen::Index b = 0; b < batch->x_prev.cols(); ++b) {
+    const double s = scale * uniform(rng);
+    for (const auto& a : kAdditive)
+      for (int i = 0; i < a[2]; ++i)
+        batch->x_prev(a[0] + i, b) += static_cast<Scalar>(s * n.dx_std(a[1] + i) * normal(rng));
+    for (int k = 0; k < kNumRotations; ++k) {
+      Vec3 w;
+      for (int i = 0; i < 3; ++i) w(i) = s * n.dx_std(r_rotation(k) + i) * normal(rng);
+      set_rotation(&batch->x_prev, b, k, exp_so3(w) * project_to_rotation(get_rotation(batch->x_prev, b, k)));
+    }
+    if (batch->g_prev.rows() == kInteractionStateSize && n.dg_std.size() == kInteractionStateSize)
+      for (int i = 0; i < kInteractionStateSize; ++i)
+        batch->g_prev(i, b) += static_cast<Scalar>(s * n.dg_std(i) * normal(rng));
+  }
 }
 
 namespace {

@@ -191,7 +191,7 @@ void shift_vertically(MotionClip& clip, double dz) {
   for (int j = 0; j < kNumJoints; ++j) clip.joints.col(3 * j + 2).array() += dz;
 }
 
-Eigen::Matrix<double, Eigen::Dynamic, kNumContactJoints, Eigen::RowMajor> contact_labels(
+ContactLabels contact_labels(
     const MotionClip& clip, const ContactOptions& options) {
   const int T = clip.num_frames();
   const RowMatrix vel = joint_velocities(clip);

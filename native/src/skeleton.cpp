@@ -1,6 +1,8 @@
 // The SMPL-22 skeleton: names, topology, the template body, forward kinematics and its backward pass.
 #include "grammar/skeleton.h"
 
+#include <algorithm>
+
 #include <cmath>
 
 #include "grammar/errors.h"
@@ -133,6 +135,16 @@ FkGradient forward_kinematics_backward(const JointRotations& rotations, const Of
     grad.rotations.row(j) = (right_jacobian_so3(w).transpose() * g_tangent).transpose();
   }
   return grad;
+}
+
+double skeleton_height(const Offsets& offsets) {
+  const JointPositions p = forward_kinematics(Vec3::Zero(), JointRotations::Zero(), offsets).positions;
+  return p(kHead, 2) - std::min(p(kLeftFoot, 2), p(kRightFoot, 2)) + kCrownAndToeClearance;
+}
+
+double leg_length(const Offsets& offsets) {
+  const JointPositions p = forward_kinematics(Vec3::Zero(), JointRotations::Zero(), offsets).positions;
+  return p(kPelvis, 2) - std::min({p(kLeftAnkle, 2), p(kRightAnkle, 2), p(kLeftFoot, 2), p(kRightFoot, 2)});
 }
 
 }  // namespace grammar

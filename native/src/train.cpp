@@ -11,34 +11,60 @@ namespace grammar {
 
 using nn::Matrix;
 
+namespace {
+uint64_t mix(uint64_t seed, uint64_t a, uint64_t b = 0) {
+  uint64_t h = seed * 0x9E3779B97F4A7C15ull ^ (a + 0x632BE59BD9B4E019ull) * 0xBF58476D1CE4E5B9ull;
+  h ^= (b + 1) * 0x94D049BB133111EBull;
+  h ^= h >> 31;
+  return h;
+}
+}  // namespace
+
 // ---- TransitionSet ----
 
 void TransitionSet::add_clip(const MotionClip& clip, const ContactLabels& contacts) {
-  const int T = clip.num_frames();
-  if (T < 2) throw InvalidArgument("a training clip needs at least 2 frames, got " + std::to_string(T));
-  if (contacts.rows() != T)
-    throw InvalidArgument("contact labels: expected " + std::to_string(T) + " x 9, got " +
-                          std::to_string(contacts.rows()) + " x 9");
-  RowMatrix prev, next;
-  transition_states(clip, &prev, &next);
-  const RowMatrix g = interaction_states(clip);
-  const int n = T - 1, at = size();
-  auto grow = [&](Matrix& m, int rows) { m.conservativeResize(rows, at + n); };
+  add_clips({&clip}, {&contacts});
+}
+
+void TransitionSet::add_clips(const std::vector<const MotionClip*>& clips,
+                              const std::vector<const ContactLabels*>& contacts) {
+  if (clips.size() != contacts.size()) throw InvalidArgument("add_clips: one set of contact labels per clip");
+  const int C = static_cast<int>(clips.size());
+  for (int c = 0; c < C; ++c) {
+    const int T = clips[c]->num_frames();
+    if (T < 2) throw InvalidArgument("a training clip needs at least 2 frames, got " + std::to_string(T));
+    if (contacts[c]->rows() != T)
+      throw InvalidArgument("contact labels: expected " + std::to_string(T) + " x 9, got " +
+                            std::to_string(contacts[c]->rows()) + " x 9");
+  }
+  std::vector<int> at(C + 1, size());
+  for (int c = 0; c < C; ++c) at[c + 1] = at[c] + clips[c]->num_frames() - 1;
+  auto grow = [&](Matrix& m, int rows) { m.conservativeResize(rows, at[C]); };
   grow(x_prev_, kMotionStateSize);
   grow(x_next_, kMotionStateSize);
   grow(g_prev_, kInteractionStateSize);
   grow(g_next_, kInteractionStateSize);
   grow(contacts_, kNumContactJoints);
   grow(offsets_, 3 * kNumJoints);
-  x_prev_.middleCols(at, n) = prev.transpose().cast<nn::Scalar>();
-  x_next_.middleCols(at, n) = next.transpose().cast<nn::Scalar>();
-  g_prev_.middleCols(at, n) = g.topRows(n).transpose().cast<nn::Scalar>();
-  g_next_.middleCols(at, n) = g.bottomRows(n).transpose().cast<nn::Scalar>();
-  contacts_.middleCols(at, n) = contacts.bottomRows(n).transpose().cast<nn::Scalar>();
-  const Eigen::Map<const Eigen::Matrix<double, 3 * kNumJoints, 1>> off(clip.offsets.data());
-  offsets_.middleCols(at, n) = off.cast<nn::Scalar>().replicate(1, n);
-  clip_start_.push_back(at);
-  clip_size_.push_back(n);
+#pragma omp parallel for schedule(dynamic)
+  for (int c = 0; c < C; ++c) {
+    const MotionClip& clip = *clips[c];
+    const int n = at[c + 1] - at[c];
+    RowMatrix prev, next;
+    transition_states(clip, &prev, &next);
+    const RowMatrix g = interaction_states(clip);
+    x_prev_.middleCols(at[c], n) = prev.transpose().cast<nn::Scalar>();
+    x_next_.middleCols(at[c], n) = next.transpose().cast<nn::Scalar>();
+    g_prev_.middleCols(at[c], n) = g.topRows(n).transpose().cast<nn::Scalar>();
+    g_next_.middleCols(at[c], n) = g.bottomRows(n).transpose().cast<nn::Scalar>();
+    contacts_.middleCols(at[c], n) = contacts[c]->bottomRows(n).transpose().cast<nn::Scalar>();
+    const Eigen::Map<const Eigen::Matrix<double, 3 * kNumJoints, 1>> off(clip.offsets.data());
+    offsets_.middleCols(at[c], n) = off.cast<nn::Scalar>().replicate(1, n);
+  }
+  for (int c = 0; c < C; ++c) {
+    clip_start_.push_back(at[c]);
+    clip_size_.push_back(at[c + 1] - at[c]);
+  }
 }
 
 std::vector<int> TransitionSet::window_starts(int steps) const {
@@ -81,28 +107,87 @@ std::vector<int> TransitionSet::spread(int n) const {
   return idx;
 }
 
+// ---- TrainingClips ----
+
+void TrainingClips::add(const MotionClip& clip, const ContactLabels& contacts, double weight) {
+  if (!(weight >= 0 && weight <= 1000))
+    throw InvalidArgument("training clip weight must be in [0, 1000], got " + std::to_string(weight));
+  if (contacts.rows() != clip.num_frames())
+    throw InvalidArgument("contact labels: expected " + std::to_string(clip.num_frames()) + " x 9, got " +
+                          std::to_string(contacts.rows()) + " x 9");
+  clips_.push_back(clip);
+  contacts_.push_back(contacts);
+  weights_.push_back(weight);
+}
+
+TransitionSet TrainingClips::sample(const AugmentOptions& options, uint64_t seed) const {
+  options.validate();
+  struct Copy { int clip, index; };
+  std::vector<Copy> copies;
+  for (int c = 0; c < size(); ++c) {
+    const double w = weights_[c];
+    int n = static_cast<int>(std::floor(w));
+    std::mt19937_64 rng(mix(seed, static_cast<uint64_t>(c), 1u << 20));
+    if (std::uniform_real_distribution<double>(0.0, 1.0)(rng) < w - n) ++n;
+    for (int k = 0; k < n; ++k) copies.push_back({c, k});
+  }
+  std::vector<AugmentedClip> drawn(copies.size());
+#pragma omp parallel for schedule(dynamic)
+  for (size_t i = 0; i < copies.size(); ++i) {
+    const Copy& k = copies[i];
+    if (!options.any() && k.index == 0) continue;  // the clip itself, unchanged
+    std::mt19937_64 rng(mix(seed, static_cast<uint64_t>(k.clip), static_cast<uint64_t>(k.index)));
+    drawn[i] = augment(clips_[k.clip], options, rng);
+  }
+  std::vector<const MotionClip*> clips;
+  std::vector<const ContactLabels*> contacts;
+  for (size_t i = 0; i < copies.size(); ++i) {
+    const bool original = !options.any() && copies[i].index == 0;
+    const MotionClip& clip = original ? clips_[copies[i].clip] : drawn[i].clip;
+    if (clip.num_frames() < 2) continue;
+    clips.push_back(&clip);
+    contacts.push_back(original ? &contacts_[copies[i].clip] : &drawn[i].contacts);
+  }
+  TransitionSet set;
+  set.add_clips(clips, contacts);
+  return set;
+}
+
 // ---- Trainer ----
 
-namespace {
-uint64_t mix(uint64_t seed, uint64_t a, uint64_t b = 0) {
-  uint64_t h = seed * 0x9E3779B97F4A7C15ull ^ (a + 0x632BE59BD9B4E019ull) * 0xBF58476D1CE4E5B9ull;
-  h ^= (b + 1) * 0x94D049BB133111EBull;
-  h ^= h >> 31;
-  return h;
-}
-}  // namespace
 
 Trainer::Trainer(MotionModel model, const TransitionSet& train, const TransitionSet& validation, TrainOptions options)
-    : model_(std::move(model)), train_(train), val_(validation), options_(std::move(options)) {
+    : model_(std::move(model)), train_(&train), val_(validation), options_(std::move(options)) {
+  setup();
+}
+
+Trainer::Trainer(MotionModel model, const TrainingClips& clips, const TransitionSet& validation, TrainOptions options)
+    : model_(std::move(model)), clips_(&clips), train_(&drawn_), val_(validation), options_(std::move(options)) {
+  draw_epoch(0);
+  setup();
+}
+
+void Trainer::setup() {
   const TrainOptions& o = options_;
   if (o.epochs < 1 || o.rollout_steps < 1 || o.batch_sequences < 1)
     throw InvalidArgument("train options: epochs, rollout_steps and batch_sequences must be positive");
+  if (!(o.conditioning_noise >= 0 && o.conditioning_noise <= 10))
+    throw InvalidArgument("train options: conditioning_noise must be in [0, 10], got " +
+                          std::to_string(o.conditioning_noise));
+  o.augment.validate();
   params_ = model_.parameters();
   adam_ = std::make_unique<nn::Adam>(params_, nn::AdamOptions{o.learning_rate});
-  windows_ = train_.window_starts(o.rollout_steps);
+  windows_ = train_->window_starts(o.rollout_steps);
   if (windows_.empty())
     throw InvalidArgument("no training clip has " + std::to_string(o.rollout_steps + 1) + " frames for a rollout");
   val_indices_ = val_.spread(o.validation_transitions);
+}
+
+void Trainer::draw_epoch(int epoch) {
+  if (!clips_ || drawn_epoch_ == epoch) return;
+  drawn_ = clips_->sample(options_.augment, mix(options_.seed, static_cast<uint64_t>(epoch), 11));
+  drawn_epoch_ = epoch;
+  windows_ = drawn_.window_starts(options_.rollout_steps);
 }
 
 LossTerms Trainer::step(const std::vector<int>& starts, double p_sample, float kl_weight, uint64_t seed,
@@ -115,13 +200,14 @@ LossTerms Trainer::step(const std::vector<int>& starts, double p_sample, float k
   std::uniform_real_distribution<double> uniform(0.0, 1.0);
   LossTerms total;
   std::vector<int> idx(starts);
-  Transitions batch = train_.gather(idx);
+  Transitions batch = train_->gather(idx);
   for (int k = 0; k < K; ++k) {
+    perturb_conditioning(&batch, model_.normalization(), options_.conditioning_noise, mix(seed, k, 3));
     Prediction pred;
     total += model_.train_step(batch, w, mix(seed, static_cast<uint64_t>(k)), k + 1 < K ? &pred : nullptr);
     if (k + 1 == K) break;
     for (int& i : idx) ++i;
-    Transitions next = train_.gather(idx);
+    Transitions next = train_->gather(idx);
     if (p_sample > 0.0) {
       recanonicalize(&pred.x);
       for (int b = 0; b < B; ++b) {
@@ -158,22 +244,27 @@ LossTerms Trainer::validate() {
 LossTerms Trainer::validate_rollout() {
   LossWeights w = options_.weights;
   w.kl = options_.kl_weight;
-  const int K = options_.rollout_steps;
-  const std::vector<int> all = val_.window_starts(K);
+  return rollout_loss(model_, val_, options_.rollout_steps, options_.validation_transitions, w);
+}
+
+LossTerms rollout_loss(MotionModel& model, const TransitionSet& set, int K, int max_transitions,
+                       const LossWeights& w) {
+  if (K < 1) throw InvalidArgument("rollout_loss: steps must be positive, got " + std::to_string(K));
+  const std::vector<int> all = set.window_starts(K);
   std::vector<int> starts;
-  const int n = std::min<int>(static_cast<int>(all.size()), std::max(1, options_.validation_transitions / K));
+  const int n = std::min<int>(static_cast<int>(all.size()), std::max(1, max_transitions / K));
   for (int k = 0; k < n; ++k) starts.push_back(all[static_cast<size_t>(static_cast<int64_t>(k) * all.size() / n)]);
   LossTerms sum;
   const int chunk = 1000;
   for (size_t at = 0; at < starts.size(); at += chunk) {
     std::vector<int> idx(starts.begin() + at, starts.begin() + std::min(starts.size(), at + chunk));
-    Transitions batch = val_.gather(idx);
+    Transitions batch = set.gather(idx);
     for (int k = 0; k < K; ++k) {
       Prediction pred;
-      sum += model_.evaluate(batch, w, &pred).scaled(static_cast<double>(idx.size()));
+      sum += model.evaluate(batch, w, &pred).scaled(static_cast<double>(idx.size()));
       if (k + 1 == K) break;
       for (int& i : idx) ++i;
-      Transitions next = val_.gather(idx);
+      Transitions next = set.gather(idx);
       recanonicalize(&pred.x);
       next.x_prev = pred.x;
       next.g_prev = pred.g;
@@ -185,8 +276,11 @@ LossTerms Trainer::validate_rollout() {
 
 std::vector<EpochReport> Trainer::run(const std::function<bool(const TrainProgress&)>& progress) {
   const TrainOptions& o = options_;
+  // Steps per epoch from the first epoch's set, so that progress and the learning-rate schedule
+  // do not depend on how large each augmented draw comes out.
+  draw_epoch(epoch_);
   const int windows = o.windows_per_epoch > 0 ? o.windows_per_epoch
-                                              : std::max(o.batch_sequences, train_.size() / o.rollout_steps);
+                                              : std::max(o.batch_sequences, train_->size() / o.rollout_steps);
   const int steps = std::max(1, windows / o.batch_sequences);
   std::vector<EpochReport> reports;
   using Clock = std::chrono::steady_clock;
@@ -196,6 +290,7 @@ std::vector<EpochReport> Trainer::run(const std::function<bool(const TrainProgre
   while (epoch_ < o.epochs) {
     const int e = epoch_;  // 0-based epoch being trained
     const auto t0 = Clock::now();
+    draw_epoch(e);
     EpochReport r;
     r.epoch = e + 1;
     const int ss = std::max(1, o.scheduled_sampling_epochs);

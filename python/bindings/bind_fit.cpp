@@ -102,6 +102,7 @@ FitOptions py_convert::fit_options_from(const py::dict& d, const FitOptions& bas
         else if (key == "init") o.init = init_from(option_dict(value, "fit option", key));
         else if (key == "cleanup") o.cleanup = cleanup_from(option_dict(value, "fit option", key));
         else if (key == "clean_contacts") o.clean_contacts = option_bool(value, "fit option", key);
+        else if (key == "normalise_size") o.normalise_size = option_bool(value, "fit option", key);
         else return false;
         return true;
       });
@@ -149,6 +150,7 @@ py::dict py_convert::fit_result_dict(const FitResult& r) {
   d["cancelled"] = r.cancelled;
   d["windows"] = r.windows;
   d["fallbacks"] = r.fallbacks;
+  d["body_scale"] = r.body_scale;
   py::list kept, reasons, ratios;
   for (const WindowReport& w : r.window_reports) {
     kept.append(w.kept());

@@ -89,6 +89,12 @@ py::dict config_to(const ModelConfig& c) {
   return d;
 }
 
+}  // namespace
+namespace grammar {
+AugmentOptions augment_options_from(const py::dict& d);  // bind_augment.cpp
+}  // namespace grammar
+namespace {
+
 TrainOptions options_from(const py::dict& d) {
   TrainOptions o;
   for (auto item : d) {
@@ -108,6 +114,8 @@ TrainOptions options_from(const py::dict& d) {
     else if (key == "validation_transitions") o.validation_transitions = v.cast<int>();
     else if (key == "checkpoint_path") o.checkpoint_path = v.cast<std::string>();
     else if (key == "best_path") o.best_path = v.cast<std::string>();
+    else if (key == "augment") o.augment = augment_options_from(v.cast<py::dict>());
+    else if (key == "conditioning_noise") o.conditioning_noise = v.cast<double>();
     else if (key == "metadata") o.metadata = v.cast<std::vector<std::pair<std::string, std::string>>>();
     else if (key == "reconstruction_x") o.weights.reconstruction_x = v.cast<float>();
     else if (key == "reconstruction_g") o.weights.reconstruction_g = v.cast<float>();
@@ -137,6 +145,7 @@ py::dict epoch_report(const EpochReport& r) {
 // The trainer keeps references to its sets; the Python object keeps them alive.
 struct PyTrainer {
   std::shared_ptr<TransitionSet> train, val;
+  std::shared_ptr<TrainingClips> clips;
   std::unique_ptr<Trainer> trainer;
 };
 
@@ -241,6 +250,20 @@ void wrap_model(py::module_& m) {
       }, py::arg("z"), py::arg("x_prev"), py::arg("g_prev") = py::none(),
          "Decoder: dict of x (B x 339, in x_prev's frame), g (B x 44) and contact_logits (B x 9).");
 
+  m.def("rollout_loss", [](MotionModel& model, const TransitionSet& set, int steps, int max_transitions,
+                           float kl_weight) {
+    LossWeights w;
+    w.kl = kl_weight;
+    LossTerms l;
+    {
+      py::gil_scoped_release release;
+      l = rollout_loss(model, set, steps, max_transitions, w);
+    }
+    return losses(l);
+  }, py::arg("model"), py::arg("set"), py::arg("steps") = 10, py::arg("max_transitions") = 20000,
+     py::arg("kl_weight") = 0.01f,
+     "Validation loss over rollouts of `steps` steps that feed back the predictions (dict of terms).");
+
   py::class_<PyTrainer>(m, "Trainer", "The native trainer (see grammar.train for the command).")
       .def(py::init([](const MotionModel& model, std::shared_ptr<TransitionSet> train,
                        std::shared_ptr<TransitionSet> val, const py::dict& options) {
@@ -250,6 +273,17 @@ void wrap_model(py::module_& m) {
         t->trainer = std::make_unique<Trainer>(model, *t->train, *t->val, options_from(options));
         return t;
       }), py::arg("model"), py::arg("train"), py::arg("validation"), py::arg("options"))
+      .def(py::init([](const MotionModel& model, std::shared_ptr<TrainingClips> clips,
+                       std::shared_ptr<TransitionSet> val, const py::dict& options) {
+        auto t = std::make_unique<PyTrainer>();
+        t->clips = std::move(clips);
+        t->val = std::move(val);
+        const TrainOptions o = options_from(options);
+        py::gil_scoped_release release;  // drawing the first epoch takes a while
+        t->trainer = std::make_unique<Trainer>(model, *t->clips, *t->val, o);
+        return t;
+      }), py::arg("model"), py::arg("train"), py::arg("validation"), py::arg("options"),
+         "A trainer whose epochs are drawn from TrainingClips (options['augment']).")
       .def("resume", [](PyTrainer& t, const std::string& path) { t.trainer->resume(path); }, py::arg("checkpoint"))
       .def("run", [](PyTrainer& t, const py::object& callback) {
         std::vector<EpochReport> reports;

@@ -13,6 +13,7 @@ void wrap_retarget(py::module_& m);
 void wrap_state(py::module_& m);
 void wrap_weights(py::module_& m);
 void wrap_model(py::module_& m);
+void wrap_augment(py::module_& m);
 void wrap_fit(py::module_& m);
 void wrap_init2d(py::module_& m);
 void wrap_fit2d(py::module_& m);
@@ -29,6 +30,7 @@ PYBIND11_MODULE(_native, m) {
   wrap_state(m);
   wrap_weights(m);
   wrap_model(m);
+  wrap_augment(m);
   wrap_fit(m);
   wrap_init2d(m);
   wrap_fit2d(m);

@@ -431,7 +431,8 @@ def _result(r: dict, fps: float, T_in: int, resampled: bool, ground: np.ndarray,
         joints=final.joints, contacts=np.clip(fit_length(contacts), 0.0, 1.0),
         interaction=_native.interaction_states(final, ground), ground=ground, offsets=offsets,
         bone_lengths=np.linalg.norm(offsets, axis=1), fps=float(fps), prior=prior,
-        initial=fit_length(init.joints), timings=dict(r["timings"], windows=r["windows"], fallbacks=r["fallbacks"]),
+        initial=fit_length(init.joints), timings=dict(r["timings"], windows=r["windows"], fallbacks=r["fallbacks"],
+                                                   body_scale=r["body_scale"]),
         cancelled=bool(r["cancelled"]), window_kept=np.array(r["window_kept"], dtype=bool),
         window_reason=tuple(r["window_reason"]), **camera)
 

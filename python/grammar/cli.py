@@ -60,7 +60,8 @@ def _cmd_train(args) -> int:
         _native.set_num_threads(args.threads)
     if not os.path.exists(args.data):
         raise ValueError(f"{args.data}: no such data set; run `grammar data build` first")
-    sets = train.load_splits(args.data, max_clips=args.max_clips)
+    settings = train.recipe(args.augment)
+    sets = train.load_splits(args.data, max_clips=args.max_clips, recipe_settings=settings)
     command = "grammar " + shlex.join(args.argv)
     overrides = {}
     if args.windows_per_epoch:
@@ -70,7 +71,8 @@ def _cmd_train(args) -> int:
     if args.learning_rate:
         overrides["learning_rate"] = args.learning_rate
     summary = train.train(sets, args.out, variant=args.variant, size=args.size, epochs=args.epochs, seed=args.seed,
-                          resume=args.resume, command=command, init=args.init, **overrides)
+                          resume=args.resume, command=command, init=args.init, recipe_settings=settings,
+                          **overrides)
     v = summary.get("validation", {})
     print(f"{args.out}: {summary['architecture']}, {summary['epochs']} epochs in "
           f"{summary['train_seconds'] / 60:.1f} min, best rollout validation loss "
@@ -200,6 +202,9 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--learning-rate", type=float, default=0.0, help="Adam's initial learning rate (default 1e-3)")
     t.add_argument("--init", default=None,
                    help="fine-tune these weights (variant and size from the file), rolling out from the first epoch")
+    t.add_argument("--augment", default="all",
+                   help="the recipe's parts, comma-separated: mirror, skeleton (body proportions and rig), speed, "
+                        "noise (conditioning noise), cmu (CMU clips weighted up); 'all' (default) or 'none'")
     t.set_defaults(func=_cmd_train)
     s = sub.add_parser("sample", help="generate motion by sampling a model's conditional priors")
     s.add_argument("model", help="weight file (.grmw)")

@@ -30,6 +30,11 @@ docs/DATA_REPORT.md for the split and the clean-up):
 - Bandai Namco Research Motion dataset 1 and 2 (Kobayashi et al., 2023, arXiv:2306.08861),
   CC BY-NC 4.0.
 
+The training split holds every CMU take of `../shared/data` outside the test split: the salsa, Indian
+dance and martial arts takes (cgspeed's DAZ rig). CMU subject 131 (3dsMax rig) is test data, and CMU
+01_01 and 01_03 (Debian's assimp-testmodels, MotionBuilder rig) are test fixtures: neither rig was
+trained on.
+
 **Because the Bandai Namco data is CC BY-NC 4.0, these weights are for non-commercial use only.**
 No SMPL model file was used: the skeleton is the project's own SMPL-22 topology with per-subject
 bone lengths.
@@ -120,6 +125,36 @@ def tables(results: list[dict]) -> str:
     return "\n".join(out)
 
 
+def _stages(summary: dict) -> list:
+    """The training summaries of a run and of the runs it was fine-tuned from, first stage first."""
+    chain = [summary]
+    while chain[-1].get("init"):
+        chain.append(chain[-1]["init"].get("summary", {}))
+    return chain[::-1]
+
+
+def _recipe_words(recipe: dict | None) -> str:
+    """The augmentation of a training run in words (docs/MODEL.md, "Augmentation")."""
+    if not recipe or not recipe.get("parts"):
+        return "no augmentation (the training clips as captured)"
+    a, parts = recipe["augment"], recipe["parts"]
+    words = []
+    if "mirror" in parts:
+        words.append(f"mirrored with probability {a['mirror_probability']:g}")
+    if "skeleton" in parts:
+        words.append(f"re-posed on a sampled skeleton with probability {a['skeleton_probability']:g} (stature "
+                     f"{a['stature_min']:g} to {a['stature_max']:g} m, bones ±{a['bone_jitter'] * 100:.0f}%, spine3 at "
+                     f"{a['spine3_min']:g} to {a['spine3_max']:g} of spine2 to neck, collars ±{a['collar_shift']:g})")
+    if "speed" in parts:
+        words.append(f"replayed {a['speed_min']:g}x to {a['speed_max']:g}x as fast with probability "
+                     f"{a['speed_probability']:g}")
+    if "noise" in parts:
+        words.append(f"conditioning states perturbed by up to {recipe['conditioning_noise']:g} per-frame changes")
+    if "cmu" in parts:
+        words.append("clips weighted by rig " + ", ".join(f"{k} x{v:g}" for k, v in recipe["source_weights"].items()))
+    return "; ".join(words) + "; drawn anew every epoch"
+
+
 def model_card(path: str, result: dict) -> str:
     f = _native.read_weight_file(path)
     meta = f["metadata"]
@@ -133,14 +168,17 @@ def model_card(path: str, result: dict) -> str:
              "motion state" + (" and the ground interaction state" if s.get("variant") == "grammar" else "") +
              ", used as the motion prior of the fitter.", "",
              "## Training", ""]
-    init = s.get("init")
-    total = s.get("train_seconds", 0) + (init["summary"].get("train_seconds", 0) if init else 0)
-    if init:
-        i = init["summary"]
-        lines += [f"Two stages, {total / 60:.0f} min in all on this machine (logs of stage 1 in models/stage1/):", "",
-                  f"1. `{i.get('command', '?')}` (then moved to `{init['path']}`): {i.get('epochs')} epochs in "
-                  f"{i.get('train_seconds', 0) / 60:.0f} min, seed {i.get('seed')}, commit {i.get('commit')}",
-                  f"2. `{s.get('command', '?')}`: fine-tuning on 30-step rollouts", ""]
+    stages = _stages(s)
+    total = sum(st.get("train_seconds", 0) for st in stages)
+    if len(stages) > 1:
+        lines += [f"{len(stages)} stages, {total / 60:.0f} min in all on this machine (logs in models/stage1/, "
+                  f"models/stage2/ and next to the weights):", ""]
+        for k, st in enumerate(stages, 1):
+            lines.append(f"{k}. `{st.get('command', '?')}`: {st.get('epochs')} epochs in "
+                         f"{st.get('train_seconds', 0) / 60:.0f} min, seed {st.get('seed')}, commit {st.get('commit')}; "
+                         f"{_recipe_words(st.get('recipe'))}")
+        lines.append("")
+    lines += [f"- Recipe of the last stage: {_recipe_words(s.get('recipe'))}"]
     lines += [
              f"- Command: `{s.get('command', '?')}`",
              f"- Seed {s.get('seed')}, code commit {s.get('commit')}, {s.get('machine')}",

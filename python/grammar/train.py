@@ -40,23 +40,89 @@ DEFAULTS = dict(rollout_steps=10, batch_sequences=100, learning_rate=1e-3, kl_we
                 validation_transitions=20000)
 
 
-def load_split(data: dataset.MotionDataset, split: str, max_clips: int | None = None) -> _native.TransitionSet:
-    """The transitions of one split ("train", "val", "test") of a data set read by dataset.read."""
-    s = _native.TransitionSet()
+# The recipe that makes the prior hold on people, rigs and speeds it never saw (docs/MODEL.md,
+# "Augmentation"). The native trainer draws every epoch anew: each clip's copies are mirrored,
+# re-posed on a sampled skeleton and replayed at another speed with these probabilities.
+AUGMENT = dict(mirror_probability=0.5, skeleton_probability=0.75, stature_min=1.45, stature_max=2.0,
+               bone_jitter=0.12, spine3_min=0.1, spine3_max=0.8, collar_shift=0.4,
+               speed_probability=0.5, speed_min=0.8, speed_max=1.25)
+# Conditioning noise (Trainer option): the inputs x_{t-1}, g_{t-1} of every step moved by up to this
+# many per-frame changes of each dimension.
+CONDITIONING_NOISE = 0.2
+# Copies per epoch of each rig's training clips: CMU's dance and martial arts are 6% of the frames;
+# five copies make them a quarter of what the model sees.
+SOURCE_WEIGHTS = {"cmu_daz": 5.0}
+# The recipe's parts by name (`grammar train --augment`), for ablations.
+AUGMENTATIONS = ("mirror", "skeleton", "speed", "noise", "cmu")
+
+
+def recipe(parts) -> dict:
+    """Trainer settings of a recipe made of some of AUGMENTATIONS ("all" or "none" also accepted):
+    dict(augment=..., conditioning_noise=..., source_weights=...)."""
+    if isinstance(parts, str):
+        parts = {"all": AUGMENTATIONS, "none": ()}.get(parts, [p for p in parts.split(",") if p])
+    unknown = set(parts) - set(AUGMENTATIONS)
+    if unknown:
+        raise ValueError(f"unknown augmentation {sorted(unknown)[0]!r}; expected some of "
+                         f"{', '.join(AUGMENTATIONS)}, 'all' or 'none'")
+    augment = dict(AUGMENT)
+    for name, key in (("mirror", "mirror_probability"), ("skeleton", "skeleton_probability"),
+                      ("speed", "speed_probability")):
+        if name not in parts:
+            augment[key] = 0.0
+    return dict(augment=augment, conditioning_noise=CONDITIONING_NOISE if "noise" in parts else 0.0,
+                source_weights=dict(SOURCE_WEIGHTS) if "cmu" in parts else {}, parts=sorted(parts))
+
+
+def _clips_of(data: dataset.MotionDataset, split: str, max_clips: int | None, rig: str | None = None):
+    n = 0
     for i, c in enumerate(data.clips):
-        if c.split != split or c.frames < 2:
+        if c.split != split or c.frames < 2 or (rig and c.rig != rig):
+            continue
+        yield i, c
+        n += 1
+        if max_clips and n >= max_clips:
+            break
+
+
+def load_split(data: dataset.MotionDataset, split: str, max_clips: int | None = None,
+               rig: str | None = None, collection: str | None = None) -> _native.TransitionSet:
+    """The transitions of one split ("train", "val", "test") of a data set read by dataset.read,
+    optionally of one rig or one collection (the clip names' first part) alone."""
+    s = _native.TransitionSet()
+    for i, c in _clips_of(data, split, max_clips, rig):
+        if collection and not c.name.startswith(collection + "/"):
             continue
         s.add_clip(dataset.motion_clip(data, i), data.clip_arrays(i)["contacts"].astype(np.float64))
-        if max_clips and s.num_clips >= max_clips:
-            break
     if s.size == 0:
-        raise ValueError(f"the data set has no {split} clips")
+        raise ValueError(f"the data set has no {split} clips" + (f" of {rig or collection}" if rig or collection else ""))
     return s
 
 
-def load_splits(path: str, max_clips: int | None = None) -> dict:
+def load_training_clips(data: dataset.MotionDataset, source_weights: dict | None = None,
+                        max_clips: int | None = None) -> _native.TrainingClips:
+    """The training split as TrainingClips, each clip weighted by its rig (SOURCE_WEIGHTS)."""
+    clips = _native.TrainingClips()
+    for i, c in _clips_of(data, "train", max_clips):
+        clips.add(dataset.motion_clip(data, i), data.clip_arrays(i)["contacts"].astype(np.float64),
+                  (source_weights or {}).get(c.rig, 1.0))
+    if clips.size == 0:
+        raise ValueError("the data set has no train clips")
+    return clips
+
+
+def load_splits(path: str, max_clips: int | None = None, recipe_settings: dict | None = None) -> dict:
+    """The splits a run trains on: "train" (a TransitionSet) and "val"; with an augmenting recipe
+    (see recipe), "train_clips" (TrainingClips) in place of "train"."""
     data = dataset.read(path)
-    return {split: load_split(data, split, max_clips) for split in ("train", "val")}
+    sets = {"val": load_split(data, "val", max_clips)}
+    r = recipe_settings
+    if r and (r["conditioning_noise"] > 0 or r["source_weights"] or
+              any(r["augment"][k] > 0 for k in ("mirror_probability", "skeleton_probability", "speed_probability"))):
+        sets["train_clips"] = load_training_clips(data, r["source_weights"], max_clips)
+    else:
+        sets["train"] = load_split(data, "train", max_clips)
+    return sets
 
 
 def schedule(epochs: int) -> dict:
@@ -96,12 +162,13 @@ LOG_FIELDS = ["epoch", "seconds", "elapsed", "sampling_probability", "kl_weight"
 
 def train(sets: dict, out: str, variant: str = "grammar", size: str = "medium", epochs: int = 30, seed: int = 1,
           resume: bool = False, command: str = "", quiet: bool = False, init: str | None = None,
-          **overrides) -> dict:
+          recipe_settings: dict | None = None, **overrides) -> dict:
     """Trains one model; writes out (best weights), out + ".ckpt", out + ".csv" and out + ".png".
 
     init: start from these weights instead of a fresh model (fine-tuning; variant and size are
-    then the file's), with the whole run in full rollouts. Returns the summary stored in the weight
-    file's metadata.
+    then the file's), with the whole run in full rollouts. recipe_settings: recipe(...) (default
+    none); its augmentation needs sets from load_splits with the same settings. Returns the summary
+    stored in the weight file's metadata.
     """
     start_model = _native.MotionModel.load(init) if init else None
     if start_model is not None:
@@ -112,22 +179,31 @@ def train(sets: dict, out: str, variant: str = "grammar", size: str = "medium", 
     base, _ = os.path.splitext(out)
     ckpt, log_path, png = base + ".ckpt", base + ".csv", base + ".png"
     os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
+    clips = sets.get("train_clips")
+    r = recipe_settings or recipe("none")
+    # With TrainingClips, epoch 0's draw stands for the data: its size and normalisation statistics.
+    first = clips.sample(r["augment"], seed) if clips is not None else sets["train"]
     summary = dict(variant=variant, size=size, seed=seed, command=command, commit=_git_commit(),
-                   train_transitions=sets["train"].size, train_clips=sets["train"].num_clips,
-                   val_transitions=sets["val"].size, machine=f"{platform.machine()}, {os.cpu_count()} cores")
+                   train_transitions=first.size, train_clips=clips.size if clips is not None else first.num_clips,
+                   val_transitions=sets["val"].size, machine=f"{platform.machine()}, {os.cpu_count()} cores",
+                   recipe=dict(parts=r["parts"], augment=r["augment"], conditioning_noise=r["conditioning_noise"],
+                               source_weights=r["source_weights"]))
     options = dict(DEFAULTS, **schedule(epochs), seed=seed, checkpoint_path=ckpt, best_path=out)
+    if clips is not None:
+        options.update(augment=r["augment"], conditioning_noise=r["conditioning_noise"])
     if start_model is not None:  # fine-tuning: rollouts from the first epoch, full KL weight
         options.update(teacher_forcing_epochs=0, scheduled_sampling_epochs=1, kl_anneal_epochs=1)
         summary["init"] = dict(path=init, summary=json.loads(_native.read_weight_file(init)["metadata"]
                                                              .get("summary", "{}")))
     options.update(overrides)
-    model = start_model if start_model is not None else _native.MotionModel.create(config, sets["train"], seed)
+    model = start_model if start_model is not None else _native.MotionModel.create(config, first, seed)
+    del first
     summary["parameters"] = model.parameter_count
     summary["architecture"] = model.description
     meta = [("summary", json.dumps(summary)), ("options", json.dumps({k: v for k, v in options.items()
                                                                         if k not in ("checkpoint_path", "best_path")}))]
     options["metadata"] = meta
-    trainer = _native.Trainer(model, sets["train"], sets["val"], options)
+    trainer = _native.Trainer(model, clips if clips is not None else sets["train"], sets["val"], options)
     rows = []
     if resume and os.path.exists(ckpt):
         trainer.resume(ckpt)
@@ -137,7 +213,7 @@ def train(sets: dict, out: str, variant: str = "grammar", size: str = "medium", 
         if not quiet:
             print(f"resumed from {ckpt} after epoch {trainer.epoch}", file=sys.stderr)
     if not quiet:
-        print(f"{model.description}: {model.parameter_count:,} parameters; {sets['train'].size:,} training "
+        print(f"{model.description}: {model.parameter_count:,} parameters; {summary['train_transitions']:,} training "
               f"transitions, {sets['val'].size:,} validation", file=sys.stderr)
 
     last_print = [0.0]

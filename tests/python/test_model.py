@@ -131,7 +131,7 @@ def test_plausibility_of_real_motion(walk, walk_set):
 
 def test_train_cli_short_run_resume_and_sample(tmp_path, tiny_data, repo_root):
     out = str(tmp_path / "m.grmw")
-    args = ["train", "--data", tiny_data, "--out", out, "--size", "small", "--epochs", "2",
+    args = ["train", "--data", tiny_data, "--out", out, "--size", "small", "--augment", "none", "--epochs", "2",
             "--windows-per-epoch", "40", "--seed", "3"]
     assert cli.main(args) == 0
     for suffix in (".grmw", ".ckpt", ".csv", ".png"):

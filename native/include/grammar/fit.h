@@ -54,6 +54,12 @@ struct FitOptions {
   // initialiser's (on average) ran away; it keeps the initialiser's motion (FitResult::fallbacks,
   // FitResult::window_reports).
   double fallback_ratio = 1.1;
+  // The motion model knows bodies of its training data's size: a body of other proportions it
+  // can follow, one 15% larger or smaller it cannot (its rollouts drift off from the first
+  // frame). So the rollout fit runs on the motion scaled about the ground's origin until the
+  // initialiser's legs are as long as the mean skeleton's (leg_length of mean_skeleton), and the
+  // result is scaled back (FitResult::body_scale). false fits at the input's size.
+  bool normalise_size = true;
   // The fitted motion is finally cleaned where it touches the ground (clean_contacts in init.h):
   // feet at their contact height and still while in contact.
   bool clean_contacts = true;
@@ -105,6 +111,7 @@ struct FitResult {
   bool cancelled = false;  // the callback stopped it: clip holds the initialiser's motion
   int windows = 0;         // rollout windows (0 when the model is null: no prior)
   int fallbacks = 0;       // of which kept the initialiser's motion: those whose report is not kept
+  double body_scale = 1.0;  // the input's size over the size the rollout was fitted at (normalise_size)
   std::vector<WindowReport> window_reports;  // one per window, in time order
 };
 

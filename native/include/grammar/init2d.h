@@ -29,11 +29,6 @@ struct Init2DOptions {
   int chunk_frames = 300;                // longer tracks are solved in chunks of this many frames
 };
 
-// The height the training data's mean skeleton stands for: its head joint's height above the
-// toe joints in the rest pose, plus 0.17 m for the crown above the head joint and the toe
-// joint's height above the floor.
-double skeleton_height(const Offsets& offsets);
-
 // The training data's mean skeleton (the prior's rest directions and mean bone lengths). It
 // stands 1.48 m tall by skeleton_height: the motion model knows bodies of about this size best.
 Offsets mean_skeleton(const PosePrior& prior);

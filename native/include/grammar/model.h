@@ -61,6 +61,12 @@ nn::Matrix residual_targets(const nn::Matrix& x_prev, const nn::Matrix& x_next);
 // The inverse: x_next from x_prev and physical residuals (exp(a) R_prev for rotations, sums for the rest).
 nn::Matrix apply_residuals(const nn::Matrix& x_prev, const nn::Matrix& residuals);
 
+// Conditioning noise for training: each column's x_prev and g_prev moved by Gaussian noise of
+// u * scale times each dimension's per-frame change (the normalisation's residual standard
+// deviations), u uniform in [0, 1] per column: rotations turned by a small rotation, the rest
+// shifted. The targets stay, so the decoder learns to steer a state that is off back to the data.
+void perturb_conditioning(Transitions* batch, const Normalization& normalization, double scale, uint64_t seed);
+
 // Statistics of a set of transitions; standard deviations are floored (inputs at 1e-2, residuals
 // at 1e-4) so that a constant dimension does not blow up.
 Normalization compute_normalization(const Transitions& data);

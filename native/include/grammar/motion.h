@@ -18,6 +18,9 @@ namespace grammar {
 
 using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
+// Contact labels, T x 9 (kContactJoints order).
+using ContactLabels = Eigen::Matrix<double, Eigen::Dynamic, kNumContactJoints, Eigen::RowMajor>;
+
 // A motion on the SMPL-22 skeleton: per frame the pelvis position, 22 axis-angle rotations
 // (root orientation first, then the 21 local joint rotations) and the 22 joint positions.
 // joints is FK of (trans, rotations, offsets) unless a writer says otherwise.
@@ -86,8 +89,7 @@ struct ContactOptions {
 
 // Contact labels (T x 9, 0 or 1, kContactJoints order) for a clip whose floor is z = 0,
 // computed at the clip's own rate.
-Eigen::Matrix<double, Eigen::Dynamic, kNumContactJoints, Eigen::RowMajor> contact_labels(
-    const MotionClip& clip, const ContactOptions& options = {});
+ContactLabels contact_labels(const MotionClip& clip, const ContactOptions& options = {});
 
 // Joint velocities by central differences (one-sided at the ends), T x 66, m/s.
 RowMatrix joint_velocities(const MotionClip& clip);

@@ -46,6 +46,15 @@ using JointRotations = Eigen::Matrix<double, kNumJoints, 3, Eigen::RowMajor>;  /
 // An SMPL-like neutral body about 1.7 m tall, in the conventions above.
 Offsets template_offsets();
 
+// The height a skeleton stands for: its head joint's height above the toe joints in the rest
+// pose, plus 0.17 m for the crown above the head joint and the toe joint's height above the floor.
+double skeleton_height(const Offsets& offsets);
+constexpr double kCrownAndToeClearance = 0.17;  // m: skeleton_height less the head joint's height above the toes
+
+// Leg length: the pelvis's height above the lowest ankle or toe joint in the rest pose. The motion
+// model knows bodies of its training data's leg length (FitOptions::normalise_size).
+double leg_length(const Offsets& offsets);
+
 // Scales every bone of `offsets` to the given lengths (row 0 ignored).
 Offsets offsets_with_lengths(const Offsets& directions, const Eigen::Matrix<double, kNumJoints, 1>& lengths);
 

@@ -16,17 +16,18 @@
 #include <string>
 #include <vector>
 
+#include "grammar/augment.h"
 #include "grammar/model.h"
 
 namespace grammar {
-
-using ContactLabels = Eigen::Matrix<double, Eigen::Dynamic, kNumContactJoints, Eigen::RowMajor>;
 
 // Every transition (x_t, x_{t+1}, g_t, g_{t+1}, contacts_{t+1}) of a set of clips, one per column.
 class TransitionSet {
  public:
   // Adds the T - 1 transitions of a clip (30 Hz, floor at z = 0) with its T x 9 contact labels.
   void add_clip(const MotionClip& clip, const ContactLabels& contacts);
+  // The same for many clips at once (states computed in parallel, storage grown once).
+  void add_clips(const std::vector<const MotionClip*>& clips, const std::vector<const ContactLabels*>& contacts);
   int num_clips() const { return static_cast<int>(clip_start_.size()); }
   int size() const { return static_cast<int>(x_prev_.cols()); }
   // Transitions t such that t, ..., t + steps - 1 follow each other within one clip.
@@ -42,6 +43,23 @@ class TransitionSet {
   std::vector<int> clip_start_, clip_size_;
 };
 
+// The clips a training run draws its epochs from, each with a weight: the number of augmented
+// copies of it that one epoch sees (a fraction is a chance of one more copy). Weights above 1 let a
+// small data source count for more than its share of frames.
+class TrainingClips {
+ public:
+  void add(const MotionClip& clip, const ContactLabels& contacts, double weight = 1.0);
+  int size() const { return static_cast<int>(clips_.size()); }
+  // One epoch's transitions: every copy of every clip augmented anew (augment.h), from
+  // (seed, clip, copy), so the set does not depend on the number of threads.
+  TransitionSet sample(const AugmentOptions& options, uint64_t seed) const;
+
+ private:
+  std::vector<MotionClip> clips_;
+  std::vector<ContactLabels> contacts_;
+  std::vector<double> weights_;
+};
+
 struct TrainOptions {
   int epochs = 30;
   int teacher_forcing_epochs = 6;     // inputs are always the true previous state
@@ -55,6 +73,8 @@ struct TrainOptions {
   int kl_anneal_epochs = 8;
   float clip_norm = 10.0f;            // gradient norm limit
   LossWeights weights;                // weights.kl is replaced by the annealed value
+  AugmentOptions augment;             // drawn anew every epoch (with TrainingClips only)
+  double conditioning_noise = 0.0;    // perturb_conditioning's scale, on every step's inputs
   uint64_t seed = 1;
   int validation_transitions = 20000;
   std::string checkpoint_path;        // written after every epoch when not empty
@@ -81,6 +101,8 @@ class Trainer {
  public:
   // The sets must outlive the trainer.
   Trainer(MotionModel model, const TransitionSet& train, const TransitionSet& validation, TrainOptions options);
+  // Epochs drawn from clips: each epoch trains on clips.sample(options.augment, (seed, epoch)).
+  Trainer(MotionModel model, const TrainingClips& clips, const TransitionSet& validation, TrainOptions options);
   // Restores model, optimiser and epoch from a checkpoint written with the same options.
   void resume(const std::string& checkpoint_path);
 
@@ -102,10 +124,15 @@ class Trainer {
                  float* gradient_norm = nullptr);
 
  private:
+  void setup();  // checks the options; the optimiser, the windows and the validation indices
   void save_checkpoint(const std::string& path);
+  void draw_epoch(int epoch);  // with clips_: the epoch's augmented set and its windows
 
   MotionModel model_;
-  const TransitionSet& train_;
+  const TrainingClips* clips_ = nullptr;
+  TransitionSet drawn_;          // the current epoch's set, with clips_
+  int drawn_epoch_ = -1;
+  const TransitionSet* train_;   // what the epoch trains on: the given set or drawn_
   const TransitionSet& val_;
   TrainOptions options_;
   nn::ParameterList params_;
@@ -115,5 +142,10 @@ class Trainer {
   double best_ = 1e300;
   double elapsed_ = 0;  // seconds trained, over resumes
 };
+
+// The validation loss over rollouts of `steps` steps that feed back the predictions (latents at
+// the posterior means), from at most max_transitions / steps windows spread over the set.
+LossTerms rollout_loss(MotionModel& model, const TransitionSet& set, int steps, int max_transitions,
+                       const LossWeights& weights);
 
 }  // namespace grammar
