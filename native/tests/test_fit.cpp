@@ -328,7 +328,14 @@ TEST(FitWindows, EveryWindowReportsWhetherItsRolloutWasKeptAndWhy) {
   REQUIRE_WALK();
   MotionModel model = shipped_model();
   const RowMatrix obs = noisy(slice(walk()->clip, 100, 200).joints, 0.04, 5);
-  FitOptions o = quick_fit();
+  // 90-frame windows overlapping by 10, whatever the default: two windows on these 100 frames.
+  auto two_windows = [] {
+    FitOptions f = quick_fit();
+    f.window = 90;
+    f.overlap = 10;
+    return f;
+  };
+  FitOptions o = two_windows();
   const FitResult fit = fit_joints3d(&model, shipped_prior(), obs, Plane(0, 0, 1, 0), o);
   ASSERT_EQ(fit.windows, 2);
   ASSERT_EQ(fit.window_reports.size(), 2u);
@@ -352,13 +359,13 @@ TEST(FitWindows, EveryWindowReportsWhetherItsRolloutWasKeptAndWhy) {
   }
 
   // Cancelled in the rollout stage: every window says so.
-  const FitResult cancelled = fit_joints3d(&model, shipped_prior(), obs, Plane(0, 0, 1, 0), quick_fit(),
+  const FitResult cancelled = fit_joints3d(&model, shipped_prior(), obs, Plane(0, 0, 1, 0), two_windows(),
                                            [](const FitReport& r) { return r.stage < 2; });
   EXPECT_TRUE(cancelled.cancelled);
   EXPECT_EQ(cancelled.fallbacks, 2);
   for (const WindowReport& w : cancelled.window_reports) EXPECT_EQ(describe(w), "cancelled");
 
-  o = quick_fit();
+  o = two_windows();
   o.iterations = 0;
   const FitResult unfitted = fit_joints3d(&model, shipped_prior(), obs, Plane(0, 0, 1, 0), o);
   ASSERT_EQ(unfitted.window_reports.size(), 2u);

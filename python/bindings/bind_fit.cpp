@@ -301,4 +301,6 @@ void wrap_fit(py::module_& m) {
      "(m/s), frames, distance_limit, speed_limit).");
 
   m.def("window_starts", &window_starts, py::arg("frames"), py::arg("window"), py::arg("overlap"));
+  m.attr("FIT_WINDOW") = FitOptions{}.window;    // the 3D fit's defaults (FitOptions)
+  m.attr("FIT_OVERLAP") = FitOptions{}.overlap;
 }

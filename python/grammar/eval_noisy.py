@@ -128,6 +128,12 @@ def summarise(per_clip: list[dict]) -> dict:
         out["buckets"][f"{lo:.1f}-{hi:.1f}"] = dict(clips=len(sel), **(mean_rows(sel) if sel else {}))
     out["seconds_per_clip"] = {k: float(np.mean([c["seconds"][k] for c in per_clip])) for k in per_clip[0]["seconds"]}
     out["fallbacks"] = {k: int(sum(c["fallbacks"][k] for c in per_clip)) for k in per_clip[0]["fallbacks"]}
+    out["clips_with_fallback"] = {k: int(sum(c["fallbacks"][k] > 0 for c in per_clip)) for k in per_clip[0]["fallbacks"]}
+    # The pieces of CMU takes (other subjects and rigs than most of the training data) alone.
+    cmu = [c for c in per_clip if c["name"].startswith("cmu")]
+    if cmu:
+        out["cmu"] = dict(clips=len(cmu), **mean_rows(cmu),
+                          clips_with_fallback={k: int(sum(c["fallbacks"][k] > 0 for c in cmu)) for k in cmu[0]["fallbacks"]})
     return out
 
 
@@ -145,6 +151,16 @@ def markdown(s: dict) -> str:
         lines.append(f"| {NAMES[row]} | {f(m['mpjpe_g'])} | {f(m['mpjpe'])} | {f(m['pa_mpjpe'])} | "
                      f"{f(m['contact_acc'])} | {f(m['accel_err'])} | {f(m['accel'])} | {f(m['skating'])} | "
                      f"{f(m['penetration'], 2)} |")
+    if s.get("cmu"):
+        c = s["cmu"]
+        lines += ["", f"The {c['clips']} pieces of CMU takes alone (other subjects and rigs than most of the training data):",
+                  "", "| method | MPJPE-G mm | MPJPE mm | PA-MPJPE mm | contact % | accel err mm/f² | skating cm/s | "
+                  "clips falling back |", "|---|---|---|---|---|---|---|---|"]
+        for row in ("initialiser", "humor", "grammar"):
+            m = c[row]
+            fb = c["clips_with_fallback"].get(row, "-")
+            lines.append(f"| {NAMES[row]} | {f(m['mpjpe_g'])} | {f(m['mpjpe'])} | {f(m['pa_mpjpe'])} | "
+                         f"{f(m['contact_acc'])} | {f(m['accel_err'])} | {f(m['skating'])} | {fb} |")
     lines += ["", "By the clip's minimum pelvis height (like Table 2):", "",
               "| method | metric | " + " | ".join(f"{b} m ({s['buckets'][b]['clips']} clips)" for b in s["buckets"]) +
               " | all |", "|---|---|" + "---|" * (len(s["buckets"]) + 1)]
@@ -155,8 +171,9 @@ def markdown(s: dict) -> str:
     sec = s["seconds_per_clip"]
     lines += ["", "Seconds per clip: " + ", ".join(f"{k} {v:.2f}" for k, v in sec.items()) +
               " (each fit includes its own initialiser).",
-              "Clips whose rollout ran away and kept the initialiser's motion: " +
-              ", ".join(f"{k} {v}" for k, v in s["fallbacks"].items()) + "."]
+              "Windows whose rollout ran away and kept the initialiser's motion: " +
+              ", ".join(f"{k} {v}" for k, v in s["fallbacks"].items()) + "; clips with at least one: " +
+              ", ".join(f"{k} {v} of {s['clips']}" for k, v in s.get("clips_with_fallback", {}).items()) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -172,6 +189,8 @@ def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=
     p.add_argument("--max-clips", type=int, default=None)
     p.add_argument("--jobs", type=int, default=2, help="clips fitted in parallel, one thread each")
     p.add_argument("--iterations", type=int, default=None, help="L-BFGS iterations of the full stage")
+    p.add_argument("--window", type=int, default=None, help="frames per rollout window (default: the fit's)")
+    p.add_argument("--overlap", type=int, default=None, help="frames shared by neighbouring windows")
     a = p.parse_args(argv)
     if not os.path.exists(a.data):
         print(f"grammar eval {name}: {a.data} not found (run `grammar data build` first)", file=sys.stderr)
@@ -180,7 +199,8 @@ def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=
     if not pieces:
         print(f"grammar eval {name}: no test clips of {CLIP} frames", file=sys.stderr)
         return 2
-    options = {} if a.iterations is None else dict(iterations=a.iterations)
+    options = {k: v for k, v in (("iterations", a.iterations), ("window", a.window), ("overlap", a.overlap))
+               if v is not None}
     jobs = [(piece, a.seed + k, options) for k, piece in enumerate(pieces)]
     t0 = time.time()
     per_clip = []

@@ -7,7 +7,9 @@ Sources: the validation clips of Bandai Namco 1 and 2; CMU dance and martial art
 no validation clips, so its held-out test takes); CMU subject 131 (3dsMax rig, test only, never
 trained on); CMU 01_01 and 01_03 (MotionBuilder rig, Debian's assimp-testmodels, never trained on).
 Each gets the trainer's validation loss over rollouts that feed back the predictions (latents at
-the posterior means), in units of each dimension's per-frame change: lower is better.
+the posterior means), in units of each dimension's per-frame change: lower is better. Every clip
+is first scaled to the mean skeleton's leg length, as the fit presents a body to the model
+(--own-size leaves them as captured).
 """
 from __future__ import annotations
 
@@ -31,36 +33,80 @@ SOURCES = (
 FIXTURES = ("/usr/share/assimp/models/BVH/01_01.bvh", "/usr/share/assimp/models/BVH/01_03.bvh")
 
 
-def source_sets(data_path: str) -> dict:
-    """The TransitionSet of each source that has clips here (label -> set)."""
+def _at_model_size(clip, leg: float):
+    """The clip scaled about the origin so that its legs are `leg` long, as the fit presents a
+    body to the model (FitOptions.normalise_size)."""
+    s = leg / _native.leg_length(np.asarray(clip.offsets))
+    return _native.MotionClip(clip.fps, np.asarray(clip.offsets) * s, np.asarray(clip.trans) * s,
+                              np.asarray(clip.rotations))
+
+
+def source_sets(data_path: str, normalise_size: bool = True) -> dict:
+    """The TransitionSet of each source that has clips here (label -> set), every clip at the mean
+    skeleton's leg length unless normalise_size is False."""
+    from . import api
+    leg = _native.leg_length(_native.mean_skeleton(api.load_prior("none")[1]))
     data = dataset.read(data_path)
     sets = {}
     for label, collection, split in SOURCES:
+        s = _native.TransitionSet()
         if collection is None:
-            s = _native.TransitionSet()
-            for path in FIXTURES:
-                if os.path.exists(path):
-                    from .mocap import convert_bvh
-                    c = convert_bvh(path)
-                    s.add_clip(c.clip, c.contacts.astype(np.float64))
-            if s.size:
-                sets[label] = s
-            continue
-        try:
-            sets[label] = train.load_split(data, split, collection=collection)
-        except ValueError:
-            pass
+            from .mocap import convert_bvh
+            clips = [(c.clip, c.contacts) for c in (convert_bvh(p) for p in FIXTURES if os.path.exists(p))]
+        else:
+            clips = [(dataset.motion_clip(data, i), data.clip_arrays(i)["contacts"]) for i, c in enumerate(data.clips)
+                     if c.split == split and c.name.startswith(collection + "/") and c.frames >= 2]
+        for clip, contacts in clips:
+            s.add_clip(_at_model_size(clip, leg) if normalise_size else clip, np.asarray(contacts, np.float64))
+        if s.size:
+            sets[label] = s
     return sets
 
 
-def evaluate(model_paths: list[str], data_path: str, steps: int = 30, max_transitions: int = 12000) -> dict:
+def evaluate(model_paths: list[str], data_path: str, steps: int = 30, max_transitions: int = 12000,
+             normalise_size: bool = True) -> dict:
     """{model path: {source label: loss terms}} for rollouts of `steps` steps."""
-    sets = source_sets(data_path)
+    sets = source_sets(data_path, normalise_size)
     out = {}
     for path in model_paths:
         model = _native.MotionModel.load(path)
         out[path] = {label: _native.rollout_loss(model, s, steps, max_transitions) for label, s in sets.items()}
-    return dict(steps=steps, transitions={k: s.size for k, s in sets.items()}, models=out)
+    return dict(steps=steps, normalise_size=normalise_size, transitions={k: s.size for k, s in sets.items()},
+                models=out)
+
+
+# The transforms of transform_losses: (label, augment options over recipe("none"), conditioning noise).
+TRANSFORMS = (
+    ("as captured", {}, 0.0),
+    ("replayed 0.8x to 1.25x as fast", dict(speed_probability=1.0), 0.0),
+    ("conditioning noise up to 0.1 per-frame changes", {}, 0.1),
+    ("conditioning noise up to 0.25 per-frame changes", {}, 0.25),
+    ("conditioning noise up to 0.5 per-frame changes", {}, 0.5),
+    ("other proportions, legs as long as before", dict(skeleton_probability=1.0), 0.0),
+    ("other sizes (stature 1.45 to 2.0 m, spine3 half-way to the neck)", dict(skeleton_probability=1.0, keep_leg_length=False, bone_jitter=0.0,
+                                                 spine3_min=0.5, spine3_max=0.5, collar_shift=0.0), 0.0),
+)
+
+
+def transform_losses(model_path: str, data_path: str, clips: int = 300, windows: int = 60, steps: int = 30) -> dict:
+    """A model's training loss (latents at the posterior means) on `windows` windows of the first
+    `clips` training clips, as captured and under each of TRANSFORMS: what the prior copes with and
+    what it must be taught. {label: {"rollout": loss, "one_step": loss}}."""
+    data = dataset.read(data_path)
+    source = train.load_training_clips(data, train.SOURCE_WEIGHTS, max_clips=clips)
+    val = train.load_split(data, "val", max_clips=10)
+    out = {}
+    for label, augment, noise in TRANSFORMS:
+        drawn = source.sample(dict(train.recipe("none")["augment"], **augment), 1)
+        options = dict(train.DEFAULTS, epochs=1, teacher_forcing_epochs=0, scheduled_sampling_epochs=1,
+                       kl_anneal_epochs=1, rollout_steps=steps, learning_rate=1e-12, conditioning_noise=noise)
+        trainer = _native.Trainer(_native.MotionModel.load(model_path), drawn, val, options)
+        starts = drawn.window_starts(steps)
+        picked = [starts[i] for i in np.linspace(0, len(starts) - 1, windows).astype(int)]
+        rollout = trainer.step(picked, 1.0, 0.01, 5)["total"]   # a learning rate of 1e-12 leaves the model
+        one_step = trainer.step(picked, 0.0, 0.01, 5)["total"]
+        out[label] = dict(rollout=rollout, one_step=one_step)
+    return out
 
 
 def markdown(result: dict, names: dict | None = None) -> str:
@@ -83,14 +129,24 @@ def main(argv=None) -> int:
     p.add_argument("--data", default="build/data/motion_v1.grmd")
     p.add_argument("--steps", type=int, default=30)
     p.add_argument("--json", default=None, help="write the numbers here")
+    p.add_argument("--own-size", action="store_true", help="each clip at its own size (default: the model's)")
+    p.add_argument("--transforms", action="store_true",
+                   help="instead: each model's training loss on transformed training clips (transform_losses)")
     a = p.parse_args(argv)
+    if a.transforms:
+        for m in a.models:
+            path = m.rpartition("=")[2]
+            print(f"| {os.path.basename(path)}: training clips | {a.steps}-step rollout loss | one step |\n|---|---|---|")
+            for label, v in transform_losses(path, a.data, steps=a.steps).items():
+                print(f"| {label} | {v['rollout']:.0f} | {v['one_step']:.0f} |")
+        return 0
     names, paths = {}, []
     for m in a.models:
         name, _, path = m.rpartition("=")
         paths.append(path)
         if name:
             names[path] = name
-    result = evaluate(paths, a.data, a.steps)
+    result = evaluate(paths, a.data, a.steps, normalise_size=not a.own_size)
     result["names"] = names
     if a.json:
         from .atomic import atomic_write

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 # Few iterations: these tests are about the reports, not the fit's accuracy.
-QUICK = {"iterations": 5, "warmup_iterations": 0, "init": {"max_iterations": 5}}
+# 90-frame windows whatever the default, so that the 90-frame track below is one window.
+QUICK = {"iterations": 5, "warmup_iterations": 0, "init": {"max_iterations": 5}, "window": 90, "overlap": 10}
 
 
 @pytest.fixture

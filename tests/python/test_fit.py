@@ -50,13 +50,15 @@ def test_fit_removes_most_of_the_noise(walk):
 
 
 def test_long_tracks_are_stitched_without_a_seam(walk):
-    truth = walk[:250]  # windows start at 0, 80 and 160
+    truth = walk[:250]
     r = grammar.fit_joints3d(noisy(truth, 1), 30.0, prior="grammar")
-    assert grammar._native.window_starts(250, 90, 10) == [0, 80, 160]
+    window, overlap = grammar._native.FIT_WINDOW, grammar._native.FIT_OVERLAP
+    starts = grammar._native.window_starts(250, window, overlap)
+    assert len(starts) == r.windows > 2 and starts[1] == window - overlap
     acc = np.linalg.norm(r.joints[2:] - 2 * r.joints[1:-1] + r.joints[:-2], axis=2).max(axis=1)  # per frame
     seam = np.zeros(len(acc), bool)
-    for s in (80, 160):
-        seam[s - 2:s + 12] = True  # the overlaps, a frame either side
+    for s in starts[1:]:
+        seam[s - 2:s + overlap + 2] = True  # the overlaps, a frame either side
     assert acc[seam].max() < 1.5 * np.percentile(acc[~seam], 99), (acc[seam].max(), np.percentile(acc[~seam], 99))
     assert error(r.joints, truth) < 0.75 * error(noisy(truth, 1), truth)
 

@@ -76,7 +76,8 @@ def test_a_clip_gives_motion_on_the_ground_seen_by_a_camera(fitted, example):
 
 
 def test_the_windows_say_what_became_of_the_prior(fitted, check_window_records):
-    check_window_records(fitted, windows=2)
+    n = grammar._native
+    check_window_records(fitted, windows=len(n.window_starts(150, n.FIT_WINDOW, n.FIT_OVERLAP)))
 
 
 def test_the_camera_survives_save_and_load(fitted, tmp_path):

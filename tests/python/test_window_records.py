@@ -22,8 +22,9 @@ def walk(cmu_01_01_path):
     return np.asarray(clip.joints) + np.random.default_rng(0).normal(0.0, 0.04, np.shape(clip.joints))
 
 
-# Few iterations: these tests are about the records, not the fit's accuracy.
-QUICK = dict(iterations=20, warmup_iterations=5, init=dict(max_iterations=5))
+# Few iterations: these tests are about the records, not the fit's accuracy. 90-frame windows
+# overlapping by 10, whatever the default, so that the window counts below stay put.
+QUICK = dict(iterations=20, warmup_iterations=5, init=dict(max_iterations=5), window=90, overlap=10)
 
 
 def broken_models(folder, tensor="decoder.out.weight", scale=1e30):
@@ -129,7 +130,7 @@ def test_without_a_prior_the_command_line_says_it_was_not_used(walk, tmp_path, c
 def test_cancelled_and_unfitted_windows_say_so(walk):
     stop = threading.Event()
     stop.set()
-    r = grammar.fit_joints3d(walk[:100], 30.0, cancel=stop)
+    r = grammar.fit_joints3d(walk[:100], 30.0, cancel=stop, options=dict(window=90, overlap=10))
     assert r.cancelled and r.window_reason == ("cancelled", "cancelled") and r.prior_kept == 0
     assert r.prior_summary().endswith("(windows 1, 2: cancelled)")
     r = grammar.fit_joints3d(walk[:40], 30.0, options=dict(QUICK, iterations=0))

@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Trains both models from scratch with the generalisation recipe (docs/MODEL.md, "Generalisation":
+# mirroring, body proportions, speed, conditioning noise, CMU weighted up), by the shipped models'
+# schedule and seeds, side by side with one thread each (two cores):
+#   stage 1: 100 epochs from scratch, 10-step rollouts, into build/robust1/;
+#   stage 2: 25 epochs of fine-tuning on 30-step rollouts, into build/robust/.
+# Each epoch draws its augmented clips anew (about 12 s on one core), so this takes about 1.3 times
+# train_models.sh: under the 3 hours per model allowed. Resumable across sessions: run it again
+# and each stage continues from its checkpoint (a finished one trains nothing more). When both are done,
+# compare with python -m grammar.source_report and grammar eval noisy before copying into models/.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+mkdir -p build/robust1 build/robust
+for variant in grammar humor; do
+  (
+    grammar train --variant "$variant" --size medium --epochs 100 --seed 1 --threads 1 --resume --augment all \
+      --out "build/robust1/$variant.grmw" >> "build/robust1/$variant.log" 2>&1
+    grammar train --init "build/robust1/$variant.grmw" --epochs 25 --rollout-steps 30 --learning-rate 3e-4 \
+      --seed 2 --threads 1 --resume --augment all --out "build/robust/$variant.grmw" >> "build/robust/$variant.log" 2>&1
+  ) &
+done
+wait
