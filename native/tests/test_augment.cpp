@@ -179,18 +179,9 @@ TEST(Trainer, AnAugmentedRunResumedFromItsCheckpointRepeatsTheUninterruptedOne) 
   o.seed = 3;
   MotionModel model(test::tiny(true), compute_normalization(walk()->set.all()));
   model.init(2);
-  Trainer straight(model, clips, walk()->set, o);
-  straight.run(nullptr);
   const std::string ckpt = (std::filesystem::temp_directory_path() / "grammar_test_aug_ckpt.grmw").string();
-  TrainOptions first = o;
-  first.checkpoint_path = ckpt;
-  Trainer part(model, clips, walk()->set, first);
-  part.run([](const TrainProgress& p) { return p.report == nullptr || p.epoch < 2; });
-  Trainer resumed(model, clips, walk()->set, o);
-  resumed.resume(ckpt);
-  resumed.run(nullptr);
-  const nn::ParameterList x = straight.model().parameters(), y = resumed.model().parameters();
-  for (size_t k = 0; k < x.size(); ++k) EXPECT_EQ(x[k]->value, y[k]->value) << x[k]->name;
+  test::expect_resuming_repeats_the_run(
+      [&](const TrainOptions& options) { return Trainer(model, clips, walk()->set, options); }, o, ckpt);
   std::filesystem::remove(ckpt);
 }
 

@@ -185,20 +185,8 @@ TEST(Trainer, ResumingFromACheckpointRepeatsTheUninterruptedRun) {
   TrainOptions o = short_run();
   MotionModel a(tiny(true), n);
   a.init(2);
-  Trainer straight(a, walk()->set, walk()->set, o);
-  straight.run(nullptr);
-
-  TrainOptions first = o;
-  first.checkpoint_path = ckpt;
-  Trainer part(a, walk()->set, walk()->set, first);
-  part.run([](const TrainProgress& p) { return p.report == nullptr || p.epoch < 2; });  // stop after epoch 2
-  EXPECT_EQ(part.epoch(), 2);
-  Trainer resumed(a, walk()->set, walk()->set, o);
-  resumed.resume(ckpt);
-  EXPECT_EQ(resumed.epoch(), 2);
-  resumed.run(nullptr);
-  const nn::ParameterList x = straight.model().parameters(), y = resumed.model().parameters();
-  for (size_t k = 0; k < x.size(); ++k) EXPECT_EQ(x[k]->value, y[k]->value) << x[k]->name;
+  test::expect_resuming_repeats_the_run(
+      [&](const TrainOptions& options) { return Trainer(a, walk()->set, walk()->set, options); }, o, ckpt);
   std::filesystem::remove(ckpt);
 }
 

@@ -51,6 +51,26 @@ inline const Walk* walk() {
 #define REQUIRE_WALK() \
   if (!::grammar::test::walk()) GTEST_SKIP() << ::grammar::test::kCmu0101 << " missing (assimp-testmodels)"
 
+// Trains make(options) straight through, and again stopped after epoch 2, resumed from its
+// checkpoint at `checkpoint` and finished: both must end with the same parameters, bit for bit.
+// make(options) returns a Trainer (a prvalue: trainers do not move).
+template <class MakeTrainer>
+void expect_resuming_repeats_the_run(MakeTrainer make, const TrainOptions& options, const std::string& checkpoint) {
+  Trainer straight = make(options);
+  straight.run(nullptr);
+  TrainOptions first = options;
+  first.checkpoint_path = checkpoint;
+  Trainer part = make(first);
+  part.run([](const TrainProgress& p) { return p.report == nullptr || p.epoch < 2; });  // stop after epoch 2
+  EXPECT_EQ(part.epoch(), 2);
+  Trainer resumed = make(options);
+  resumed.resume(checkpoint);
+  EXPECT_EQ(resumed.epoch(), 2);
+  resumed.run(nullptr);
+  const nn::ParameterList x = straight.model().parameters(), y = resumed.model().parameters();
+  for (size_t k = 0; k < x.size(); ++k) EXPECT_EQ(x[k]->value, y[k]->value) << x[k]->name;
+}
+
 // A model small enough for finite differences over every parameter.
 inline ModelConfig tiny(bool interaction) {
   ModelConfig c;
