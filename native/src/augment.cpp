@@ -49,16 +49,6 @@ void AugmentOptions::validate() const {
   check_range("speed_max", speed_max, speed_min, 4.0);
 }
 
-std::string AugmentOptions::to_json() const {
-  std::ostringstream s;
-  s << "{\"mirror_probability\": " << mirror_probability << ", \"skeleton_probability\": " << skeleton_probability
-    << ", \"stature_min\": " << stature_min << ", \"stature_max\": " << stature_max
-    << ", \"bone_jitter\": " << bone_jitter << ", \"spine3_min\": " << spine3_min << ", \"spine3_max\": " << spine3_max
-    << ", \"collar_shift\": " << collar_shift << ", \"keep_leg_length\": " << (keep_leg_length ? "true" : "false") << ", \"speed_probability\": " << speed_probability
-    << ", \"speed_min\": " << speed_min << ", \"speed_max\": " << speed_max << "}";
-  return s.str();
-}
-
 MotionClip mirror(const MotionClip& clip) {
   MotionClip m = clip;
   const int T = clip.num_frames();
@@ -127,21 +117,6 @@ void fill_gaps(RowMatrix* v, const std::vector<bool>& known) {
   }
 }
 
-RowMatrix gaussian_smooth(const RowMatrix& v, double sigma) {
-  const int T = static_cast<int>(v.rows()), r = static_cast<int>(std::ceil(3 * sigma));
-  RowMatrix out = RowMatrix::Zero(T, v.cols());
-  for (int t = 0; t < T; ++t) {
-    double wsum = 0;
-    for (int k = std::max(0, t - r); k <= std::min(T - 1, t + r); ++k) {
-      const double w = std::exp(-0.5 * (k - t) * (k - t) / (sigma * sigma));
-      out.row(t) += w * v.row(k);
-      wsum += w;
-    }
-    out.row(t) /= wsum;
-  }
-  return out;
-}
-
 }  // namespace
 
 MotionClip with_skeleton(const MotionClip& clip, const Offsets& offsets) {
@@ -169,7 +144,7 @@ MotionClip with_skeleton(const MotionClip& clip, const Offsets& offsets) {
     if (n) delta.row(t) /= n, known[t] = true;
   }
   fill_gaps(&delta, known);
-  c.trans += gaussian_smooth(delta, 1.5);
+  c.trans += gaussian_filter(delta, 1.5);
   update_joints(c);
   shift_vertically(c, -estimate_floor(c));
   return c;
@@ -200,7 +175,6 @@ AugmentedClip augment(const MotionClip& clip, const AugmentOptions& o, std::mt19
     a.mirrored = true;
   }
   a.contacts = contact_labels(a.clip);
-  a.stature = skeleton_height(a.clip.offsets);
   return a;
 }
 

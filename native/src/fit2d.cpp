@@ -181,11 +181,7 @@ Fit2DResult fit_keypoints2d(MotionModel* model, const PosePrior& prior, const Ro
   out.camera = data.camera;
   if (options.init.height > 0) {
     const double s = options.init.height / skeleton_height(mean_skeleton(prior));
-    for (MotionClip* c : {&result.clip, &result.init.clip}) {
-      c->trans *= s;
-      c->offsets *= s;
-      c->joints *= s;
-    }
+    for (MotionClip* c : {&result.clip, &result.init.clip}) fit_internal::scale_motion(c, s);
     out.camera.t *= s;
     out.initial_ground_camera(3) *= s;
   }

@@ -64,9 +64,6 @@ MotionClip slice(const MotionClip& clip, int begin, int end) {
   return out;
 }
 
-namespace {
-
-// Gaussian smoothing along time with a kernel renormalised at the ends.
 RowMatrix gaussian_filter(const RowMatrix& x, double sigma) {
   if (sigma < 0.3) return x;
   const int T = static_cast<int>(x.rows());
@@ -86,6 +83,8 @@ RowMatrix gaussian_filter(const RowMatrix& x, double sigma) {
   }
   return y;
 }
+
+namespace {
 
 // Linear interpolation of rows at fractional input frames.
 RowMatrix interpolate(const RowMatrix& x, const std::vector<double>& at) {

@@ -68,10 +68,9 @@ void wrap_augment(py::module_& m) {
     d["contacts"] = Eigen::MatrixXd(a.contacts);
     d["mirrored"] = a.mirrored;
     d["speed"] = a.speed;
-    d["stature"] = a.stature;
     return d;
   }, py::arg("clip"), py::arg("options"), py::arg("seed"),
-     "One random augmentation: dict of clip, contacts (re-derived), mirrored, speed, stature.");
+     "One random augmentation: dict of clip, contacts (re-derived), mirrored, speed.");
 
   py::class_<TrainingClips, std::shared_ptr<TrainingClips>>(
       m, "TrainingClips", "Clips a training run draws its augmented epochs from, each with a weight.")

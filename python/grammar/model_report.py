@@ -134,7 +134,7 @@ def _stages(summary: dict) -> list:
 
 
 def _recipe_words(recipe: dict | None) -> str:
-    """The augmentation of a training run in words (docs/MODEL.md, "Augmentation")."""
+    """The augmentation of a training run in words (docs/MODEL.md, "Generalisation")."""
     if not recipe or not recipe.get("parts"):
         return "no augmentation (the training clips as captured)"
     a, parts = recipe["augment"], recipe["parts"]
@@ -171,8 +171,8 @@ def model_card(path: str, result: dict) -> str:
     stages = _stages(s)
     total = sum(st.get("train_seconds", 0) for st in stages)
     if len(stages) > 1:
-        lines += [f"{len(stages)} stages, {total / 60:.0f} min in all on this machine (logs in models/stage1/, "
-                  f"models/stage2/ and next to the weights):", ""]
+        lines += [f"{len(stages)} stages, {total / 60:.0f} min in all on this machine (each stage's log next to its "
+                  f"weights; the shipped models' stage 1 in models/stage1/):", ""]
         for k, st in enumerate(stages, 1):
             lines.append(f"{k}. `{st.get('command', '?')}`: {st.get('epochs')} epochs in "
                          f"{st.get('train_seconds', 0) / 60:.0f} min, seed {st.get('seed')}, commit {st.get('commit')}; "

@@ -1,7 +1,7 @@
 """Validation rollouts per data source: how well a model follows real motion from each collection
 and rig, the ones it trained on and the ones it never saw.
 
-    python -m grammar.source_report models/grammar.grmw models/humor.grmw --json docs/source_metrics.json
+    python -m grammar.source_report models/grammar.grmw models/humor.grmw --json build/source_metrics.json
 
 Sources: the validation clips of Bandai Namco 1 and 2; CMU dance and martial arts (DAZ rig; it has
 no validation clips, so its held-out test takes); CMU subject 131 (3dsMax rig, test only, never
@@ -21,6 +21,7 @@ import sys
 import numpy as np
 
 from . import _native, dataset, train
+from .data import EXTRA_FIXTURES
 
 # (label, collection prefix of the clip names, split); None: the assimp fixtures.
 SOURCES = (
@@ -30,7 +31,6 @@ SOURCES = (
     ("CMU 3dsMax, unseen rig (131)", "cmu-131-bvh11", "test"),
     ("CMU MotionBuilder, unseen rig (01_01, 01_03)", None, None),
 )
-FIXTURES = ("/usr/share/assimp/models/BVH/01_01.bvh", "/usr/share/assimp/models/BVH/01_03.bvh")
 
 
 def _at_model_size(clip, leg: float):
@@ -52,7 +52,7 @@ def source_sets(data_path: str, normalise_size: bool = True) -> dict:
         s = _native.TransitionSet()
         if collection is None:
             from .mocap import convert_bvh
-            clips = [(c.clip, c.contacts) for c in (convert_bvh(p) for p in FIXTURES if os.path.exists(p))]
+            clips = [(c.clip, c.contacts) for c in (convert_bvh(p) for p in EXTRA_FIXTURES if os.path.exists(p))]
         else:
             clips = [(dataset.motion_clip(data, i), data.clip_arrays(i)["contacts"]) for i, c in enumerate(data.clips)
                      if c.split == split and c.name.startswith(collection + "/") and c.frames >= 2]
@@ -83,8 +83,9 @@ TRANSFORMS = (
     ("conditioning noise up to 0.25 per-frame changes", {}, 0.25),
     ("conditioning noise up to 0.5 per-frame changes", {}, 0.5),
     ("other proportions, legs as long as before", dict(skeleton_probability=1.0), 0.0),
-    ("other sizes (stature 1.45 to 2.0 m, spine3 half-way to the neck)", dict(skeleton_probability=1.0, keep_leg_length=False, bone_jitter=0.0,
-                                                 spine3_min=0.5, spine3_max=0.5, collar_shift=0.0), 0.0),
+    ("other sizes (stature 1.45 to 2.0 m, spine3 half-way to the neck)",
+     dict(skeleton_probability=1.0, keep_leg_length=False, bone_jitter=0.0, spine3_min=0.5, spine3_max=0.5,
+          collar_shift=0.0), 0.0),
 )
 
 
@@ -103,7 +104,8 @@ def transform_losses(model_path: str, data_path: str, clips: int = 300, windows:
         trainer = _native.Trainer(_native.MotionModel.load(model_path), drawn, val, options)
         starts = drawn.window_starts(steps)
         picked = [starts[i] for i in np.linspace(0, len(starts) - 1, windows).astype(int)]
-        rollout = trainer.step(picked, 1.0, 0.01, 5)["total"]   # a learning rate of 1e-12 leaves the model
+        # Trainer.step updates the model: a learning rate of 1e-12 leaves it as it was.
+        rollout = trainer.step(picked, 1.0, 0.01, 5)["total"]
         one_step = trainer.step(picked, 0.0, 0.01, 5)["total"]
         out[label] = dict(rollout=rollout, one_step=one_step)
     return out

@@ -41,7 +41,7 @@ DEFAULTS = dict(rollout_steps=10, batch_sequences=100, learning_rate=1e-3, kl_we
 
 
 # The recipe that makes the prior hold on people, rigs and speeds it never saw (docs/MODEL.md,
-# "Augmentation"). The native trainer draws every epoch anew: each clip's copies are mirrored,
+# "Generalisation"). The native trainer draws every epoch anew: each clip's copies are mirrored,
 # re-posed on a sampled skeleton and replayed at another speed with these probabilities.
 AUGMENT = dict(mirror_probability=0.5, skeleton_probability=0.75, stature_min=1.45, stature_max=2.0,
                bone_jitter=0.12, spine3_min=0.1, spine3_max=0.8, collar_shift=0.4,
@@ -74,10 +74,11 @@ def recipe(parts) -> dict:
                 source_weights=dict(SOURCE_WEIGHTS) if "cmu" in parts else {}, parts=sorted(parts))
 
 
-def _clips_of(data: dataset.MotionDataset, split: str, max_clips: int | None, rig: str | None = None):
+def _clips_of(data: dataset.MotionDataset, split: str, max_clips: int | None):
+    """(index, ClipInfo) of the split's clips of at least 2 frames, the first max_clips of them."""
     n = 0
     for i, c in enumerate(data.clips):
-        if c.split != split or c.frames < 2 or (rig and c.rig != rig):
+        if c.split != split or c.frames < 2:
             continue
         yield i, c
         n += 1
@@ -85,17 +86,13 @@ def _clips_of(data: dataset.MotionDataset, split: str, max_clips: int | None, ri
             break
 
 
-def load_split(data: dataset.MotionDataset, split: str, max_clips: int | None = None,
-               rig: str | None = None, collection: str | None = None) -> _native.TransitionSet:
-    """The transitions of one split ("train", "val", "test") of a data set read by dataset.read,
-    optionally of one rig or one collection (the clip names' first part) alone."""
+def load_split(data: dataset.MotionDataset, split: str, max_clips: int | None = None) -> _native.TransitionSet:
+    """The transitions of one split ("train", "val", "test") of a data set read by dataset.read."""
     s = _native.TransitionSet()
-    for i, c in _clips_of(data, split, max_clips, rig):
-        if collection and not c.name.startswith(collection + "/"):
-            continue
+    for i, _ in _clips_of(data, split, max_clips):
         s.add_clip(dataset.motion_clip(data, i), data.clip_arrays(i)["contacts"].astype(np.float64))
     if s.size == 0:
-        raise ValueError(f"the data set has no {split} clips" + (f" of {rig or collection}" if rig or collection else ""))
+        raise ValueError(f"the data set has no {split} clips")
     return s
 
 
@@ -116,10 +113,8 @@ def load_splits(path: str, max_clips: int | None = None, recipe_settings: dict |
     (see recipe), "train_clips" (TrainingClips) in place of "train"."""
     data = dataset.read(path)
     sets = {"val": load_split(data, "val", max_clips)}
-    r = recipe_settings
-    if r and (r["conditioning_noise"] > 0 or r["source_weights"] or
-              any(r["augment"][k] > 0 for k in ("mirror_probability", "skeleton_probability", "speed_probability"))):
-        sets["train_clips"] = load_training_clips(data, r["source_weights"], max_clips)
+    if recipe_settings and recipe_settings["parts"]:  # some augmentation is on
+        sets["train_clips"] = load_training_clips(data, recipe_settings["source_weights"], max_clips)
     else:
         sets["train"] = load_split(data, "train", max_clips)
     return sets
@@ -181,7 +176,8 @@ def train(sets: dict, out: str, variant: str = "grammar", size: str = "medium", 
     os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
     clips = sets.get("train_clips")
     r = recipe_settings or recipe("none")
-    # With TrainingClips, epoch 0's draw stands for the data: its size and normalisation statistics.
+    # With TrainingClips, one draw like an epoch's (the trainer draws its own) stands for the data:
+    # its size and, for a new model, its normalisation statistics.
     first = clips.sample(r["augment"], seed) if clips is not None else sets["train"]
     summary = dict(variant=variant, size=size, seed=seed, command=command, commit=_git_commit(),
                    train_transitions=first.size, train_clips=clips.size if clips is not None else first.num_clips,

@@ -27,6 +27,7 @@ def test_a_larger_body_is_fitted_at_the_models_size_and_returned_at_its_own(walk
     # compared; the initialiser is not scale-free (its smoothness costs are in metres): measured
     # 3.3% apart. A result left at the model's size would be 20% short.
     assert big.bone_lengths.sum() == pytest.approx(1.25 * base.bone_lengths.sum(), rel=0.06)
+    # Measured 12 mm apart per joint; at the model's size the larger fit would be about 0.2 m off.
     assert np.linalg.norm(big.joints - 1.25 * base.joints, axis=2).mean() < 0.03
     off = grammar.fit_joints3d(walk * 1.25, 30.0, options=dict(QUICK, normalise_size=False))
     assert off.timings["body_scale"] == 1.0

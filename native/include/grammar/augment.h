@@ -9,7 +9,6 @@
 #pragma once
 
 #include <random>
-#include <string>
 
 #include "grammar/motion.h"
 
@@ -25,7 +24,7 @@ struct AugmentOptions {
   // Then scaled back to the base skeleton's leg length, so that only the proportions vary: the
   // model is never shown a body of another size, because the fit presents every body at the
   // training data's leg length (FitOptions::normalise_size). Sizes alone wreck the shipped
-  // model's rollouts (docs/MODEL.md, "Augmentation"); the proportions can be learnt.
+  // model's rollouts (docs/MODEL.md, "Generalisation"); the proportions can be learnt.
   bool keep_leg_length = true;
   double bone_jitter = 0.12;                     // each bone's length times U[1 - j, 1 + j]
   // Where spine3 (the chest joint the neck and collars hang from) sits between spine2 and the
@@ -42,8 +41,6 @@ struct AugmentOptions {
   bool any() const { return mirror_probability > 0 || skeleton_probability > 0 || speed_probability > 0; }
   // Throws InvalidArgument naming the field and value of any option out of its range.
   void validate() const;
-  // A one-line JSON object of every field, for weight-file metadata.
-  std::string to_json() const;
 };
 
 // The mirror image: x negated, left and right joints (and their bones and rotations) swapped.
@@ -54,8 +51,8 @@ ContactLabels mirror_contacts(const ContactLabels& contacts);
 
 // A skeleton drawn around `base`: spine3 and the collars moved (options above), each bone's
 // length jittered (left and right alike), and the whole scaled to a sampled stature, then (by
-// default) back to base's leg length. Bone
-// directions in the rest pose stay those of base, except the trunk's, which follow the moved joints.
+// default) back to base's leg length. Bone directions in the rest pose stay those of base, except
+// the trunk's, which follow the moved joints.
 Offsets sample_skeleton(const Offsets& base, const AugmentOptions& options, std::mt19937_64& rng);
 
 // The clip's local rotations re-posed on other bones. The root's path is scaled by the ratio of
@@ -73,7 +70,6 @@ struct AugmentedClip {
   ContactLabels contacts;  // re-derived from clip (contact_labels)
   bool mirrored = false;
   double speed = 1.0;      // 1: not resampled
-  double stature = 0.0;    // m, skeleton_height of clip.offsets
 };
 
 // Speed, then skeleton, then mirror, each with its probability; contacts re-derived at the end.

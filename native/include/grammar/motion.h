@@ -62,6 +62,10 @@ struct ResampleOptions {
 // filtered as sign-aligned quaternions then interpolated by normalised lerp; joints by FK.
 // The result covers [0, duration] of the input at the new rate.
 MotionClip resample(const MotionClip& clip, double fps, const ResampleOptions& options = {});
+// Gaussian smoothing of each column along time (sigma in frames; under 0.3 returns x), the
+// kernel renormalised at the ends.
+RowMatrix gaussian_filter(const RowMatrix& x, double sigma);
+
 // The same filtering and resampling for any per-frame signal (T x D rows, linear channels).
 RowMatrix resample_signal(const RowMatrix& signal, double fps_in, double fps_out,
                           const ResampleOptions& options = {});
