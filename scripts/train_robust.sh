@@ -8,14 +8,17 @@
 # train_models.sh: under the 3 hours per model allowed. Resumable across sessions: run it again
 # and each stage continues from its checkpoint (a finished one trains nothing more). When both are done,
 # compare with python -m grammar.source_report and grammar eval noisy before copying into models/.
+# GRAMMAR=build/train-venv/bin/grammar trains with a build tuned to this CPU (pip install . with
+# -Ccmake.define.GRAMMAR_NATIVE_ARCH=ON into that venv): 1.3x faster here; the weights run anywhere.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+GRAMMAR=${GRAMMAR:-grammar}
 mkdir -p build/robust1 build/robust
 for variant in grammar humor; do
   (
-    grammar train --variant "$variant" --size medium --epochs 100 --seed 1 --threads 1 --resume --augment all \
+    "$GRAMMAR" train --variant "$variant" --size medium --epochs 100 --seed 1 --threads 1 --resume --augment all \
       --out "build/robust1/$variant.grmw" >> "build/robust1/$variant.log" 2>&1
-    grammar train --init "build/robust1/$variant.grmw" --epochs 25 --rollout-steps 30 --learning-rate 3e-4 \
+    "$GRAMMAR" train --init "build/robust1/$variant.grmw" --epochs 25 --rollout-steps 30 --learning-rate 3e-4 \
       --seed 2 --threads 1 --resume --augment all --out "build/robust/$variant.grmw" >> "build/robust/$variant.log" 2>&1
   ) &
 done

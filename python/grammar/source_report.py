@@ -9,7 +9,9 @@ trained on); CMU 01_01 and 01_03 (MotionBuilder rig, Debian's assimp-testmodels,
 Each gets the trainer's validation loss over rollouts that feed back the predictions (latents at
 the posterior means), in units of each dimension's per-frame change: lower is better. Every clip
 is first scaled to the mean skeleton's leg length, as the fit presents a body to the model
-(--own-size leaves them as captured).
+(--own-size leaves them as captured). --canonical-skeleton mean|training instead re-poses each clip,
+its local rotations and root, on the mean skeleton or on the one most training frames are on: what
+a prior decoupled from the user's skeleton would see.
 """
 from __future__ import annotations
 
@@ -41,12 +43,37 @@ def _at_model_size(clip, leg: float):
                               np.asarray(clip.rotations))
 
 
-def source_sets(data_path: str, normalise_size: bool = True) -> dict:
+def _on_skeleton(clip, offsets):
+    """The clip's local rotations, and its root scaled by the leg lengths, by FK on `offsets`."""
+    c = _at_model_size(clip, _native.leg_length(offsets))
+    return _native.MotionClip(c.fps, offsets, np.asarray(c.trans), np.asarray(c.rotations))
+
+
+def training_skeleton(data) -> np.ndarray:
+    """The offsets (22 x 3) that most training frames are on."""
+    frames = {}
+    for i, c in enumerate(data.clips):
+        if c.split == "train":
+            offsets = np.asarray(dataset.motion_clip(data, i).offsets)
+            key = np.round(offsets, 3).tobytes()
+            n, _ = frames.get(key, (0, offsets))
+            frames[key] = (n + c.frames, offsets)
+    return max(frames.values(), key=lambda v: v[0])[1]
+
+
+def source_sets(data_path: str, normalise_size: bool = True, canonical_skeleton: str | None = None) -> dict:
     """The TransitionSet of each source that has clips here (label -> set), every clip at the mean
-    skeleton's leg length unless normalise_size is False."""
+    skeleton's leg length unless normalise_size is False, or re-posed on the "mean" or the
+    "training" skeleton (canonical_skeleton)."""
     from . import api
-    leg = _native.leg_length(_native.mean_skeleton(api.load_prior("none")[1]))
     data = dataset.read(data_path)
+    mean = np.asarray(_native.mean_skeleton(api.load_prior("none")[1]))
+    leg = _native.leg_length(mean)
+    canonical = {None: None, "mean": mean}.get(canonical_skeleton)
+    if canonical_skeleton == "training":
+        canonical = training_skeleton(data)
+    elif canonical_skeleton not in (None, "mean"):
+        raise ValueError(f"canonical_skeleton must be 'mean' or 'training', not {canonical_skeleton!r}")
     sets = {}
     for label, collection, split in SOURCES:
         s = _native.TransitionSet()
@@ -57,21 +84,25 @@ def source_sets(data_path: str, normalise_size: bool = True) -> dict:
             clips = [(dataset.motion_clip(data, i), data.clip_arrays(i)["contacts"]) for i, c in enumerate(data.clips)
                      if c.split == split and c.name.startswith(collection + "/") and c.frames >= 2]
         for clip, contacts in clips:
-            s.add_clip(_at_model_size(clip, leg) if normalise_size else clip, np.asarray(contacts, np.float64))
+            if canonical is not None:
+                clip = _on_skeleton(clip, canonical)
+            elif normalise_size:
+                clip = _at_model_size(clip, leg)
+            s.add_clip(clip, np.asarray(contacts, np.float64))
         if s.size:
             sets[label] = s
     return sets
 
 
 def evaluate(model_paths: list[str], data_path: str, steps: int = 30, max_transitions: int = 12000,
-             normalise_size: bool = True) -> dict:
+             normalise_size: bool = True, canonical_skeleton: str | None = None) -> dict:
     """{model path: {source label: loss terms}} for rollouts of `steps` steps."""
-    sets = source_sets(data_path, normalise_size)
+    sets = source_sets(data_path, normalise_size, canonical_skeleton)
     out = {}
     for path in model_paths:
         model = _native.MotionModel.load(path)
         out[path] = {label: _native.rollout_loss(model, s, steps, max_transitions) for label, s in sets.items()}
-    return dict(steps=steps, normalise_size=normalise_size, transitions={k: s.size for k, s in sets.items()},
+    return dict(steps=steps, normalise_size=normalise_size, canonical_skeleton=canonical_skeleton, transitions={k: s.size for k, s in sets.items()},
                 models=out)
 
 
@@ -132,6 +163,8 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=30)
     p.add_argument("--json", default=None, help="write the numbers here")
     p.add_argument("--own-size", action="store_true", help="each clip at its own size (default: the model's)")
+    p.add_argument("--canonical-skeleton", choices=("mean", "training"), default=None,
+                   help="each clip re-posed on this skeleton (what a decoupled prior would see)")
     p.add_argument("--transforms", action="store_true",
                    help="instead: each model's training loss on transformed training clips (transform_losses)")
     a = p.parse_args(argv)
@@ -148,7 +181,8 @@ def main(argv=None) -> int:
         paths.append(path)
         if name:
             names[path] = name
-    result = evaluate(paths, a.data, a.steps, normalise_size=not a.own_size)
+    result = evaluate(paths, a.data, a.steps, normalise_size=not a.own_size,
+                      canonical_skeleton=a.canonical_skeleton)
     result["names"] = names
     if a.json:
         from .atomic import atomic_write
