@@ -8,8 +8,9 @@
 # train_models.sh: under the 3 hours per model allowed. Resumable across sessions: run it again
 # and each stage continues from its checkpoint (a finished one trains nothing more). When both are done,
 # compare with python -m grammar.source_report and grammar eval noisy before copying into models/.
-# GRAMMAR=build/train-venv/bin/grammar trains with a build tuned to this CPU (pip install . with
-# -Ccmake.define.GRAMMAR_NATIVE_ARCH=ON into that venv): 1.3x faster here; the weights run anywhere.
+# GRAMMAR=PATH picks the grammar command, e.g. a venv's with a build tuned to this CPU (pip install .
+# -Ccmake.define.GRAMMAR_NATIVE_ARCH=ON); on this 2-core Xeon that trained no faster side by side
+# (about 3.1 updates a second for GraMMaR, 3.5 for the baseline, either build).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 GRAMMAR=${GRAMMAR:-grammar}
