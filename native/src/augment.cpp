@@ -26,11 +26,7 @@ Offsets offsets_of(const JointPositions& p) {
 }
 
 void check_range(const char* field, double value, double lo, double hi) {
-  if (!(value >= lo && value <= hi)) {
-    std::ostringstream s;
-    s << "augment options: " << field << " must be in [" << lo << ", " << hi << "], got " << value;
-    throw InvalidArgument(s.str());
-  }
+  grammar::check_range("augment options", field, value, lo, hi);
 }
 
 }  // namespace

@@ -1,3 +1,5 @@
+// The whole fit of a track: windows planned, fitted batch by batch with the rollout objective
+// (rollout_objective.cpp), kept or fallen back from, stitched and cleaned; fit_joints3d on top.
 #include "grammar/fit.h"
 
 #include <algorithm>
@@ -16,768 +18,9 @@
 #include "fit_windows.h"
 
 namespace grammar {
-namespace {
 
-using nn::Matrix;
-using Clock = std::chrono::steady_clock;
-double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
-
-// Where things are in a motion state (state.h).
-constexpr int kXTrans = 0, kXVel = 3, kXRoot = 6, kXAngVel = 15, kXLocals = 18, kXJoints = 207, kXJointVel = 273;
-
-// Contact height of each contact joint (motion.h's labels): pelvis, knees, ankles, toes, wrists.
-double contact_height(int joint) {
-  const ContactOptions c;
-  if (joint == kPelvis) return c.pelvis_height;
-  if (joint == kLeftFoot || joint == kRightFoot) return c.toe_height;
-  return c.other_height;
-}
-
-Mat3 rot_z(double a) {
-  Mat3 R;
-  R << std::cos(a), -std::sin(a), 0, std::sin(a), std::cos(a), 0, 0, 0, 1;
-  return R;
-}
-Mat3 rot_z_derivative(double a) {
-  Mat3 R;
-  R << -std::sin(a), -std::cos(a), 0, std::cos(a), -std::sin(a), 0, 0, 0, 0;
-  return R;
-}
-
-Mat3 rot_x(double a) { return Eigen::AngleAxisd(a, Vec3::UnitX()).toRotationMatrix(); }
-Mat3 rot_y(double a) { return Eigen::AngleAxisd(a, Vec3::UnitY()).toRotationMatrix(); }
-Mat3 rot_x_derivative(double a) {
-  Mat3 d;
-  d << 0, 0, 0, 0, -std::sin(a), -std::cos(a), 0, std::cos(a), -std::sin(a);
-  return d;
-}
-Mat3 rot_y_derivative(double a) {
-  Mat3 d;
-  d << -std::sin(a), 0, std::cos(a), 0, 0, 0, -std::cos(a), 0, -std::sin(a);
-  return d;
-}
-Vec3 camera_centre(const Camera& c) { return -c.R.transpose() * c.t; }
-
-Mat3 read_matrix(const double* p) { return Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(p); }
-void write_matrix(const Mat3& R, double* out) {
-  Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> m(out);
-  m = R;
-}
-Vec3 read3(const double* p) { return Vec3(p[0], p[1], p[2]); }
-
-// The 141 initial-state parameters of a window, unpacked.
-struct InitialState {
-  Vec3 trans, root, trans_vel, ang_vel;
-  JointRotations rotations;  // row 0 = root
-  Eigen::Matrix<double, kNumJoints, 3, Eigen::RowMajor> joint_vel;
-  explicit InitialState(const double* p) {
-    trans = read3(p);
-    rotations.row(0) = read3(p + 3).transpose();
-    for (int j = 1; j < kNumJoints; ++j) rotations.row(j) = read3(p + 6 + 3 * (j - 1)).transpose();
-    root = rotations.row(0).transpose();
-    trans_vel = read3(p + 69);
-    ang_vel = read3(p + 72);
-    for (int j = 0; j < kNumJoints; ++j) joint_vel.row(j) = read3(p + 75 + 3 * j).transpose();
-  }
-};
-
-Offsets offsets_from(const Offsets& directions, const double* lengths) {
-  Offsets o = directions;
-  for (int j = 1; j < kNumJoints; ++j) o.row(j) *= lengths[j - 1];
-  return o;
-}
-
-}  // namespace
-
-// ---- the backward passes the objective is built from ----
-
-namespace fit_detail {
-
-void canonicalize(const double* xh, double* x, double* psi, Vec3* origin) {
-  const Mat3 R = read_matrix(xh + kXRoot);
-  *psi = std::atan2(-R(0, 1), R(1, 1));  // state.cpp's canonical_frame: the body's y axis to +y
-  *origin = Vec3(xh[0], xh[1], 0.0);
-  const Mat3 Yt = rot_z(-*psi);
-  std::copy(xh, xh + kMotionStateSize, x);
-  auto point = [&](int at) { Eigen::Map<Vec3>(x + at) = Yt * (read3(xh + at) - *origin); };
-  auto vector = [&](int at) { Eigen::Map<Vec3>(x + at) = Yt * read3(xh + at); };
-  point(kXTrans);
-  vector(kXVel);
-  write_matrix(Yt * R, x + kXRoot);
-  vector(kXAngVel);
-  for (int j = 0; j < kNumJoints; ++j) {
-    point(kXJoints + 3 * j);
-    vector(kXJointVel + 3 * j);
-  }
-}
-
-void canonicalize_backward(const double* xh, double psi, const double* dx, double dpsi, const Vec3& dorigin,
-                           double* dxh) {
-  const Mat3 R = read_matrix(xh + kXRoot);
-  const Vec3 o(xh[0], xh[1], 0.0);
-  const Mat3 Y = rot_z(psi);
-  // d(Yt)/dpsi for Yt = rot_z(-psi).
-  const Mat3 dYt = -rot_z_derivative(-psi);
-  Vec3 do_ = dorigin;
-  // Locals pass through unchanged.
-  for (int k = kXLocals; k < kXJoints; ++k) dxh[k] += dx[k];
-  auto point = [&](int at) {
-    const Vec3 g = read3(dx + at), a = read3(xh + at) - o;
-    Eigen::Map<Vec3>(dxh + at) += Y * g;
-    do_ -= Y * g;
-    dpsi += g.dot(dYt * a);
-  };
-  auto vector = [&](int at) {
-    const Vec3 g = read3(dx + at);
-    Eigen::Map<Vec3>(dxh + at) += Y * g;
-    dpsi += g.dot(dYt * read3(xh + at));
-  };
-  point(kXTrans);
-  vector(kXVel);
-  vector(kXAngVel);
-  for (int j = 0; j < kNumJoints; ++j) {
-    point(kXJoints + 3 * j);
-    vector(kXJointVel + 3 * j);
-  }
-  const Mat3 dRp = read_matrix(dx + kXRoot);  // dL/d(Yt R)
-  Mat3 dR = Y * dRp;
-  dpsi += (dRp.cwiseProduct(dYt * R)).sum();
-  // psi = atan2(a, b) with a = -R01, b = R11.
-  const double a = -R(0, 1), b = R(1, 1), n = a * a + b * b;
-  if (n > 0) {
-    dR(0, 1) += dpsi * (-b / n);
-    dR(1, 1) += dpsi * (-a / n);
-  }
-  Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(dxh + kXRoot) += dR;
-  dxh[0] += do_.x();
-  dxh[1] += do_.y();
-}
-
-void fk_backward_matrices(const FkResult& fk, const Offsets& offsets, const JointPositions& dp_in, Vec3* dtrans,
-                          std::array<Mat3, kNumJoints>* dlocals, Offsets* doffsets) {
-  JointPositions dp = dp_in;
-  std::array<Mat3, kNumJoints> dG;
-  for (auto& m : dG) m.setZero();
-  doffsets->setZero();
-  for (int j = kNumJoints - 1; j >= 1; --j) {
-    const int p = kParents[j];
-    const Vec3 g = dp.row(j).transpose();
-    dp.row(p) += g.transpose();
-    dG[p] += g * offsets.row(j);
-    doffsets->row(j) = (fk.globals[p].transpose() * g).transpose();
-    dG[p] += dG[j] * fk.locals[j].transpose();
-    (*dlocals)[j] = fk.globals[p].transpose() * dG[j];
-  }
-  (*dlocals)[0] = dG[0];
-  *dtrans = dp.row(0).transpose();
-}
-
-Vec3 axis_angle_gradient(const Vec3& w, const Mat3& dR) {
-  // dR = R hat(J_r dw), so dL/dw = J_r^T vee(skew part of R^T dL/dR).
-  const Mat3 M = exp_so3(w).transpose() * dR;
-  const Vec3 u(M(2, 1) - M(1, 2), M(0, 2) - M(2, 0), M(1, 0) - M(0, 1));
-  return right_jacobian_so3(w).transpose() * u;
-}
-
-}  // namespace fit_detail
-
-using namespace fit_detail;
-
-// ---- the objective ----
-
-// What one step of the rollout keeps for the backward pass (all windows; column b = window b).
-struct RolloutObjective::Step {
-  Matrix x_hat;      // 339 x B: the state as decoded, in the previous step's frame (t = 0: the world)
-  Matrix x;          // 339 x B: the same in its own canonical frame (the next step's input)
-  Matrix g;          // 44 x B: the interaction state (the next step's input)
-  Matrix contact;    // 9 x B contact probabilities (t >= 1)
-  std::vector<FkResult> fk;        // FK of x_hat's rotations, in the previous step's frame
-  std::vector<JointPositions> world;  // FK joints in the world
-  std::vector<double> theta_prev, psi;  // yaw of the previous frame in the world; of this one in it
-  std::vector<Vec3> origin_prev, origin;
-  MotionModel::DecodeCache cache;
-  MotionModel::PriorTerm prior;
-};
-
-RolloutObjective::RolloutObjective(MotionModel* model, const PosePrior& prior, const std::vector<RowMatrix>& windows,
-                                   const FitWeights& weights, bool optimise_bones)
-    : model_(model), prior_(prior), observed_(windows), weights_(weights), optimise_bones_(optimise_bones) {
-  if (!model_) throw InvalidArgument("rollout objective: no model");
-  if (windows.empty()) throw InvalidArgument("rollout objective: no windows");
-  frames_ = static_cast<int>(windows[0].rows());
-  if (frames_ < 2) throw InvalidArgument("rollout objective: windows need at least 2 frames");
-  for (RowMatrix& w : observed_) {
-    if (w.rows() != frames_ || w.cols() != 3 * kNumJoints)
-      throw InvalidArgument("rollout objective: every window must be " + std::to_string(frames_) + " x 66");
-    // A joint with any NaN coordinate is missing (the terms test the first coordinate).
-    for (int t = 0; t < frames_; ++t)
-      for (int j = 0; j < kNumJoints; ++j)
-        if (w.block<1, 3>(t, 3 * j).array().isNaN().any()) w.block<1, 3>(t, 3 * j).setConstant(std::nan(""));
-        else if (!w.block<1, 3>(t, 3 * j).allFinite()) throw InvalidArgument("rollout objective: infinite joint");
-  }
-  latent_ = model_->latent_size();
-  steps_.resize(frames_);
-  // Until initial_parameters gives each window its initialiser's skeleton, the prior's rest pose.
-  directions_.assign(windows.size(), prior.bone_directions());
-}
-
-RolloutObjective::~RolloutObjective() = default;
-
-namespace {
-
-// A motion state moved by a rotation about z and a horizontal shift (points, vectors, the root).
-void move_state(double* x, double angle, const Vec3& shift) {
-  const Mat3 R = rot_z(angle);
-  auto point = [&](int at) { Eigen::Map<Vec3>(x + at) = R * read3(x + at) + shift; };
-  auto vector = [&](int at) { Eigen::Map<Vec3>(x + at) = R * read3(x + at); };
-  point(kXTrans);
-  vector(kXVel);
-  write_matrix(R * read_matrix(x + kXRoot), x + kXRoot);
-  vector(kXAngVel);
-  for (int j = 0; j < kNumJoints; ++j) {
-    point(kXJoints + 3 * j);
-    vector(kXJointVel + 3 * j);
-  }
-}
-
-double yaw_angle(const Mat3& yaw) { return std::atan2(yaw(1, 0), yaw(0, 0)); }
-
-}  // namespace
-
-Eigen::VectorXd RolloutObjective::initial_parameters(const std::vector<MotionClip>& init) {
-  if (static_cast<int>(init.size()) != windows()) throw InvalidArgument("initial_parameters: one clip per window");
-  const int B = windows(), P = parameters_per_window(), T = frames_;
-  Eigen::VectorXd params = Eigen::VectorXd::Zero(num_parameters());
-  Matrix xp(kMotionStateSize, B * (T - 1)), xn(kMotionStateSize, B * (T - 1));
-  Matrix gp(kInteractionStateSize, B * (T - 1)), gn(kInteractionStateSize, B * (T - 1));
-  for (int b = 0; b < B; ++b) {
-    const MotionClip& c = init[b];
-    if (c.num_frames() != T) throw InvalidArgument("initial_parameters: clip length differs from the window's");
-    double* p = params.data() + static_cast<Eigen::Index>(b) * P;
-    const RowMatrix vel = joint_velocities(c);
-    for (int k = 0; k < 3; ++k) p[k] = c.trans(0, k);
-    for (int k = 0; k < 66; ++k) p[3 + k] = c.rotations(0, k);
-    const double fps = c.fps;
-    for (int k = 0; k < 3; ++k) p[69 + k] = (c.trans(1, k) - c.trans(0, k)) * fps;
-    const Vec3 w = log_so3(exp_so3(c.rotations.block<1, 3>(1, 0).transpose()) *
-                           exp_so3(c.rotations.block<1, 3>(0, 0).transpose()).transpose()) * fps;
-    for (int k = 0; k < 3; ++k) p[72 + k] = w(k);
-    for (int k = 0; k < 66; ++k) p[75 + k] = vel(0, k);
-    for (int j = 1; j < kNumJoints; ++j) {
-      p[kStateParameters + j - 1] = c.offsets.row(j).norm();
-      directions_[b].row(j) = c.offsets.row(j) / std::max(1e-9, c.offsets.row(j).norm());
-    }
-    // Open loop: the encoders on the initialiser's own transitions.
-    RowMatrix prev, next;
-    transition_states(c, &prev, &next);
-    const RowMatrix g = interaction_states(c);
-    for (int t = 0; t + 1 < T; ++t) {
-      const Eigen::Index col = static_cast<Eigen::Index>(b) * (T - 1) + t;
-      xp.col(col) = prev.row(t).transpose().cast<nn::Scalar>();
-      xn.col(col) = next.row(t).transpose().cast<nn::Scalar>();
-      gp.col(col) = g.row(t).transpose().cast<nn::Scalar>();
-      gn.col(col) = g.row(t + 1).transpose().cast<nn::Scalar>();
-    }
-  }
-  Matrix z = model_->encode_motion(xp, xn).mean;
-  if (model_->config().interaction) {
-    const Matrix zg = model_->encode_interaction(gp, gn).mean;
-    Matrix both(latent_, z.cols());
-    both << z, zg;
-    z = both;
-  }
-  for (int b = 0; b < B; ++b)
-    for (int t = 0; t + 1 < T; ++t)
-      for (int k = 0; k < latent_; ++k)
-        params[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters + t * latent_ + k] =
-            z(k, static_cast<Eigen::Index>(b) * (T - 1) + t);
-  if (optimise_camera_) params(static_cast<Eigen::Index>(B) * P + 2) = camera_centre(camera0_).z();
-  reencode(params.data(), init, 1, T);
-  return params;
-}
-
-void RolloutObjective::reencode(double* params, const std::vector<MotionClip>& init, int begin, int end) {
-  const int B = windows(), P = parameters_per_window();
-  end = std::min(end, frames_);
-  if (begin < 1 || begin >= end) return;
-  // The initialiser's states in their own canonical frames, those frames in the world, and g.
-  std::vector<RowMatrix> own(B), g(B);
-  std::vector<std::vector<double>> yaw(B, std::vector<double>(end));
-  std::vector<std::vector<Vec3>> origin(B, std::vector<Vec3>(end));
-  for (int b = 0; b < B; ++b) {
-    const MotionClip& c = init[b];
-    own[b] = motion_states(c);
-    g[b] = interaction_states(c);
-    for (int t = 0; t < end; ++t) {
-      const CanonicalFrame f = canonical_frame(exp_so3(c.rotations.block<1, 3>(t, 0).transpose()), c.trans.row(t).transpose());
-      yaw[b][t] = yaw_angle(f.yaw);
-      origin[b][t] = f.origin;
-    }
-  }
-  const Eigen::Map<Eigen::VectorXd> current(params, num_parameters());
-  const Eigen::VectorXd before = current;
-  forward(params, end);
-  const std::vector<FitTerms> before_terms = window_terms_;
-  // Closed loop: each step's latents are the encoders' means for the transition from the
-  // rollout's own previous state to the initialiser's next state (in the rollout's frame), so
-  // that the rollout follows the initialiser instead of drifting away from it.
-  std::vector<FitTerms> per(B);
-  forward(params, begin);
-  Matrix x_next(kMotionStateSize, B), g_next(kInteractionStateSize, B);
-  for (int t = begin; t < end; ++t) {
-    const Step& prev = steps_[t - 1];
-    for (int b = 0; b < B; ++b) {
-      const double theta = prev.theta_prev[b] + prev.psi[b];
-      const Vec3 O = prev.origin_prev[b] + rot_z(prev.theta_prev[b]) * prev.origin[b];
-      double x[kMotionStateSize];
-      for (int k = 0; k < kMotionStateSize; ++k) x[k] = own[b](t, k);
-      move_state(x, yaw[b][t] - theta, rot_z(-theta) * (origin[b][t] - O));
-      for (int k = 0; k < kMotionStateSize; ++k) x_next(k, b) = static_cast<nn::Scalar>(x[k]);
-      for (int k = 0; k < kInteractionStateSize; ++k) g_next(k, b) = static_cast<nn::Scalar>(g[b](t, k));
-    }
-    Matrix z = model_->encode_motion(prev.x, x_next).mean;
-    if (model_->config().interaction) {
-      const Matrix zg = model_->encode_interaction(prev.g, g_next).mean;
-      Matrix both(latent_, B);
-      both << z, zg;
-      z = both;
-    }
-    for (int b = 0; b < B; ++b)
-      for (int k = 0; k < latent_; ++k)
-        params[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters + (t - 1) * latent_ + k] = z(k, b);
-    rollout_step(params, t, &per);
-  }
-  // Closed loop can run away where the initialiser's motion is unlike the training data; each
-  // window keeps whichever latents give the lower objective over the first `end` frames.
-  forward(params, end);
-  for (int b = 0; b < B; ++b)
-    if (!(weighted_total(window_terms_[b]) <= weighted_total(before_terms[b])))
-      std::copy(before.data() + static_cast<Eigen::Index>(b) * P, before.data() + static_cast<Eigen::Index>(b + 1) * P,
-                params + static_cast<Eigen::Index>(b) * P);
-}
-
-void RolloutObjective::first_step(const double* params, std::vector<FitTerms>* per) {
-  const int B = windows(), P = parameters_per_window();
-  // Step 0: the initial state from its parameters, in the world.
-  Step& s0 = steps_[0];
-  s0.x_hat.resize(kMotionStateSize, B);
-  s0.x.resize(kMotionStateSize, B);
-  s0.g.resize(kInteractionStateSize, B);
-  s0.fk.resize(B);
-  s0.world.resize(B);
-  s0.theta_prev.assign(B, 0.0);
-  s0.psi.resize(B);
-  s0.origin_prev.assign(B, Vec3::Zero());
-  s0.origin.resize(B);
-#pragma omp parallel for schedule(static) if (B >= 8)
-  for (int b = 0; b < B; ++b) {
-    const double* p = params + static_cast<Eigen::Index>(b) * P;
-    const InitialState st(p);
-    const Offsets off = offsets_from(directions_[b], p + kStateParameters);
-    s0.fk[b] = forward_kinematics(st.trans, st.rotations, off);
-    const FkResult& fk = s0.fk[b];
-    double xh[kMotionStateSize], x[kMotionStateSize];
-    Eigen::Map<Vec3>(xh + kXTrans) = st.trans;
-    Eigen::Map<Vec3>(xh + kXVel) = st.trans_vel;
-    write_matrix(fk.locals[0], xh + kXRoot);
-    Eigen::Map<Vec3>(xh + kXAngVel) = st.ang_vel;
-    for (int j = 1; j < kNumJoints; ++j) write_matrix(fk.locals[j], xh + kXLocals + 9 * (j - 1));
-    for (int j = 0; j < kNumJoints; ++j) {
-      Eigen::Map<Vec3>(xh + kXJoints + 3 * j) = fk.positions.row(j).transpose();
-      Eigen::Map<Vec3>(xh + kXJointVel + 3 * j) = st.joint_vel.row(j).transpose();
-      s0.g(2 * j, b) = static_cast<nn::Scalar>(fk.positions(j, 2));
-      s0.g(2 * j + 1, b) = static_cast<nn::Scalar>(st.joint_vel(j, 2));
-    }
-    canonicalize(xh, x, &s0.psi[b], &s0.origin[b]);
-    for (int k = 0; k < kMotionStateSize; ++k) s0.x_hat(k, b) = static_cast<nn::Scalar>(xh[k]), s0.x(k, b) = static_cast<nn::Scalar>(x[k]);
-    s0.world[b] = fk.positions;
-    FitTerms& f = (*per)[b];
-    for (int j = 0; j < kNumJoints; ++j) {
-      f.data += data_term(b, 0, j, fk.positions.row(j).transpose(), nullptr);
-    }
-    const Eigen::VectorXd body = Eigen::Map<const Eigen::VectorXd>(p + 6, 63);
-    f.initial_prior = prior_.cost(body);
-  }
-
-}
-
-void RolloutObjective::rollout_step(const double* params, int t, std::vector<FitTerms>* per) {
-  const int B = windows(), P = parameters_per_window();
-  const bool gi = model_->config().interaction;
-  Matrix z(latent_, B);
-  Step& s = steps_[t];
-  const Step& prev = steps_[t - 1];
-  for (int b = 0; b < B; ++b)
-    for (int k = 0; k < latent_; ++k)
-      z(k, b) = static_cast<nn::Scalar>(params[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters +
-                                          (t - 1) * latent_ + k]);
-  s.prior = model_->prior_nll(z, prev.x, prev.g);
-  const Prediction pred = model_->decode(z, prev.x, prev.g, &s.cache);
-  s.x_hat = pred.x;
-  s.x.resize(kMotionStateSize, B);
-  s.g = gi ? pred.g : Matrix::Zero(kInteractionStateSize, B);
-  s.contact = (1.0f / (1.0f + (-pred.contact_logits.array()).exp())).matrix();
-  s.fk.resize(B);
-  s.world.resize(B);
-  s.theta_prev.resize(B);
-  s.psi.resize(B);
-  s.origin_prev.resize(B);
-  s.origin.resize(B);
-#pragma omp parallel for schedule(static) if (B >= 8)
-  for (int b = 0; b < B; ++b) {
-    const double* p = params + static_cast<Eigen::Index>(b) * P;
-    const double* L = p + kStateParameters;
-    const Offsets off = offsets_from(directions_[b], L);
-    double xh[kMotionStateSize], x[kMotionStateSize];
-    for (int k = 0; k < kMotionStateSize; ++k) xh[k] = s.x_hat(k, b);
-    std::array<Mat3, kNumJoints> locals;
-    locals[0] = read_matrix(xh + kXRoot);
-    for (int j = 1; j < kNumJoints; ++j) locals[j] = read_matrix(xh + kXLocals + 9 * (j - 1));
-    s.fk[b] = forward_kinematics(read3(xh), locals, off);
-    const FkResult& fk = s.fk[b];
-    s.theta_prev[b] = prev.theta_prev[b] + prev.psi[b];
-    s.origin_prev[b] = prev.origin_prev[b] + rot_z(prev.theta_prev[b]) * prev.origin[b];
-    const Mat3 Y = rot_z(s.theta_prev[b]);
-    const Vec3 origin = s.origin_prev[b];
-    JointPositions& world = s.world[b];
-    for (int j = 0; j < kNumJoints; ++j) world.row(j) = (Y * fk.positions.row(j).transpose() + origin).transpose();
-    canonicalize(xh, x, &s.psi[b], &s.origin[b]);
-    for (int k = 0; k < kMotionStateSize; ++k) s.x(k, b) = static_cast<nn::Scalar>(x[k]);
-
-    FitTerms& f = (*per)[b];
-    f.motion_prior += s.prior.nll(b);
-    for (int j = 0; j < kNumJoints; ++j) {
-      f.data += data_term(b, t, j, world.row(j).transpose(), nullptr);
-      const Vec3 dec = read3(xh + kXJoints + 3 * j);
-      f.joint_consistency += (dec - fk.positions.row(j).transpose()).squaredNorm();
-      if (j > 0) {
-        const double len = (dec - read3(xh + kXJoints + 3 * kParents[j])).norm();
-        f.bone_length += (len - L[j - 1]) * (len - L[j - 1]);
-      }
-      if (gi) {
-        const double dd = s.g(2 * j, b) - xh[kXJoints + 3 * j + 2];
-        const double dv = s.g(2 * j + 1, b) - xh[kXJointVel + 3 * j + 2];
-        f.prior_consistency += dd * dd + dv * dv;
-      }
-    }
-    for (int c = 0; c < kNumContactJoints; ++c) {
-      const int j = kContactJoints[c];
-      const double pc = s.contact(c, b);
-      f.contact_velocity += pc * (world.row(j) - prev.world[b].row(j)).squaredNorm();
-      const double h = world(j, 2);
-      const double above = std::max(0.0, h - contact_height(j)), below = std::min(0.0, h);
-      f.contact_height += pc * (above * above + below * below);
-    }
-  }
-}
-
-void RolloutObjective::set_keypoints(const std::vector<RowMatrix>& points, const std::vector<RowMatrix>& weights,
-                                     const Camera& camera, double pixel_sigma, bool optimise_camera) {
-  if (static_cast<int>(points.size()) != windows() || static_cast<int>(weights.size()) != windows())
-    throw InvalidArgument("keypoints: expected " + std::to_string(windows()) + " windows of points and weights");
-  for (int b = 0; b < windows(); ++b)
-    if (points[b].rows() != frames_ || points[b].cols() != 2 * kNumJoints || weights[b].rows() != frames_ ||
-        weights[b].cols() != kNumJoints)
-      throw InvalidArgument("keypoints: window " + std::to_string(b) + " must be " + std::to_string(frames_) +
-                            " x 44 points and " + std::to_string(frames_) + " x 22 weights");
-  if (!(pixel_sigma > 0)) throw InvalidArgument("keypoints: pixel_sigma must be positive");
-  keypoints_ = points;
-  keypoint_weights_ = weights;
-  camera_ = camera0_ = camera;
-  pixel_sigma_ = pixel_sigma;
-  optimise_camera_ = optimise_camera;
-}
-
-Camera RolloutObjective::camera(const double* params) const {
-  if (!optimise_camera_) return camera_;
-  const double* q = params + static_cast<Eigen::Index>(windows()) * parameters_per_window();
-  Camera c = camera0_;
-  c.R = camera0_.R * rot_x(q[0]) * rot_y(q[1]);
-  Vec3 centre = camera_centre(camera0_);
-  centre.z() = q[2];
-  c.t = -c.R * centre;
-  return c;
-}
-
-double RolloutObjective::data_term(int b, int t, int j, const Vec3& p, Vec3* gradient, Vec3* camera_gradient) const {
-  if (keypoints_.empty()) {
-    const Vec3 o = observed_[b].block<1, 3>(t, 3 * j).transpose();
-    if (std::isnan(o(0))) return 0.0;
-    if (gradient) *gradient = 2.0 * (p - o);
-    return (p - o).squaredNorm();
-  }
-  const double w = keypoint_weights_[b](t, j);
-  if (!(w > 0)) return 0.0;
-  const Vec3 c = camera_.R * p + camera_.t;
-  const bool clamped = c(2) < 0.05;  // behind the lens: held at 5 cm, no gradient through depth
-  const double z = clamped ? 0.05 : c(2);
-  const Mat3& K = camera_.K;
-  const Eigen::Vector2d e(K(0, 0) * c(0) / z + K(0, 2) - keypoints_[b](t, 2 * j),
-                          K(1, 1) * c(1) / z + K(1, 2) - keypoints_[b](t, 2 * j + 1));
-  const double s = e.squaredNorm(), s2 = pixel_sigma_ * pixel_sigma_, d = s + s2;
-  if (gradient) {
-    const Eigen::Vector2d de = w * 2.0 * s2 * s2 / (d * d) * e;  // d(w rho)/de, rho' = sigma^4 / d^2
-    const Vec3 dc(de(0) * K(0, 0) / z, de(1) * K(1, 1) / z,
-                  clamped ? 0.0 : -(de(0) * K(0, 0) * c(0) + de(1) * K(1, 1) * c(1)) / (z * z));
-    *gradient = camera_.R.transpose() * dc;
-    if (camera_gradient) *camera_gradient = dc;
-  }
-  return w * s * s2 / d;
-}
-
-void RolloutObjective::forward(const double* params, int T) {
-  const auto start = Clock::now();
-  if (optimise_camera_) camera_ = camera(params);
-  terms_ = FitTerms();
-  std::vector<FitTerms> per(windows());
-  first_step(params, &per);
-  for (int t = 1; t < T; ++t) rollout_step(params, t, &per);
-  window_terms_ = per;
-  for (const FitTerms& f : per) {
-    terms_.data += f.data;
-    terms_.motion_prior += f.motion_prior;
-    terms_.initial_prior += f.initial_prior;
-    terms_.joint_consistency += f.joint_consistency;
-    terms_.bone_length += f.bone_length;
-    terms_.contact_velocity += f.contact_velocity;
-    terms_.contact_height += f.contact_height;
-    terms_.prior_consistency += f.prior_consistency;
-  }
-  terms_.total = weighted_total(terms_);
-  timings_.forward += seconds_since(start);
-}
-
-double RolloutObjective::weighted_total(const FitTerms& t) const {
-  const FitWeights& w = weights_;
-  return w.data * t.data + w.motion_prior * t.motion_prior + w.initial_prior * t.initial_prior +
-         w.joint_consistency * t.joint_consistency + w.bone_length * t.bone_length +
-         w.contact_velocity * t.contact_velocity + w.contact_height * t.contact_height +
-         (model_->config().interaction ? w.prior_consistency * t.prior_consistency : 0.0);
-}
-
-void RolloutObjective::backward(const double* params, int T, double* gradient) {
-  const auto start = Clock::now();
-  const int B = windows(), P = parameters_per_window();
-  const FitWeights& w = weights_;
-  const bool gi = model_->config().interaction;
-  std::fill(gradient, gradient + num_parameters(), 0.0);
-
-  // Gradients flowing back into step t from later steps: its canonical state, its interaction
-  // state, its frame's yaw and origin in the world, and its world joints (contact velocity).
-  Matrix dx = Matrix::Zero(kMotionStateSize, B), dg = Matrix::Zero(kInteractionStateSize, B);
-  std::vector<double> dtheta(B, 0.0);
-  std::vector<Vec3> dorigin(B, Vec3::Zero());
-  std::vector<JointPositions> dworld_next(B, JointPositions::Zero());
-  Matrix dx_hat(kMotionStateSize, B), dg_hat(kInteractionStateSize, B), dlogits(kNumContactJoints, B);
-  // With an optimised camera: each window's dL/dR (R the camera's rotation) and dL/d(centre).
-  const Vec3 centre = camera_centre(camera_);
-  std::vector<Mat3> dcamera_R(B, Mat3::Zero());
-  std::vector<Vec3> dcamera_centre(B, Vec3::Zero());
-
-  for (int t = T - 1; t >= 0; --t) {
-    Step& s = steps_[t];
-    dx_hat.setZero();
-    dg_hat.setZero();
-    dlogits.setZero();
-#pragma omp parallel for schedule(static) if (B >= 8)
-    for (int b = 0; b < B; ++b) {
-      const double* p = params + static_cast<Eigen::Index>(b) * P;
-      double* gp = gradient + static_cast<Eigen::Index>(b) * P;
-      const double* L = p + kStateParameters;
-      double* dL = gp + kStateParameters;
-      const Offsets off = offsets_from(directions_[b], L);
-      double xh[kMotionStateSize], dxh[kMotionStateSize] = {0}, dxin[kMotionStateSize];
-      for (int k = 0; k < kMotionStateSize; ++k) xh[k] = s.x_hat(k, b), dxin[k] = dx(k, b);
-      const FkResult& fk = s.fk[b];
-      const JointPositions& world = s.world[b];
-
-      // dL/d(world joints): data, contact velocity (this step's and the next one's), contact height.
-      JointPositions dworld = dworld_next[b];
-      for (int j = 0; j < kNumJoints; ++j) {
-        Vec3 g, gc;
-        if (data_term(b, t, j, world.row(j).transpose(), &g, &gc) != 0.0) {
-          dworld.row(j) += w.data * g.transpose();
-          if (optimise_camera_) {
-            dcamera_R[b] += w.data * gc * (world.row(j).transpose() - centre).transpose();
-            dcamera_centre[b] -= w.data * g;
-          }
-        }
-      }
-      dworld_next[b].setZero();
-      if (t >= 1) {
-        const JointPositions& before = steps_[t - 1].world[b];
-        for (int c = 0; c < kNumContactJoints; ++c) {
-          const int j = kContactJoints[c];
-          const double pc = s.contact(c, b);
-          const auto d = world.row(j) - before.row(j);
-          dworld.row(j) += 2.0 * w.contact_velocity * pc * d;
-          dworld_next[b].row(j) -= 2.0 * w.contact_velocity * pc * d;  // flows to step t - 1
-          const double h = world(j, 2);
-          const double above = std::max(0.0, h - contact_height(j)), below = std::min(0.0, h);
-          dworld(j, 2) += 2.0 * w.contact_height * pc * (above + below);
-          // Through the contact probability p = sigmoid(logit).
-          const double dp = w.contact_velocity * d.squaredNorm() + w.contact_height * (above * above + below * below);
-          dlogits(c, b) = static_cast<nn::Scalar>(dp * pc * (1.0 - pc));
-        }
-      }
-
-      // World joints = rot_z(theta_prev) FK + origin_prev.
-      const Mat3 Y = rot_z(s.theta_prev[b]), dY = rot_z_derivative(s.theta_prev[b]);
-      JointPositions dfk;
-      double dtheta_prev = 0.0;
-      Vec3 dorigin_prev = Vec3::Zero();
-      for (int j = 0; j < kNumJoints; ++j) {
-        const Vec3 g = dworld.row(j).transpose();
-        dfk.row(j) = (Y.transpose() * g).transpose();
-        dtheta_prev += g.dot(dY * fk.positions.row(j).transpose());
-        dorigin_prev += g;
-      }
-
-      // This step's frame in the world: theta = theta_prev + psi, origin = origin_prev + Y o.
-      const double dpsi = dtheta[b];
-      dtheta_prev += dtheta[b];
-      dorigin_prev += dorigin[b];
-      const Vec3 do_ = Y.transpose() * dorigin[b];
-      dtheta_prev += dorigin[b].dot(dY * s.origin[b]);
-      canonicalize_backward(xh, s.psi[b], dxin, dpsi, do_, dxh);
-
-      if (t >= 1) {
-        // Terms on the decoded state itself.
-        for (int j = 0; j < kNumJoints; ++j) {
-          const Vec3 dec = read3(xh + kXJoints + 3 * j);
-          const Vec3 r = dec - fk.positions.row(j).transpose();
-          Eigen::Map<Vec3>(dxh + kXJoints + 3 * j) += 2.0 * w.joint_consistency * r;
-          dfk.row(j) -= 2.0 * w.joint_consistency * r.transpose();
-          if (j > 0) {
-            const int q = kParents[j];
-            const Vec3 bone = dec - read3(xh + kXJoints + 3 * q);
-            const double len = bone.norm();
-            if (len > 1e-12) {
-              const double c = 2.0 * w.bone_length * (len - L[j - 1]);
-              Eigen::Map<Vec3>(dxh + kXJoints + 3 * j) += c * bone / len;
-              Eigen::Map<Vec3>(dxh + kXJoints + 3 * q) -= c * bone / len;
-              if (optimise_bones_) dL[j - 1] -= c;
-            }
-          }
-          if (gi) {
-            const double dd = s.g(2 * j, b) - xh[kXJoints + 3 * j + 2];
-            const double dv = s.g(2 * j + 1, b) - xh[kXJointVel + 3 * j + 2];
-            dg_hat(2 * j, b) += static_cast<nn::Scalar>(2.0 * w.prior_consistency * dd);
-            dg_hat(2 * j + 1, b) += static_cast<nn::Scalar>(2.0 * w.prior_consistency * dv);
-            dxh[kXJoints + 3 * j + 2] -= 2.0 * w.prior_consistency * dd;
-            dxh[kXJointVel + 3 * j + 2] -= 2.0 * w.prior_consistency * dv;
-          }
-        }
-        if (gi)
-          for (int k = 0; k < kInteractionStateSize; ++k) dg_hat(k, b) += dg(k, b);  // g_t is the decoded g
-      } else {
-        // g_0 = [z, vz] of the initial joints and velocities.
-        for (int j = 0; j < kNumJoints; ++j) {
-          dxh[kXJoints + 3 * j + 2] += dg(2 * j, b);
-          dxh[kXJointVel + 3 * j + 2] += dg(2 * j + 1, b);
-        }
-      }
-
-      // FK of the state's rotations.
-      for (int j = 0; j < kNumJoints; ++j) {
-        if (t == 0) dfk.row(j) += Eigen::Map<const Vec3>(dxh + kXJoints + 3 * j).transpose();
-      }
-      Vec3 dtrans;
-      std::array<Mat3, kNumJoints> dlocals;
-      Offsets doff;
-      fk_backward_matrices(fk, off, dfk, &dtrans, &dlocals, &doff);
-      if (optimise_bones_)
-        for (int j = 1; j < kNumJoints; ++j) dL[j - 1] += doff.row(j).dot(directions_[b].row(j));
-
-      if (t >= 1) {
-        Eigen::Map<Vec3>(dxh + kXTrans) += dtrans;
-        Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(dxh + kXRoot) += dlocals[0];
-        for (int j = 1; j < kNumJoints; ++j)
-          Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(dxh + kXLocals + 9 * (j - 1)) += dlocals[j];
-        for (int k = 0; k < kMotionStateSize; ++k) dx_hat(k, b) = static_cast<nn::Scalar>(dxh[k]);
-        dtheta[b] = dtheta_prev;
-        dorigin[b] = dorigin_prev;
-      } else {
-        // Into the initial-state parameters (the window's world is fixed: theta_prev, origin_prev unused).
-        const InitialState st(p);
-        for (int k = 0; k < 3; ++k) gp[k] += dtrans(k) + dxh[kXTrans + k];
-        Mat3 droot = dlocals[0] + read_matrix(dxh + kXRoot);
-        Eigen::Map<Vec3>(gp + 3) += axis_angle_gradient(st.root, droot);
-        for (int j = 1; j < kNumJoints; ++j) {
-          const Mat3 dR = dlocals[j] + read_matrix(dxh + kXLocals + 9 * (j - 1));
-          Eigen::Map<Vec3>(gp + 6 + 3 * (j - 1)) += axis_angle_gradient(st.rotations.row(j).transpose(), dR);
-        }
-        for (int k = 0; k < 3; ++k) gp[69 + k] += dxh[kXVel + k], gp[72 + k] += dxh[kXAngVel + k];
-        for (int k = 0; k < 66; ++k) gp[75 + k] += dxh[kXJointVel + k];
-        Eigen::VectorXd dbody;
-        prior_.cost(Eigen::Map<const Eigen::VectorXd>(p + 6, 63), &dbody);
-        for (int k = 0; k < 63; ++k) gp[6 + k] += w.initial_prior * dbody(k);
-      }
-    }
-    if (t == 0) break;
-
-    // Through the decoder and the prior into z_t and the previous step's inputs.
-    const MotionModel::DecodeGradient dd = model_->decode_backward(s.cache, dx_hat, gi ? dg_hat : Matrix(), dlogits);
-    const nn::Scalar wp = static_cast<nn::Scalar>(w.motion_prior);
-    dx = dd.x_prev + wp * s.prior.x_prev;
-    if (gi) dg = dd.g_prev + wp * s.prior.g_prev;
-    const Matrix dz = dd.z + wp * s.prior.z;
-    for (int b = 0; b < B; ++b)
-      for (int k = 0; k < latent_; ++k)
-        gradient[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters + (t - 1) * latent_ + k] =
-            dz(k, b);
-  }
-  if (optimise_camera_) {
-    Mat3 dR = Mat3::Zero();
-    Vec3 dc = Vec3::Zero();
-    for (int b = 0; b < B; ++b) dR += dcamera_R[b], dc += dcamera_centre[b];
-    const Eigen::Index at = static_cast<Eigen::Index>(B) * P;
-    const double a = params[at], c = params[at + 1];
-    gradient[at] = (dR.array() * (camera0_.R * rot_x_derivative(a) * rot_y(c)).array()).sum();
-    gradient[at + 1] = (dR.array() * (camera0_.R * rot_x(a) * rot_y_derivative(c)).array()).sum();
-    gradient[at + 2] = dc.z();
-  }
-  timings_.backward += seconds_since(start);
-}
-
-double RolloutObjective::evaluate(const double* parameters, double* gradient, int frames) {
-  const int T = frames <= 0 ? frames_ : std::min(frames, frames_);
-  if (T < 1) throw InvalidArgument("evaluate: no frames");
-  forward(parameters, T);
-  if (gradient) backward(parameters, T, gradient);
-  ++timings_.evaluations;
-  return terms_.total;
-}
-
-void RolloutObjective::motions(const double* params, std::vector<MotionClip>* clips, std::vector<RowMatrix>* contacts) {
-  forward(params, frames_);
-  const int B = windows(), T = frames_, P = parameters_per_window();
-  clips->assign(B, MotionClip());
-  contacts->assign(B, RowMatrix::Zero(T, kNumContactJoints));
-  for (int b = 0; b < B; ++b) {
-    MotionClip& c = (*clips)[b];
-    c.fps = 30.0;
-    c.offsets = offsets_from(directions_[b], params + static_cast<Eigen::Index>(b) * P + kStateParameters);
-    c.trans.resize(T, 3);
-    c.rotations.resize(T, 3 * kNumJoints);
-    c.joints.resize(T, 3 * kNumJoints);
-    for (int t = 0; t < T; ++t) {
-      const Step& s = steps_[t];
-      const Mat3 Y = rot_z(s.theta_prev[b]);
-      const FkResult& fk = s.fk[b];
-      c.trans.row(t) = (Y * fk.positions.row(0).transpose() + s.origin_prev[b]).transpose();
-      c.rotations.block<1, 3>(t, 0) = log_so3(project_to_rotation(Y * fk.locals[0])).transpose();
-      for (int j = 1; j < kNumJoints; ++j)
-        c.rotations.block<1, 3>(t, 3 * j) = log_so3(project_to_rotation(fk.locals[j])).transpose();
-      for (int j = 0; j < kNumJoints; ++j) c.joints.block<1, 3>(t, 3 * j) = s.world[b].row(j);
-      if (t >= 1)
-        for (int k = 0; k < kNumContactJoints; ++k) (*contacts)[b](t, k) = s.contact(k, b);
-    }
-    if (T >= 2) (*contacts)[b].row(0) = (*contacts)[b].row(1);
-  }
-}
-
-// ---- the whole fit ----
+using fit_internal::Clock;
+using fit_internal::seconds_since;
 
 std::vector<int> window_starts(int frames, int window, int overlap) {
   if (window < 2 || overlap < 0 || overlap >= window)
@@ -787,19 +30,6 @@ std::vector<int> window_starts(int frames, int window, int overlap) {
   for (int s = 0; s + window < frames; s += window - overlap) starts.push_back(s);
   starts.push_back(frames - window);
   return starts;
-}
-
-Eigen::Isometry3d plane_frame(const Plane& ground) {
-  const Vec3 n = ground.head<3>();
-  if (!(std::abs(n.norm() - 1.0) <= 1e-6))
-    throw InvalidArgument("ground normal must have unit length, got length " + std::to_string(n.norm()));
-  if (!std::isfinite(ground(3))) throw InvalidArgument("ground offset must be finite");
-  // The shortest rotation taking n to +z, then the plane's point nearest the origin to z = 0.
-  const Mat3 R = Eigen::Quaterniond::FromTwoVectors(n, Vec3::UnitZ()).toRotationMatrix();
-  Eigen::Isometry3d to_plane = Eigen::Isometry3d::Identity();
-  to_plane.linear() = R;
-  to_plane.translation() = Vec3(0, 0, ground(3));  // n.p + d = 0  <=>  z' = n.p + d = 0
-  return to_plane;
 }
 
 namespace {
@@ -851,36 +81,6 @@ void stitch(const std::vector<int>& starts, const std::vector<MotionClip>& clips
 
 }  // namespace
 
-MotionClip smooth_motion(const MotionClip& clip, double sigma) {
-  const int T = clip.num_frames();
-  if (!(sigma > 0) || T < 2) return clip;
-  const int radius = static_cast<int>(std::ceil(3 * sigma));
-  MotionClip out = clip;
-  for (int t = 0; t < T; ++t) {
-    double total = 0;
-    Vec3 trans = Vec3::Zero();
-    std::array<Vec4, kNumJoints> q;
-    for (auto& v : q) v.setZero();
-    for (int k = -radius; k <= radius; ++k) {
-      const int u = std::clamp(t + k, 0, T - 1);
-      const double w = std::exp(-0.5 * k * k / (sigma * sigma));
-      total += w;
-      trans += w * clip.trans.row(u).transpose();
-      for (int j = 0; j < kNumJoints; ++j) {
-        Vec4 r = axis_angle_to_quaternion(clip.rotations.block<1, 3>(u, 3 * j).transpose());
-        const Vec4 centre = axis_angle_to_quaternion(clip.rotations.block<1, 3>(t, 3 * j).transpose());
-        if (r.dot(centre) < 0) r = -r;
-        q[j] += w * r;
-      }
-    }
-    out.trans.row(t) = (trans / total).transpose();
-    for (int j = 0; j < kNumJoints; ++j)
-      out.rotations.block<1, 3>(t, 3 * j) = quaternion_to_axis_angle(q[j].normalized()).transpose();
-  }
-  update_joints(out);
-  return out;
-}
-
 namespace {
 
 // Contact labels of a motion without the model: motion.h's height and speed thresholds, on the
@@ -901,6 +101,21 @@ double observed_distance(const RowMatrix& joints, const RowMatrix& observed) {
 }
 
 }  // namespace
+
+void FitOptions::validate() const {
+  constexpr double kMaxFrames = 1e6, kMaxIterations = 1e6;
+  const char* what = "fit options";
+  check_range(what, "window", window, 2, kMaxFrames);
+  check_range(what, "overlap", overlap, 0, window - 1);
+  check_range(what, "warmup_frames", warmup_frames, 0, kMaxFrames);
+  check_range(what, "warmup_iterations", warmup_iterations, 0, kMaxIterations);
+  check_range(what, "iterations", iterations, 0, kMaxIterations);
+  check_range(what, "batch_windows", batch_windows, 1, 1e4);
+  check_range(what, "start_smoothing", start_smoothing, 0, 1e3);
+  check_range(what, "fallback_ratio", fallback_ratio, 0, 1e12);  // 0: every window falls back
+  for (const auto& [name, field] : kFitWeightFields)
+    check_range(what, ("weights." + std::string(name)).c_str(), weights.*field, 0, 1e12);
+}
 
 std::string describe(const WindowReport& window) {
   switch (window.outcome) {
@@ -939,11 +154,6 @@ MotionClip moved(const MotionClip& clip, const Eigen::Isometry3d& A) {
   return c;
 }
 
-void check_fit_options(const FitOptions& options) {
-  if (options.iterations < 0 || options.warmup_iterations < 0 || options.batch_windows < 1)
-    throw InvalidArgument("fit options: iterations must be >= 0 and batch_windows >= 1");
-}
-
 double pixel_distance(const RowMatrix& joints, const WindowData& data, const Camera& camera, int first) {
   double sum = 0, total = 0;
   for (Eigen::Index t = 0; t < joints.rows(); ++t)
@@ -956,6 +166,168 @@ double pixel_distance(const RowMatrix& joints, const WindowData& data, const Cam
     }
   return total > 0 ? sum / total : 0.0;
 }
+
+namespace {
+
+// Ceres's view of the objective over the first `frames` frames.
+struct RolloutFunction : ceres::FirstOrderFunction {
+  RolloutObjective* objective = nullptr;
+  int frames = 0;
+  bool Evaluate(const double* p, double* cost, double* gradient) const override {
+    *cost = objective->evaluate(p, gradient, frames);
+    return std::isfinite(*cost);
+  }
+  int NumParameters() const override { return objective->num_parameters(); }
+};
+
+// Passes each L-BFGS iteration on to the fit's callback, and stops the solver when it says so.
+struct Progress : ceres::IterationCallback {
+  const FitCallback* callback = nullptr;
+  FitReport report;
+  bool cancelled = false;
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary& s) override {
+    report.iteration = s.iteration;
+    report.cost = s.cost;
+    if (*callback && !(*callback)(report)) {
+      cancelled = true;
+      return ceres::SOLVER_ABORT;
+    }
+    return ceres::SOLVER_CONTINUE;
+  }
+};
+
+// A batch of windows [first, last) of the track: what they are fitted to, and where they start.
+struct Batch {
+  int index = 0, first = 0, last = 0;
+  std::vector<RowMatrix> joints, points, weights;  // points and weights: 2D data only
+  std::vector<MotionClip> starts;                  // the smoothed initialiser's motion, per window
+  int size() const { return last - first; }
+};
+
+// The batches of windows solved together, batch_windows at most in each.
+std::vector<Batch> plan_batches(int windows, int batch_windows) {
+  std::vector<Batch> batches;
+  for (int first = 0; first < windows; first += batch_windows) {
+    Batch b;
+    b.index = static_cast<int>(batches.size());
+    b.first = first;
+    b.last = std::min(windows, first + batch_windows);
+    batches.push_back(b);
+  }
+  return batches;
+}
+
+void fill_batch(const WindowData& data, const MotionClip& init, const std::vector<int>& starts, int W,
+                const FitOptions& options, Batch* batch) {
+  const bool keypoints = data.points.size() > 0;
+  const MotionClip start_motion = smooth_motion(init, options.start_smoothing);
+  for (int k = batch->first; k < batch->last; ++k) {
+    batch->joints.push_back(data.joints.middleRows(starts[k], W));
+    batch->starts.push_back(slice(start_motion, starts[k], starts[k] + W));
+    if (keypoints) {
+      batch->points.push_back(data.points.middleRows(starts[k], W));
+      batch->weights.push_back(data.weights.middleRows(starts[k], W));
+    }
+  }
+}
+
+// The horizons (frames, iterations) of the stages: warmup_frames, twice that, ... while shorter
+// than the window W; then all W frames.
+std::vector<std::pair<int, int>> plan_stages(const FitOptions& options, int W) {
+  std::vector<std::pair<int, int>> stages;
+  for (int h = std::max(2, options.warmup_frames); options.warmup_frames > 0 && h < W; h *= 2)
+    stages.push_back({h, options.warmup_iterations});
+  stages.push_back({W, options.iterations});
+  return stages;
+}
+
+// Solves a batch stage by stage from *params. Returns what the batch's windows share of the
+// solver's summaries (their costs are filled in by the caller); *cancelled says whether the
+// callback stopped it. *solver_seconds grows by the solver's own time (evaluations not counted).
+FitSummary solve_batch(RolloutObjective* objective, const Batch& batch, int batches, const FitOptions& options,
+                       const FitCallback& callback, Eigen::VectorXd* params, double* solver_seconds, bool* cancelled) {
+  FitSummary summary;
+  const auto stages = plan_stages(options, objective->frames());
+  for (size_t stage_index = 0; stage_index < stages.size(); ++stage_index) {
+    const auto [frames, iterations] = stages[stage_index];
+    if (iterations == 0) continue;
+    // The frames this stage adds start from latents re-encoded at the rollout as it now is.
+    if (stage_index > 0) objective->reencode(params->data(), batch.starts, stages[stage_index - 1].first, frames);
+    auto* function = new RolloutFunction;  // the problem owns it
+    function->objective = objective;
+    function->frames = frames;
+    ceres::GradientProblem problem(function);
+    ceres::GradientProblemSolver::Options so;
+    so.line_search_direction_type = ceres::LBFGS;
+    so.max_num_iterations = iterations;
+    so.logging_type = ceres::SILENT;
+    Progress progress;
+    progress.callback = &callback;
+    progress.report = {batch.index, batches, stage_index + 1 < stages.size() ? 1 : 2, 0, 0.0};
+    so.callbacks.push_back(&progress);
+    ceres::GradientProblemSolver::Summary solved;
+    const FitTimings before = objective->timings();
+    const auto solve_start = Clock::now();
+    ceres::Solve(so, problem, params->data(), &solved);
+    const FitTimings& after = objective->timings();
+    *solver_seconds += seconds_since(solve_start) - (after.forward - before.forward) - (after.backward - before.backward);
+    ++summary.stages;
+    summary.iterations += std::max(0, static_cast<int>(solved.iterations.size()) - 1);  // 0 is the start
+    summary.termination = std::string(ceres::TerminationTypeToString(solved.termination_type)) + ": " + solved.message;
+    if ((*cancelled = progress.cancelled)) break;
+  }
+  return summary;
+}
+
+// Whether each window of the batch keeps its fitted rollout. A rollout that ran away (it happens
+// on a few percent of 3D clips, mostly on rigs unlike the training data, and more often on 2D
+// ones) is worse than what it started from: such a window keeps the initialiser's. 2D windows
+// compare pixels, each motion seen by its own camera.
+std::vector<WindowReport> judge_windows(const Batch& batch, const std::vector<MotionClip>& clips,
+                                        const std::vector<RowMatrix>& contacts, const MotionClip& init,
+                                        const WindowData& data, const Camera& fitted_camera,
+                                        const std::vector<int>& starts, int W, double fallback_ratio) {
+  const bool keypoints = data.points.size() > 0;
+  std::vector<WindowReport> reports(batch.size());
+  for (int i = 0; i < batch.size(); ++i) {
+    const int k = batch.first + i;
+    const MotionClip window_init = slice(init, starts[k], starts[k] + W);
+    double fitted, initial;
+    if (keypoints) {
+      fitted = pixel_distance(clips[i].joints, data, fitted_camera, starts[k]);
+      initial = pixel_distance(window_init.joints, data, data.camera, starts[k]);
+    } else {
+      fitted = observed_distance(clips[i].joints, batch.joints[i]);
+      initial = observed_distance(window_init.joints, batch.joints[i]);
+    }
+    WindowReport& report = reports[i];
+    report.error_ratio = fitted / initial;
+    if (!std::isfinite(fitted) || !clips[i].joints.allFinite() || !contacts[i].allFinite())
+      report.outcome = WindowOutcome::kNonFinite;
+    else if (!(fitted <= fallback_ratio * initial))
+      report.outcome = WindowOutcome::kRanAway;
+  }
+  return reports;
+}
+
+// The fitted camera stands if most windows stand: the initialiser's motion then moves with it
+// (it stays where its camera saw it) and data's camera becomes the fitted one. Otherwise the
+// camera stays and the windows that stand must move to it: returns that motion (else identity).
+Eigen::Isometry3d accept_camera(const Camera& fitted, const std::vector<WindowReport>& reports, WindowData* data,
+                                MotionClip* init) {
+  const auto kept = std::count_if(reports.begin(), reports.end(), [](const WindowReport& r) { return r.kept(); });
+  Eigen::Isometry3d before = Eigen::Isometry3d::Identity(), after = Eigen::Isometry3d::Identity();
+  before.linear() = data->camera.R, before.translation() = data->camera.t;
+  after.linear() = fitted.R, after.translation() = fitted.t;
+  if (2 * kept >= static_cast<long>(reports.size())) {
+    *init = moved(*init, after.inverse() * before);
+    data->camera = fitted;
+    return Eigen::Isometry3d::Identity();
+  }
+  return before.inverse() * after;
+}
+
+}  // namespace
 
 void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, MotionClip* init,
                  const FitOptions& options, const FitCallback& callback, FitResult* result) {
@@ -987,135 +359,46 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
   const bool single = starts.size() == 1;
   std::vector<MotionClip> window_clips;
   std::vector<RowMatrix> window_contacts;
-  const int batches = static_cast<int>((starts.size() + options.batch_windows - 1) / options.batch_windows);
-  for (int batch = 0; batch < batches; ++batch) {
-    const int first = batch * options.batch_windows;
-    const int last = std::min<int>(static_cast<int>(starts.size()), first + options.batch_windows);
-    const MotionClip start_motion = smooth_motion(*init, options.start_smoothing);
-    std::vector<RowMatrix> windows, points, weights;
-    std::vector<MotionClip> inits;
-    for (int k = first; k < last; ++k) {
-      windows.push_back(data->joints.middleRows(starts[k], W));
-      inits.push_back(slice(start_motion, starts[k], starts[k] + W));
-      if (keypoints) {
-        points.push_back(data->points.middleRows(starts[k], W));
-        weights.push_back(data->weights.middleRows(starts[k], W));
-      }
-    }
+  std::vector<Batch> batches = plan_batches(result->windows, options.batch_windows);
+  for (Batch& batch : batches) {
+    fill_batch(*data, *init, starts, W, options, &batch);
     // A few windows are a chain of matrix-vector products: a second thread only waits (and
     // slows everything down whenever another process wants the core).
-    const ScopedThreads threads(last - first < 8 ? 1 : Eigen::nbThreads());
-    RolloutObjective objective(model, prior, windows, options.weights, single);
+    const ScopedThreads threads(batch.size() < 8 ? 1 : Eigen::nbThreads());
+    RolloutObjective objective(model, prior, batch.joints, options.weights, single);
     // The camera is fitted with the first batch and held for the others.
-    const bool optimise_camera = keypoints && data->optimise_camera && batch == 0;
-    if (keypoints) objective.set_keypoints(points, weights, data->camera, data->pixel_sigma, optimise_camera);
-    Eigen::VectorXd params = objective.initial_parameters(inits);
-    struct Function : ceres::FirstOrderFunction {
-      RolloutObjective* objective;
-      int frames;
-      bool Evaluate(const double* p, double* cost, double* gradient) const override {
-        *cost = objective->evaluate(p, gradient, frames);
-        return std::isfinite(*cost);
-      }
-      int NumParameters() const override { return objective->num_parameters(); }
-    };
-    struct Progress : ceres::IterationCallback {
-      const FitCallback* callback;
-      FitReport report;
-      bool cancelled = false;
-      ceres::CallbackReturnType operator()(const ceres::IterationSummary& s) override {
-        report.iteration = s.iteration;
-        report.cost = s.cost;
-        if (*callback && !(*callback)(report)) {
-          cancelled = true;
-          return ceres::SOLVER_ABORT;
-        }
-        return ceres::SOLVER_CONTINUE;
-      }
-    };
-    // Warm-up horizons: warmup_frames, twice that, ... while shorter than the window; then all.
-    std::vector<std::pair<int, int>> stages;  // (frames, iterations)
-    for (int h = std::max(2, options.warmup_frames); options.warmup_frames > 0 && h < W; h *= 2)
-      stages.push_back({h, options.warmup_iterations});
-    stages.push_back({W, options.iterations});
-    for (size_t stage_index = 0; stage_index < stages.size(); ++stage_index) {
-      const auto [frames, iterations] = stages[stage_index];
-      const int stage = stage_index + 1 < stages.size() ? 1 : 2;
-      if (iterations == 0) continue;
-      // The frames this stage adds start from latents re-encoded at the rollout as it now is.
-      if (stage_index > 0) objective.reencode(params.data(), inits, stages[stage_index - 1].first, frames);
-      auto* f = new Function;
-      f->objective = &objective;
-      f->frames = frames;
-      ceres::GradientProblem problem(f);
-      ceres::GradientProblemSolver::Options so;
-      so.line_search_direction_type = ceres::LBFGS;
-      so.max_num_iterations = iterations;
-      so.logging_type = ceres::SILENT;
-      Progress progress;
-      progress.callback = &callback;
-      progress.report.batch = batch;
-      progress.report.batches = batches;
-      progress.report.stage = stage;
-      so.callbacks.push_back(&progress);
-      ceres::GradientProblemSolver::Summary summary;
-      const auto solve_start = Clock::now();
-      ceres::Solve(so, problem, params.data(), &summary);
-      result->timings.solver += seconds_since(solve_start);
-      if (progress.cancelled) {
-        result->cancelled = true;
-        return fall_back(WindowOutcome::kCancelled);
-      }
+    const bool optimise_camera = keypoints && data->optimise_camera && batch.index == 0;
+    if (keypoints) objective.set_keypoints(batch.points, batch.weights, data->camera, data->pixel_sigma, optimise_camera);
+    Eigen::VectorXd params = objective.initial_parameters(batch.starts);
+    const std::vector<double> initial_costs = objective.window_costs(params.data());
+    bool cancelled = false;
+    const FitSummary solved = solve_batch(&objective, batch, static_cast<int>(batches.size()), options, callback,
+                                          &params, &result->timings.solver, &cancelled);
+    if (cancelled) {
+      result->cancelled = true;
+      return fall_back(WindowOutcome::kCancelled);
     }
+    const std::vector<double> final_costs = objective.window_costs(params.data());
     std::vector<MotionClip> clips;
     std::vector<RowMatrix> contacts;
     objective.motions(params.data(), &clips, &contacts);
-    // A rollout that ran away (it happens on a few percent of 3D clips, mostly on rigs unlike the
-    // training data, and more often on 2D ones) is worse than what it started from: such a window
-    // keeps the initialiser's. 2D windows compare pixels, each motion seen by its own camera.
     const Camera fitted_camera = optimise_camera ? objective.camera(params.data()) : data->camera;
-    std::vector<WindowReport> reports(last - first);
-    for (int k = first; k < last; ++k) {
-      const MotionClip window_init = slice(*init, starts[k], starts[k] + W);
-      double fitted, initial;
-      if (keypoints) {
-        fitted = pixel_distance(clips[k - first].joints, *data, fitted_camera, starts[k]);
-        initial = pixel_distance(window_init.joints, *data, data->camera, starts[k]);
-      } else {
-        fitted = observed_distance(clips[k - first].joints, windows[k - first]);
-        initial = observed_distance(window_init.joints, windows[k - first]);
-      }
-      WindowReport& report = reports[k - first];
-      report.error_ratio = fitted / initial;
-      if (!std::isfinite(fitted) || !clips[k - first].joints.allFinite() || !contacts[k - first].allFinite())
-        report.outcome = WindowOutcome::kNonFinite;
-      else if (!(fitted <= options.fallback_ratio * initial))
-        report.outcome = WindowOutcome::kRanAway;
-    }
-    const int kept = static_cast<int>(
-        std::count_if(reports.begin(), reports.end(), [](const WindowReport& r) { return r.kept(); }));
-    // The fitted camera stands if most windows stand; the initialiser's motion then moves with
-    // it (it stays where its camera saw it), else the windows that stand move to the first camera.
-    Eigen::Isometry3d to_kept = Eigen::Isometry3d::Identity();
-    if (optimise_camera) {
-      Eigen::Isometry3d before = Eigen::Isometry3d::Identity(), after = Eigen::Isometry3d::Identity();
-      before.linear() = data->camera.R, before.translation() = data->camera.t;
-      after.linear() = fitted_camera.R, after.translation() = fitted_camera.t;
-      if (2 * kept >= last - first) {
-        *init = moved(*init, after.inverse() * before);
-        data->camera = fitted_camera;
-      } else {
-        to_kept = before.inverse() * after;
-      }
-    }
-    for (int k = first; k < last; ++k) {
-      result->window_reports.push_back(reports[k - first]);
-      if (!reports[k - first].kept()) {
-        clips[k - first] = slice(*init, starts[k], starts[k] + W);
-        contacts[k - first] = heuristic_contacts(clips[k - first]);
+    std::vector<WindowReport> reports =
+        judge_windows(batch, clips, contacts, *init, *data, fitted_camera, starts, W, options.fallback_ratio);
+    const Eigen::Isometry3d to_kept = optimise_camera ? accept_camera(fitted_camera, reports, data, init)
+                                                      : Eigen::Isometry3d::Identity();
+    for (int i = 0; i < batch.size(); ++i) {
+      const int k = batch.first + i;
+      reports[i].summary = solved;
+      reports[i].summary.initial_cost = initial_costs[i];
+      reports[i].summary.final_cost = final_costs[i];
+      result->window_reports.push_back(reports[i]);
+      if (!reports[i].kept()) {
+        clips[i] = slice(*init, starts[k], starts[k] + W);
+        contacts[i] = heuristic_contacts(clips[i]);
         ++result->fallbacks;
       } else if (!to_kept.isApprox(Eigen::Isometry3d::Identity())) {
-        clips[k - first] = moved(clips[k - first], to_kept);
+        clips[i] = moved(clips[i], to_kept);
       }
     }
     for (auto& c : clips) window_clips.push_back(std::move(c));
@@ -1124,7 +407,6 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
     result->timings.backward += objective.timings().backward;
     result->timings.evaluations += objective.timings().evaluations;
   }
-  result->timings.solver -= result->timings.forward + result->timings.backward;
   MotionClip clip;
   RowMatrix contacts;
   if (single) {
@@ -1147,7 +429,7 @@ FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatr
     throw InvalidArgument("observed joints: expected T x 66 (22 joints x 3), got " + std::to_string(observed.cols()) +
                           " columns");
   if (observed.rows() < 1) throw InvalidArgument("observed joints: no frames");
-  check_fit_options(options);
+  options.validate();
   check_model(model, prior);
   const Eigen::Isometry3d to_plane = plane_frame(ground);
   const int T = static_cast<int>(observed.rows());

@@ -143,7 +143,7 @@ Fit2DResult fit_keypoints2d(MotionModel* model, const PosePrior& prior, const Ro
                             const RowMatrix& confidence, const Eigen::VectorXd& weights, const Mat3& K,
                             const Fit2DOptions& options, const FitCallback& callback) {
   const auto start = Clock::now();
-  fit_internal::check_fit_options(options.fit);
+  options.fit.validate();
   fit_internal::check_model(model, prior);
   Fit2DResult out;
   FitResult& result = out.fit;

@@ -2,11 +2,16 @@
 // (fit_joints3d, fit_keypoints2d): what its windows are fitted to, and the loop over batches.
 #pragma once
 
+#include <chrono>
+
 #include <omp.h>
 
 #include "grammar/fit.h"
 
 namespace grammar::fit_internal {
+
+using Clock = std::chrono::steady_clock;
+inline double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
 
 // Runs the enclosed code on n threads (OpenMP and Eigen), restoring the previous count after.
 class ScopedThreads {
@@ -39,9 +44,6 @@ struct WindowData {
 // clip is init (no windows without a model; with one, every window reports why).
 void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, MotionClip* init,
                  const FitOptions& options, const FitCallback& callback, FitResult* result);
-
-// Throws InvalidArgument for options the fit cannot run with.
-void check_fit_options(const FitOptions& options);
 
 // Throws InvalidArgument saying what is wrong when model (not null) fails check_rollout.
 void check_model(MotionModel* model, const PosePrior& prior);

@@ -15,16 +15,17 @@ using nn::Vector;
 
 namespace {
 
-constexpr int kXJoints = 207, kXJointVel = 273;  // where joints and their velocities start in x
-constexpr int kRJoints = 75, kRJointVel = 141;   // ... and in the residual
+// The residual r (207 numbers) between two states: x's additive parts as differences and each
+// rotation as the axis-angle of N P^T. Where its parts start (x's are state.h's).
+constexpr int kRJoints = 75, kRJointVel = 141;
 constexpr int kNumRotations = 22;
 constexpr int kContactOut = kNumContactJoints;
 
-// Where rotation k (0 the root, k the k-th body joint) lives in x (9, row-major) and in r (3).
-int x_rotation(int k) { return k == 0 ? 6 : 18 + 9 * (k - 1); }
+// Where rotation k (0 the root, k the k-th body joint) lives in r (3; in x: state.h's x_rotation).
 int r_rotation(int k) { return k == 0 ? 6 : 12 + 3 * (k - 1); }
 // Additive parts as (x index, r index, count).
-constexpr int kAdditive[5][3] = {{0, 0, 3}, {3, 3, 3}, {15, 9, 3}, {kXJoints, kRJoints, 66}, {kXJointVel, kRJointVel, 66}};
+constexpr int kAdditive[5][3] = {{kXTrans, 0, 3}, {kXTransVel, 3, 3}, {kXRootAngVel, 9, 3}, {kXJoints, kRJoints, 66},
+                                 {kXJointVel, kRJointVel, 66}};
 
 Mat3 get_rotation(const Matrix& x, Eigen::Index col, int k) {
   const int at = x_rotation(k);
@@ -646,20 +647,13 @@ void recanonicalize(Matrix* x, std::vector<Mat3>* yaw, std::vector<Vec3>* origin
   if (yaw) yaw->resize(B);
   if (origin) origin->resize(B);
   for (Eigen::Index b = 0; b < B; ++b) {
-    const CanonicalFrame c = canonical_frame(get_rotation(*x, b, 0), get3(*x, 0, b));
-    const Mat3 Yt = c.yaw.transpose();
-    auto point = [&](int row) { x->block<3, 1>(row, b) = (Yt * (get3(*x, row, b) - c.origin)).cast<Scalar>(); };
-    auto vector = [&](int row) { x->block<3, 1>(row, b) = (Yt * get3(*x, row, b)).cast<Scalar>(); };
-    point(0);
-    vector(3);
-    set_rotation(x, b, 0, Yt * get_rotation(*x, b, 0));
-    vector(15);
-    for (int j = 0; j < kNumJoints; ++j) {
-      point(kXJoints + 3 * j);
-      vector(kXJointVel + 3 * j);
-    }
-    if (yaw) (*yaw)[b] = c.yaw;
-    if (origin) (*origin)[b] = c.origin;
+    double in[kMotionStateSize], out[kMotionStateSize], psi;
+    Vec3 o;
+    for (int k = 0; k < kMotionStateSize; ++k) in[k] = (*x)(k, b);
+    canonicalize_state(in, out, &psi, &o);
+    for (int k = 0; k < kMotionStateSize; ++k) (*x)(k, b) = static_cast<Scalar>(out[k]);
+    if (yaw) (*yaw)[b] = rot_z(psi);
+    if (origin) (*origin)[b] = o;
   }
 }
 

@@ -2,6 +2,7 @@
 #include "grammar/motion.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 
 #include "grammar/errors.h"
@@ -204,6 +205,36 @@ ContactLabels contact_labels(
       labels(t, c) = (clip.joints(t, 3 * j + 2) < height && vel.block<1, 3>(t, 3 * j).norm() < options.max_speed) ? 1.0 : 0.0;
   }
   return labels;
+}
+
+MotionClip smooth_motion(const MotionClip& clip, double sigma) {
+  const int T = clip.num_frames();
+  if (!(sigma > 0) || T < 2) return clip;
+  const int radius = static_cast<int>(std::ceil(3 * sigma));
+  MotionClip out = clip;
+  for (int t = 0; t < T; ++t) {
+    double total = 0;
+    Vec3 trans = Vec3::Zero();
+    std::array<Vec4, kNumJoints> q;
+    for (auto& v : q) v.setZero();
+    for (int k = -radius; k <= radius; ++k) {
+      const int u = std::clamp(t + k, 0, T - 1);
+      const double w = std::exp(-0.5 * k * k / (sigma * sigma));
+      total += w;
+      trans += w * clip.trans.row(u).transpose();
+      for (int j = 0; j < kNumJoints; ++j) {
+        Vec4 r = axis_angle_to_quaternion(clip.rotations.block<1, 3>(u, 3 * j).transpose());
+        const Vec4 centre = axis_angle_to_quaternion(clip.rotations.block<1, 3>(t, 3 * j).transpose());
+        if (r.dot(centre) < 0) r = -r;
+        q[j] += w * r;
+      }
+    }
+    out.trans.row(t) = (trans / total).transpose();
+    for (int j = 0; j < kNumJoints; ++j)
+      out.rotations.block<1, 3>(t, 3 * j) = quaternion_to_axis_angle(q[j].normalized()).transpose();
+  }
+  update_joints(out);
+  return out;
 }
 
 }  // namespace grammar

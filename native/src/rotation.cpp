@@ -179,4 +179,33 @@ Mat3 project_to_rotation(const Mat3& M) {
   return U * D * V.transpose();
 }
 
+Mat3 rot_x(double a) { return Eigen::AngleAxisd(a, Vec3::UnitX()).toRotationMatrix(); }
+Mat3 rot_y(double a) { return Eigen::AngleAxisd(a, Vec3::UnitY()).toRotationMatrix(); }
+Mat3 rot_z(double a) {
+  Mat3 R;
+  R << std::cos(a), -std::sin(a), 0, std::sin(a), std::cos(a), 0, 0, 0, 1;
+  return R;
+}
+Mat3 rot_x_derivative(double a) {
+  Mat3 d;
+  d << 0, 0, 0, 0, -std::sin(a), -std::cos(a), 0, std::cos(a), -std::sin(a);
+  return d;
+}
+Mat3 rot_y_derivative(double a) {
+  Mat3 d;
+  d << -std::sin(a), 0, std::cos(a), 0, 0, 0, -std::cos(a), 0, -std::sin(a);
+  return d;
+}
+Mat3 rot_z_derivative(double a) {
+  Mat3 d;
+  d << -std::sin(a), -std::cos(a), 0, std::cos(a), -std::sin(a), 0, 0, 0, 0;
+  return d;
+}
+
+Vec3 axis_angle_gradient(const Vec3& w, const Mat3& R, const Mat3& dR) {
+  const Mat3 M = R.transpose() * dR;
+  const Vec3 u(M(2, 1) - M(1, 2), M(0, 2) - M(2, 0), M(1, 0) - M(0, 1));
+  return right_jacobian_so3(w).transpose() * u;
+}
+
 }  // namespace grammar

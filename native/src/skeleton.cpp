@@ -102,38 +102,40 @@ FkResult forward_kinematics(const Vec3& trans, const std::array<Mat3, kNumJoints
   return fk;
 }
 
-FkGradient forward_kinematics_backward(const JointRotations& rotations, const Offsets& offsets,
-                                       const FkResult& fk, const JointPositions& grad_positions,
-                                       const std::array<Mat3, kNumJoints>* grad_globals) {
+void forward_kinematics_backward_matrices(const FkResult& fk, const Offsets& offsets,
+                                          const JointPositions& grad_positions,
+                                          const std::array<Mat3, kNumJoints>* grad_globals, Vec3* dtrans,
+                                          std::array<Mat3, kNumJoints>* dlocals, Offsets* doffsets) {
   // Adjoints, accumulated from the leaves up; parents precede children, so by the time joint j
   // is visited every child has added its share.
   JointPositions gp = grad_positions;
   std::array<Mat3, kNumJoints> gG;
   for (int j = 0; j < kNumJoints; ++j) gG[j] = grad_globals ? (*grad_globals)[j] : Mat3::Zero();
-
-  FkGradient grad;
-  std::array<Mat3, kNumJoints> g_local;  // Euclidean dL/dR_j
+  doffsets->setZero();
   for (int j = kNumJoints - 1; j >= 1; --j) {
     const int p = kParents[j];
     const Vec3 gpj = gp.row(j).transpose();
     // p_j = p_p + G_p o_j
     gp.row(p) += gp.row(j);
     gG[p] += gpj * offsets.row(j);
-    grad.offsets.row(j) = (fk.globals[p].transpose() * gpj).transpose();
+    doffsets->row(j) = (fk.globals[p].transpose() * gpj).transpose();
     // G_j = G_p R_j
     gG[p] += gG[j] * fk.locals[j].transpose();
-    g_local[j] = fk.globals[p].transpose() * gG[j];
+    (*dlocals)[j] = fk.globals[p].transpose() * gG[j];
   }
-  grad.trans = gp.row(0).transpose();
-  g_local[0] = gG[0];
+  *dtrans = gp.row(0).transpose();
+  (*dlocals)[0] = gG[0];
+}
 
-  // From dL/dR to the axis-angle: dR = R hat(J_r dw), so dL/dw = J_r^T vee(M - M^T), M = R^T dL/dR.
-  for (int j = 0; j < kNumJoints; ++j) {
-    const Mat3 M = fk.locals[j].transpose() * g_local[j];
-    const Vec3 g_tangent(M(2, 1) - M(1, 2), M(0, 2) - M(2, 0), M(1, 0) - M(0, 1));
-    const Vec3 w = rotations.row(j).transpose();
-    grad.rotations.row(j) = (right_jacobian_so3(w).transpose() * g_tangent).transpose();
-  }
+FkGradient forward_kinematics_backward(const JointRotations& rotations, const Offsets& offsets,
+                                       const FkResult& fk, const JointPositions& grad_positions,
+                                       const std::array<Mat3, kNumJoints>* grad_globals) {
+  FkGradient grad;
+  std::array<Mat3, kNumJoints> g_local;  // Euclidean dL/dR_j
+  forward_kinematics_backward_matrices(fk, offsets, grad_positions, grad_globals, &grad.trans, &g_local,
+                                       &grad.offsets);
+  for (int j = 0; j < kNumJoints; ++j)
+    grad.rotations.row(j) = axis_angle_gradient(rotations.row(j).transpose(), fk.locals[j], g_local[j]).transpose();
   return grad;
 }
 

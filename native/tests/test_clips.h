@@ -10,9 +10,6 @@ namespace grammar::test {
 
 constexpr double kPi = 3.14159265358979323846;
 
-inline Mat3 rot_x(double a) { return Eigen::AngleAxisd(a, Vec3::UnitX()).toRotationMatrix(); }
-inline Mat3 rot_y(double a) { return Eigen::AngleAxisd(a, Vec3::UnitY()).toRotationMatrix(); }
-inline Mat3 rot_z(double a) { return Eigen::AngleAxisd(a, Vec3::UnitZ()).toRotationMatrix(); }
 
 // A clip of the template body: trans(t) and, per joint, a rotation matrix as functions of the time
 // in seconds; joints by FK.

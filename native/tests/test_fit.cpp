@@ -1,11 +1,9 @@
-// The fitter on real capture (CMU 01_01 at 30 Hz): the backward passes it is built from against
-// finite differences (all in double, so exact to 1e-9 on any CPU); the window layout; the plane
-// frame; the initialiser's accuracy on noisy joints. The whole rollout objective's gradient, which
-// runs through the networks, is checked with them in double, in gradcheck_fit.cpp.
+// The fitter on real capture (CMU 01_01 at 30 Hz): the window layout; the plane frame; the
+// initialiser's accuracy on noisy joints. The backward passes it is built from are checked beside
+// their values (test_state.cpp, test_skeleton.cpp, test_rotation.cpp); the whole rollout
+// objective's gradient, which runs through the networks, in double, in gradcheck_fit.cpp.
 //
-// Tolerances: 1e-6 for the central differences (step 1e-6, test_util.h) of these double-only
-// passes: truncation h^2 |f'''| / 6 ~ 1e-12, rounding 1e-16 |L| / h ~ 1e-9 for the O(10) losses,
-// so 1e-6 leaves 1000x; 1e-9 and 1e-12 for double rounding of metre-sized values. Physical
+// Tolerances: 1e-9 and 1e-12 for double rounding of metre-sized values. Physical
 // bounds: noise of 4 cm per coordinate is 5.5 cm or more per joint (its mean is
 // 2 sqrt(2 / pi) x 4 cm = 6.4 cm); the initialiser removes at least 30% of it and lands within
 // 4.5 cm, 15 mm of which is CMU's rig against the training data's rest pose (below); long bones
@@ -33,7 +31,6 @@ namespace grammar {
 namespace {
 
 using namespace grammar::test;
-using namespace grammar::fit_detail;
 
 const std::string kPosePrior = GRAMMAR_MODELS "/pose_prior.grmw";
 
@@ -44,90 +41,28 @@ double mean_joint_error(const RowMatrix& a, const RowMatrix& b) {
   return sum / (a.rows() * kNumJoints);
 }
 
-TEST(Canonicalize, BackwardMatchesFiniteDifferences) {
-  REQUIRE_WALK();
-  const RowMatrix states = motion_states(walk()->clip, 1);  // frame t in frame t+1's canonical frame
-  std::mt19937 rng(3);
-  for (int t : {10, 200}) {
-    const Eigen::VectorXd x_hat = states.row(t).transpose();
-    const Eigen::VectorXd wx = random_matrix(rng, kMotionStateSize, 1);
-    const double wpsi = 0.7;
-    const Vec3 wo(0.3, -0.5, 0.9);
-    auto loss = [&](const Eigen::VectorXd& v) {
-      Eigen::VectorXd x(kMotionStateSize);
-      double psi;
-      Vec3 o;
-      canonicalize(v.data(), x.data(), &psi, &o);
-      return Eigen::VectorXd::Constant(1, wx.dot(x) + wpsi * psi + wo.dot(o));
-    };
-    Eigen::VectorXd analytic = Eigen::VectorXd::Zero(kMotionStateSize);
-    double psi;
-    Vec3 o;
-    Eigen::VectorXd x(kMotionStateSize);
-    canonicalize(x_hat.data(), x.data(), &psi, &o);
-    canonicalize_backward(x_hat.data(), psi, wx.data(), wpsi, wo, analytic.data());
-    const Eigen::MatrixXd numeric = numeric_jacobian(loss, x_hat);
-    EXPECT_TRUE(matrices_near(analytic, Eigen::VectorXd(numeric.row(0).transpose()), 1e-6));
-  }
-}
-
-TEST(ForwardKinematics, MatrixBackwardMatchesFiniteDifferences) {
-  std::mt19937 rng(5);
-  JointRotations aa;
-  for (int j = 0; j < kNumJoints; ++j) aa.row(j) = random_axis_angle(rng, 0.8).transpose();
-  const Offsets offsets = template_offsets();
-  const Vec3 trans(0.1, -0.2, 0.9);
-  const Eigen::MatrixXd weights = random_matrix(rng, kNumJoints, 3);
-  std::array<Mat3, kNumJoints> locals;
-  for (int j = 0; j < kNumJoints; ++j) locals[j] = exp_so3(aa.row(j).transpose());
-  // Every input as one vector: trans 3, 22 matrices 198 (row-major), offsets 66.
-  Eigen::VectorXd v(3 + 9 * kNumJoints + 66);
-  v.head<3>() = trans;
-  for (int j = 0; j < kNumJoints; ++j)
-    for (int r = 0; r < 3; ++r)
-      for (int c = 0; c < 3; ++c) v(3 + 9 * j + 3 * r + c) = locals[j](r, c);
-  for (int j = 0; j < kNumJoints; ++j) v.segment<3>(3 + 9 * kNumJoints + 3 * j) = offsets.row(j).transpose();
-  auto unpack = [&](const Eigen::VectorXd& u, std::array<Mat3, kNumJoints>* R, Offsets* o) {
-    for (int j = 0; j < kNumJoints; ++j)
-      for (int r = 0; r < 3; ++r)
-        for (int c = 0; c < 3; ++c) (*R)[j](r, c) = u(3 + 9 * j + 3 * r + c);
-    for (int j = 0; j < kNumJoints; ++j) o->row(j) = u.segment<3>(3 + 9 * kNumJoints + 3 * j).transpose();
+TEST(FitOptions, ValidateNamesTheFieldItsValueAndItsRange) {
+  EXPECT_NO_THROW(FitOptions().validate());
+  auto message = [](FitOptions o) {
+    try {
+      o.validate();
+    } catch (const InvalidArgument& e) {
+      return std::string(e.what());
+    }
+    return std::string("accepted");
   };
-  auto loss = [&](const Eigen::VectorXd& u) {
-    std::array<Mat3, kNumJoints> R;
-    Offsets o;
-    unpack(u, &R, &o);
-    const FkResult fk = forward_kinematics(Vec3(u.head<3>()), R, o);
-    return Eigen::VectorXd::Constant(1, (fk.positions.array() * weights.array()).sum());
-  };
-  const FkResult fk = forward_kinematics(trans, locals, offsets);
-  JointPositions dp = weights;
-  Vec3 dtrans;
-  std::array<Mat3, kNumJoints> dlocals;
-  Offsets doff;
-  fk_backward_matrices(fk, offsets, dp, &dtrans, &dlocals, &doff);
-  Eigen::VectorXd analytic(v.size());
-  analytic.head<3>() = dtrans;
-  for (int j = 0; j < kNumJoints; ++j)
-    for (int r = 0; r < 3; ++r)
-      for (int c = 0; c < 3; ++c) analytic(3 + 9 * j + 3 * r + c) = dlocals[j](r, c);
-  doff.row(0).setZero();  // the pelvis row is unused
-  for (int j = 0; j < kNumJoints; ++j) analytic.segment<3>(3 + 9 * kNumJoints + 3 * j) = doff.row(j).transpose();
-  const Eigen::MatrixXd numeric = numeric_jacobian(loss, v);
-  EXPECT_TRUE(matrices_near(analytic, Eigen::VectorXd(numeric.row(0).transpose()), 1e-6));
-}
-
-TEST(AxisAngle, GradientFromMatrixGradientMatchesFiniteDifferences) {
-  std::mt19937 rng(7);
-  for (double angle : {1e-4, 0.5, 2.5}) {
-    const Vec3 w = random_axis_angle(rng, angle);
-    const Mat3 G = random_matrix(rng, 3, 3);
-    auto loss = [&](const Eigen::VectorXd& u) {
-      return Eigen::VectorXd::Constant(1, (exp_so3(Vec3(u)).array() * G.array()).sum());
-    };
-    const Eigen::MatrixXd numeric = numeric_jacobian(loss, Eigen::VectorXd(w));
-    EXPECT_TRUE(matrices_near(axis_angle_gradient(w, G), Vec3(numeric.row(0).transpose()), 1e-6)) << angle;
-  }
+  FitOptions o;
+  o.window = 1;
+  EXPECT_EQ(message(o), "fit options: window must be in [2, 1e+06], got 1");
+  o = FitOptions();
+  o.overlap = o.window;
+  EXPECT_EQ(message(o), "fit options: overlap must be in [0, 29], got 30");
+  o = FitOptions();
+  o.weights.contact_height = -1;
+  EXPECT_EQ(message(o), "fit options: weights.contact_height must be in [0, 1e+12], got -1");
+  o = FitOptions();
+  o.fallback_ratio = std::nan("");
+  EXPECT_EQ(message(o), "fit options: fallback_ratio must be in [0, 1e+12], got nan");
 }
 
 TEST(Windows, CoverTheTrackWithTheGivenOverlap) {
@@ -340,12 +275,22 @@ TEST(FitWindows, EveryWindowReportsWhetherItsRolloutWasKeptAndWhy) {
   ASSERT_EQ(fit.windows, 2);
   ASSERT_EQ(fit.window_reports.size(), 2u);
   EXPECT_EQ(not_kept(fit), fit.fallbacks);
+  double initial_cost = 0, final_cost = 0;
   for (const WindowReport& w : fit.window_reports) {
     ASSERT_TRUE(std::isfinite(w.error_ratio));
     // Kept exactly when the data error stayed within fallback_ratio times the initialiser's.
     EXPECT_EQ(w.kept(), w.error_ratio <= o.fallback_ratio) << describe(w);
     EXPECT_EQ(describe(w) == "kept", w.kept());
+    // The solver's summary: the full stage ran (quick_fit has no warm-up iterations), and it says
+    // how it stopped.
+    EXPECT_EQ(w.summary.stages, 1);
+    EXPECT_GT(w.summary.iterations, 0);
+    EXPECT_NE(w.summary.termination.find(':'), std::string::npos) << w.summary.termination;
+    initial_cost += w.summary.initial_cost;
+    final_cost += w.summary.final_cost;
   }
+  // L-BFGS lowers the batch's loss, the sum of its windows' (each window alone may rise a little).
+  EXPECT_LT(final_cost, initial_cost);
 
   // No rollout can match noisy observations exactly: with a ratio of 0 every window falls back,
   // saying by how much it missed.
@@ -369,7 +314,11 @@ TEST(FitWindows, EveryWindowReportsWhetherItsRolloutWasKeptAndWhy) {
   o.iterations = 0;
   const FitResult unfitted = fit_joints3d(&model, shipped_prior(), obs, Plane(0, 0, 1, 0), o);
   ASSERT_EQ(unfitted.window_reports.size(), 2u);
-  for (const WindowReport& w : unfitted.window_reports) EXPECT_EQ(describe(w), "not fitted");
+  for (const WindowReport& w : unfitted.window_reports) {
+    EXPECT_EQ(describe(w), "not fitted");
+    EXPECT_EQ(w.summary.termination, "not solved");
+    EXPECT_EQ(w.summary.iterations, 0);
+  }
 
   // No model, no prior: no windows.
   const FitResult none = fit_joints3d(nullptr, shipped_prior(), obs, Plane(0, 0, 1, 0), quick_fit());

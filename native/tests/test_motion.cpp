@@ -28,9 +28,6 @@ namespace {
 using test::kPi;
 using test::make_clip;
 using test::matrices_near;
-using test::rot_x;
-using test::rot_y;
-using test::rot_z;
 
 
 // Angle of the rotation between two rotation matrices.

@@ -14,6 +14,8 @@
 #include "grammar/rotation.h"
 
 #include <cmath>
+#include <random>
+#include <utility>
 #include <vector>
 
 #include <Eigen/Geometry>
@@ -238,6 +240,34 @@ TEST(Rotation, ProjectToRotation) {
   // A reflection still projects to a proper rotation.
   const Mat3 P = project_to_rotation(Eigen::DiagonalMatrix<double, 3>(1.0, 1.0, -1.0).toDenseMatrix());
   EXPECT_NEAR(P.determinant(), 1.0, 1e-14);
+}
+
+// Finite-difference tolerance 1e-6 (central differences, step 1e-6, test_util.h) of a double-only
+// pass: truncation h^2 |f'''| / 6 ~ 1e-12, rounding 1e-16 |L| / h ~ 1e-9 for O(10) losses, so
+// 1e-6 leaves 1000x.
+TEST(AxisAngle, GradientFromMatrixGradientMatchesFiniteDifferences) {
+  std::mt19937 rng(7);
+  for (double angle : {1e-4, 0.5, 2.5}) {
+    const Vec3 w = random_axis_angle(rng, angle);
+    const Mat3 G = test::random_matrix(rng, 3, 3);
+    auto loss = [&](const Eigen::VectorXd& u) {
+      return Eigen::VectorXd::Constant(1, (exp_so3(Vec3(u)).array() * G.array()).sum());
+    };
+    const Eigen::MatrixXd numeric = numeric_jacobian(loss, Eigen::VectorXd(w));
+    EXPECT_TRUE(matrices_near(axis_angle_gradient(w, G), Vec3(numeric.row(0).transpose()), 1e-6)) << angle;
+  }
+}
+
+TEST(AxisRotations, DerivativesMatchFiniteDifferences) {
+  const std::pair<Mat3 (*)(double), Mat3 (*)(double)> axes[] = {
+      {rot_x, rot_x_derivative}, {rot_y, rot_y_derivative}, {rot_z, rot_z_derivative}};
+  for (const auto& [rot, derivative] : axes)
+    for (double a : {-2.0, 0.0, 0.7}) {
+      const Mat3 numeric = (rot(a + 1e-6) - rot(a - 1e-6)) / 2e-6;
+      EXPECT_TRUE(matrices_near(derivative(a), numeric, 1e-6)) << a;
+    }
+  // rot_z turns +x to +y, as exp_so3 about +z does (1e-12: double rounding of unit entries).
+  EXPECT_TRUE(matrices_near(rot_z(0.3), exp_so3(Vec3(0, 0, 0.3)), 1e-12));
 }
 
 }  // namespace

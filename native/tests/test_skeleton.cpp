@@ -10,6 +10,7 @@
 #include "grammar/skeleton.h"
 
 #include <cctype>
+#include <random>
 #include <set>
 #include <string>
 #include <vector>
@@ -305,6 +306,55 @@ TEST(Skeleton, BackwardWithoutGlobalGradients) {
   for (int j : {kLeftWrist, kRightWrist, kLeftFoot, kRightFoot, kHead}) {
     EXPECT_TRUE(matrices_near(a.rotations.row(j), Eigen::RowVector3d::Zero(), 0.0)) << kJointNames[j];
   }
+}
+
+// Finite-difference tolerance 1e-6 (central differences, step 1e-6, test_util.h) of a double-only
+// pass: truncation h^2 |f'''| / 6 ~ 1e-12, rounding 1e-16 |L| / h ~ 1e-9 for O(10) losses, so
+// 1e-6 leaves 1000x.
+TEST(ForwardKinematics, MatrixBackwardMatchesFiniteDifferences) {
+  std::mt19937 rng(5);
+  JointRotations aa;
+  for (int j = 0; j < kNumJoints; ++j) aa.row(j) = test::random_axis_angle(rng, 0.8).transpose();
+  const Offsets offsets = template_offsets();
+  const Vec3 trans(0.1, -0.2, 0.9);
+  const Eigen::MatrixXd weights = test::random_matrix(rng, kNumJoints, 3);
+  std::array<Mat3, kNumJoints> locals;
+  for (int j = 0; j < kNumJoints; ++j) locals[j] = exp_so3(aa.row(j).transpose());
+  // Every input as one vector: trans 3, 22 matrices 198 (row-major), offsets 66.
+  Eigen::VectorXd v(3 + 9 * kNumJoints + 66);
+  v.head<3>() = trans;
+  for (int j = 0; j < kNumJoints; ++j)
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) v(3 + 9 * j + 3 * r + c) = locals[j](r, c);
+  for (int j = 0; j < kNumJoints; ++j) v.segment<3>(3 + 9 * kNumJoints + 3 * j) = offsets.row(j).transpose();
+  auto unpack = [&](const Eigen::VectorXd& u, std::array<Mat3, kNumJoints>* R, Offsets* o) {
+    for (int j = 0; j < kNumJoints; ++j)
+      for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 3; ++c) (*R)[j](r, c) = u(3 + 9 * j + 3 * r + c);
+    for (int j = 0; j < kNumJoints; ++j) o->row(j) = u.segment<3>(3 + 9 * kNumJoints + 3 * j).transpose();
+  };
+  auto loss = [&](const Eigen::VectorXd& u) {
+    std::array<Mat3, kNumJoints> R;
+    Offsets o;
+    unpack(u, &R, &o);
+    const FkResult fk = forward_kinematics(Vec3(u.head<3>()), R, o);
+    return Eigen::VectorXd::Constant(1, (fk.positions.array() * weights.array()).sum());
+  };
+  const FkResult fk = forward_kinematics(trans, locals, offsets);
+  JointPositions dp = weights;
+  Vec3 dtrans;
+  std::array<Mat3, kNumJoints> dlocals;
+  Offsets doff;
+  forward_kinematics_backward_matrices(fk, offsets, dp, nullptr, &dtrans, &dlocals, &doff);
+  Eigen::VectorXd analytic(v.size());
+  analytic.head<3>() = dtrans;
+  for (int j = 0; j < kNumJoints; ++j)
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) analytic(3 + 9 * j + 3 * r + c) = dlocals[j](r, c);
+  doff.row(0).setZero();  // the pelvis row is unused
+  for (int j = 0; j < kNumJoints; ++j) analytic.segment<3>(3 + 9 * kNumJoints + 3 * j) = doff.row(j).transpose();
+  const Eigen::MatrixXd numeric = test::numeric_jacobian(loss, v);
+  EXPECT_TRUE(matrices_near(analytic, Eigen::VectorXd(numeric.row(0).transpose()), 1e-6));
 }
 
 }  // namespace

@@ -17,6 +17,7 @@
 #include "grammar/errors.h"
 #include "test_clips.h"
 #include "test_util.h"
+#include "test_walk.h"
 
 namespace grammar {
 namespace {
@@ -24,13 +25,7 @@ namespace {
 using test::kPi;
 using test::make_clip;
 using test::matrices_near;
-using test::rot_x;
-using test::rot_y;
-using test::rot_z;
 
-// Offsets of the blocks of the motion state (see state.h).
-constexpr int kTrans = 0, kTransVel = 3, kRootRot = 6, kRootAngVel = 15, kLocalRots = 18, kPositions = 207,
-              kVelocities = 273;
 
 
 // Row-major 3x3 at `at` of a state row.
@@ -127,8 +122,13 @@ TEST(CanonicalFrame, OnlyYawIsRemoved) {
 TEST(MotionState, SizesAndLayout) {
   EXPECT_EQ(kMotionStateSize, 339);
   EXPECT_EQ(kInteractionStateSize, 44);
-  EXPECT_EQ(kVelocities + 3 * kNumJoints, kMotionStateSize);
-  EXPECT_EQ(kLocalRots + 9 * kNumBodyJoints, kPositions);
+  // HuMoR's layout, which the shipped weights' normalisation statistics are in.
+  EXPECT_EQ(kXRoot, 6);
+  EXPECT_EQ(kXRootAngVel, 15);
+  EXPECT_EQ(kXJoints, 207);
+  EXPECT_EQ(kXJointVel, 273);
+  EXPECT_EQ(x_rotation(1), 18);
+  EXPECT_EQ(x_rotation(kNumBodyJoints) + 9, kXJoints);
 
   const MotionClip clip = varied_clip();
   const RowMatrix x = motion_states(clip);
@@ -140,9 +140,9 @@ TEST(MotionState, SizesAndLayout) {
     const Vec3 trans = clip.trans.row(t).transpose();
     const CanonicalFrame c = canonical_frame(root, trans);
     // Root translation: the pelvis above the origin at its height.
-    EXPECT_TRUE(matrices_near(vec_at(x.row(t), kTrans), Vec3(0, 0, trans.z()), 1e-12)) << t;
+    EXPECT_TRUE(matrices_near(vec_at(x.row(t), kXTrans), Vec3(0, 0, trans.z()), 1e-12)) << t;
     // Root orientation: a rotation, yaw removed.
-    const Mat3 R = matrix_at(x.row(t), kRootRot);
+    const Mat3 R = matrix_at(x.row(t), kXRoot);
     EXPECT_TRUE(matrices_near(Mat3(R.transpose() * R), Mat3::Identity(), 1e-12)) << t;
     EXPECT_NEAR(R.determinant(), 1.0, 1e-12);
     EXPECT_TRUE(matrices_near(R, Mat3(c.yaw.transpose() * root), 1e-12)) << t;
@@ -150,14 +150,14 @@ TEST(MotionState, SizesAndLayout) {
     // Local joint rotations, unchanged by the frame.
     for (int j = 1; j < kNumJoints; ++j) {
       const Mat3 local = exp_so3(clip.rotations.block<1, 3>(t, 3 * j).transpose());
-      EXPECT_TRUE(matrices_near(matrix_at(x.row(t), kLocalRots + 9 * (j - 1)), local, 1e-12)) << t << " " << j;
+      EXPECT_TRUE(matrices_near(matrix_at(x.row(t), kXLocals + 9 * (j - 1)), local, 1e-12)) << t << " " << j;
     }
     // Joints: the canonical transform of the clip's joints.
     for (int j = 0; j < kNumJoints; ++j) {
       const Vec3 p = c.yaw.transpose() * (clip.joints.block<1, 3>(t, 3 * j).transpose() - c.origin);
-      EXPECT_TRUE(matrices_near(vec_at(x.row(t), kPositions + 3 * j), p, 1e-12)) << t << " " << j;
+      EXPECT_TRUE(matrices_near(vec_at(x.row(t), kXJoints + 3 * j), p, 1e-12)) << t << " " << j;
     }
-    EXPECT_TRUE(matrices_near(vec_at(x.row(t), kPositions), vec_at(x.row(t), kTrans), 1e-12));
+    EXPECT_TRUE(matrices_near(vec_at(x.row(t), kXJoints), vec_at(x.row(t), kXTrans), 1e-12));
   }
 }
 
@@ -175,10 +175,10 @@ TEST(MotionState, ConstantVelocity) {
   const RowMatrix x = motion_states(clip);
   const Vec3 v_canon = heading.transpose() * v;
   for (int t = 0; t < clip.num_frames(); ++t) {
-    EXPECT_TRUE(matrices_near(vec_at(x.row(t), kTransVel), v_canon, 1e-9)) << t;
-    EXPECT_LT(vec_at(x.row(t), kRootAngVel).norm(), 1e-9) << t;
+    EXPECT_TRUE(matrices_near(vec_at(x.row(t), kXTransVel), v_canon, 1e-9)) << t;
+    EXPECT_LT(vec_at(x.row(t), kXRootAngVel).norm(), 1e-9) << t;
     for (int j = 0; j < kNumJoints; ++j)
-      EXPECT_TRUE(matrices_near(vec_at(x.row(t), kVelocities + 3 * j), v_canon, 1e-9)) << t << " " << j;
+      EXPECT_TRUE(matrices_near(vec_at(x.row(t), kXJointVel + 3 * j), v_canon, 1e-9)) << t << " " << j;
   }
   EXPECT_NEAR(v_canon.norm(), v.norm(), 1e-12);
   EXPECT_GT(std::abs(v_canon.x() - v.x()), 0.1);  // the frame really rotates the velocity
@@ -192,8 +192,8 @@ TEST(MotionState, ConstantAngularVelocity) {
       [&](int j, double s) { return j == kPelvis ? Mat3(rot_z(0.2 + omega * s) * rot_x(0.3)) : Mat3::Identity(); });
   const RowMatrix x = motion_states(clip);
   for (int t = 0; t < clip.num_frames(); ++t) {
-    EXPECT_TRUE(matrices_near(vec_at(x.row(t), kRootAngVel), Vec3(0, 0, omega), 1e-9)) << t;
-    EXPECT_LT(vec_at(x.row(t), kTransVel).norm(), 1e-12);
+    EXPECT_TRUE(matrices_near(vec_at(x.row(t), kXRootAngVel), Vec3(0, 0, omega), 1e-9)) << t;
+    EXPECT_LT(vec_at(x.row(t), kXTransVel).norm(), 1e-12);
   }
 }
 
@@ -206,11 +206,11 @@ TEST(MotionState, VelocitiesAreCentralDifferences) {
     const CanonicalFrame c =
         canonical_frame(exp_so3(clip.rotations.block<1, 3>(t, 0).transpose()), clip.trans.row(t).transpose());
     const Vec3 tv = (clip.trans.row(t + 1) - clip.trans.row(t - 1)).transpose() * (clip.fps / 2);
-    EXPECT_TRUE(matrices_near(vec_at(x.row(t), kTransVel), Vec3(c.yaw.transpose() * tv), 1e-12)) << t;
+    EXPECT_TRUE(matrices_near(vec_at(x.row(t), kXTransVel), Vec3(c.yaw.transpose() * tv), 1e-12)) << t;
     for (int j = 0; j < kNumJoints; ++j) {
       const Vec3 jv = (clip.joints.block<1, 3>(t + 1, 3 * j) - clip.joints.block<1, 3>(t - 1, 3 * j)).transpose() *
                       (clip.fps / 2);
-      EXPECT_TRUE(matrices_near(vec_at(x.row(t), kVelocities + 3 * j), Vec3(c.yaw.transpose() * jv), 1e-12));
+      EXPECT_TRUE(matrices_near(vec_at(x.row(t), kXJointVel + 3 * j), Vec3(c.yaw.transpose() * jv), 1e-12));
     }
   }
 }
@@ -225,7 +225,7 @@ TEST(MotionState, ShiftPicksTheFrame) {
         canonical_frame(exp_so3(clip.rotations.block<1, 3>(r, 0).transpose()), clip.trans.row(r).transpose());
     for (int j = 0; j < kNumJoints; ++j) {
       const Vec3 p = c.yaw.transpose() * (clip.joints.block<1, 3>(t, 3 * j).transpose() - c.origin);
-      EXPECT_TRUE(matrices_near(vec_at(x1.row(t), kPositions + 3 * j), p, 1e-12)) << t << " " << j;
+      EXPECT_TRUE(matrices_near(vec_at(x1.row(t), kXJoints + 3 * j), p, 1e-12)) << t << " " << j;
     }
   }
   EXPECT_TRUE(matrices_near(RowMatrix(x1.row(T - 1)), RowMatrix(x0.row(T - 1)), 1e-14));  // clamped
@@ -249,7 +249,7 @@ TEST(TransitionStates, PairsAreConsecutiveStatesInTheFirstFrame) {
     EXPECT_TRUE(matrices_near(RowMatrix(prev.row(t)), RowMatrix(x0.row(t)), 1e-14)) << t;
     EXPECT_TRUE(matrices_near(RowMatrix(next.row(t)), RowMatrix(x_before.row(t + 1)), 1e-14)) << t;
     // x_{t+1} is in frame t, not its own: the pelvis is off the origin by one step of motion.
-    const Vec3 step = vec_at(next.row(t), kTrans) - vec_at(prev.row(t), kTrans);
+    const Vec3 step = vec_at(next.row(t), kXTrans) - vec_at(prev.row(t), kXTrans);
     const Vec3 world_step = (clip.trans.row(t + 1) - clip.trans.row(t)).transpose();
     EXPECT_NEAR(step.norm(), world_step.norm(), 1e-12) << t;
   }
@@ -279,8 +279,8 @@ TEST(TransitionStates, HeightAndTiltAreKept) {
   RowMatrix prev_up, next_up;
   transition_states(moved(clip, Mat3::Identity(), Vec3(0, 0, 0.1)), &prev_up, &next_up);
   for (int t = 0; t < prev.rows(); ++t) {
-    EXPECT_NEAR(prev_up(t, kTrans + 2) - prev(t, kTrans + 2), 0.1, 1e-12);
-    EXPECT_NEAR(next_up(t, kPositions + 3 * kHead + 2) - next(t, kPositions + 3 * kHead + 2), 0.1, 1e-12);
+    EXPECT_NEAR(prev_up(t, kXTrans + 2) - prev(t, kXTrans + 2), 0.1, 1e-12);
+    EXPECT_NEAR(next_up(t, kXJoints + 3 * kHead + 2) - next(t, kXJoints + 3 * kHead + 2), 0.1, 1e-12);
   }
   RowMatrix prev_tilt, next_tilt;
   transition_states(moved(clip, rot_x(0.2), Vec3::Zero()), &prev_tilt, &next_tilt);
@@ -349,6 +349,36 @@ TEST(InteractionStates, NonUnitNormalThrows) {
     interaction_states(clip, Plane(0, 0, 2, 0));
   } catch (const InvalidArgument& e) {
     EXPECT_NE(std::string(e.what()).find("unit"), std::string::npos) << e.what();
+  }
+}
+
+// Finite-difference tolerance 1e-6 (central differences, step 1e-6, test_util.h) of a double-only
+// pass: truncation h^2 |f'''| / 6 ~ 1e-12, rounding 1e-16 |L| / h ~ 1e-9 for O(10) losses, so
+// 1e-6 leaves 1000x.
+TEST(Canonicalize, BackwardMatchesFiniteDifferences) {
+  REQUIRE_WALK();
+  const RowMatrix states = motion_states(test::walk()->clip, 1);  // frame t in frame t+1's canonical frame
+  std::mt19937 rng(3);
+  for (int t : {10, 200}) {
+    const Eigen::VectorXd x_hat = states.row(t).transpose();
+    const Eigen::VectorXd wx = test::random_matrix(rng, kMotionStateSize, 1);
+    const double wpsi = 0.7;
+    const Vec3 wo(0.3, -0.5, 0.9);
+    auto loss = [&](const Eigen::VectorXd& v) {
+      Eigen::VectorXd x(kMotionStateSize);
+      double psi;
+      Vec3 o;
+      canonicalize_state(v.data(), x.data(), &psi, &o);
+      return Eigen::VectorXd::Constant(1, wx.dot(x) + wpsi * psi + wo.dot(o));
+    };
+    Eigen::VectorXd analytic = Eigen::VectorXd::Zero(kMotionStateSize);
+    double psi;
+    Vec3 o;
+    Eigen::VectorXd x(kMotionStateSize);
+    canonicalize_state(x_hat.data(), x.data(), &psi, &o);
+    canonicalize_state_backward(x_hat.data(), psi, wx.data(), wpsi, wo, analytic.data());
+    const Eigen::MatrixXd numeric = test::numeric_jacobian(loss, x_hat);
+    EXPECT_TRUE(matrices_near(analytic, Eigen::VectorXd(numeric.row(0).transpose()), 1e-6));
   }
 }
 

@@ -35,17 +35,14 @@ constexpr std::pair<const char*, double FitTerms::*> kTermFields[] = {
 }  // namespace
 
 FitWeights py_convert::weights_from(const py::dict& d, const FitWeights& base) {
-  using W = FitWeights;
-  return options_over<W>(base, d,
-                         {{"data", &W::data, kNonNegative},
-                          {"motion_prior", &W::motion_prior, kNonNegative},
-                          {"initial_prior", &W::initial_prior, kNonNegative},
-                          {"joint_consistency", &W::joint_consistency, kNonNegative},
-                          {"bone_length", &W::bone_length, kNonNegative},
-                          {"contact_velocity", &W::contact_velocity, kNonNegative},
-                          {"contact_height", &W::contact_height, kNonNegative},
-                          {"prior_consistency", &W::prior_consistency, kNonNegative}},
-                         {}, "fit weight", [](W&, const std::string&, py::handle) { return false; });
+  return options_over<FitWeights>(base, d, {}, {}, "fit weight", [](FitWeights& w, const std::string& key, py::handle v) {
+    for (const auto& [name, field] : kFitWeightFields)
+      if (key == name) {
+        w.*field = option_number(v, kNonNegative, false, "fit weight", key);
+        return true;
+      }
+    return false;
+  });
 }
 
 namespace {
@@ -120,14 +117,7 @@ py::dict terms_dict(const FitTerms& t) {
 
 py::dict py_convert::weights_dict(const FitWeights& w) {
   py::dict d;
-  d["data"] = w.data;
-  d["motion_prior"] = w.motion_prior;
-  d["initial_prior"] = w.initial_prior;
-  d["joint_consistency"] = w.joint_consistency;
-  d["bone_length"] = w.bone_length;
-  d["contact_velocity"] = w.contact_velocity;
-  d["contact_height"] = w.contact_height;
-  d["prior_consistency"] = w.prior_consistency;
+  for (const auto& [name, field] : kFitWeightFields) d[name] = w.*field;
   return d;
 }
 
@@ -151,15 +141,23 @@ py::dict py_convert::fit_result_dict(const FitResult& r) {
   d["windows"] = r.windows;
   d["fallbacks"] = r.fallbacks;
   d["body_scale"] = r.body_scale;
-  py::list kept, reasons, ratios;
+  py::list kept, reasons, ratios, terminations, iterations, initial_costs, final_costs;
   for (const WindowReport& w : r.window_reports) {
     kept.append(w.kept());
     reasons.append(describe(w));
     ratios.append(w.error_ratio);
+    terminations.append(w.summary.termination);
+    iterations.append(w.summary.iterations);
+    initial_costs.append(w.summary.initial_cost);
+    final_costs.append(w.summary.final_cost);
   }
   d["window_kept"] = kept;
   d["window_reason"] = reasons;
   d["window_error_ratio"] = ratios;
+  d["window_termination"] = terminations;
+  d["window_iterations"] = iterations;
+  d["window_initial_cost"] = initial_costs;
+  d["window_final_cost"] = final_costs;
   return d;
 }
 
@@ -238,7 +236,8 @@ void wrap_fit(py::module_& m) {
      "initialiser alone. callback(dict(batch, batches, stage, iteration, cost)) after each L-BFGS\n"
      "iteration; returning False cancels (the result is then the initialiser's, cancelled=True).\n"
      "Returns dict(clip, contacts T x 9, init_clip, timings, cancelled, windows, fallbacks, window_kept,\n"
-     "window_reason, window_error_ratio (per window)). Raises ValueError for a model that fails\n"
+     "window_reason, window_error_ratio, and the solver's window_termination, window_iterations,\n"
+     "window_initial_cost, window_final_cost (per window)). Raises ValueError for a model that fails\n"
      "check_rollout. Releases the GIL.");
 
   py::class_<RolloutObjective>(m, "RolloutObjective",

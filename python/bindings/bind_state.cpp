@@ -11,6 +11,17 @@ using namespace grammar::py_convert;
 void wrap_state(py::module_& m) {
   m.attr("MOTION_STATE_SIZE") = kMotionStateSize;
   m.attr("INTERACTION_STATE_SIZE") = kInteractionStateSize;
+  // state.h's layout, as Python slices of a motion state: x[..., STATE_LAYOUT["joints"]].
+  py::dict layout;
+  auto part = [&](const char* name, int start, int size) { layout[name] = py::slice(start, start + size, 1); };
+  part("trans", kXTrans, 3);
+  part("trans_velocity", kXTransVel, 3);
+  part("root", kXRoot, 9);
+  part("root_angular_velocity", kXRootAngVel, 3);
+  part("local_rotations", kXLocals, 9 * kNumBodyJoints);
+  part("joints", kXJoints, 3 * kNumJoints);
+  part("joint_velocities", kXJointVel, 3 * kNumJoints);
+  m.attr("STATE_LAYOUT") = layout;
   m.def("motion_states", [](const MotionClip& c, int shift) { return Eigen::MatrixXd(motion_states(c, shift)); },
         py::arg("clip"), py::arg("shift") = 0, "T x 339 motion states, each in the canonical frame of frame t + shift.");
   m.def(

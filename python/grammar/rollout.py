@@ -19,7 +19,8 @@ import numpy as np
 
 from . import _native
 
-J_AT, JV_AT = 207, 273  # where joints and joint velocities start in a motion state
+LAYOUT = _native.STATE_LAYOUT  # where each part of a motion state lies (state.h), as slices
+J_AT, JV_AT = LAYOUT["joints"].start, LAYOUT["joint_velocities"].start
 
 
 @dataclasses.dataclass
@@ -53,8 +54,8 @@ class WorldFrames:
 
 def _rotations(x: np.ndarray):
     """Root (B x 3 x 3) and local rotations (B x 21 x 3 x 3) of motion states."""
-    root = x[:, 6:15].reshape(-1, 3, 3)
-    local = x[:, 18:207].reshape(-1, 21, 3, 3)
+    root = x[:, LAYOUT["root"]].reshape(-1, 3, 3)
+    local = x[:, LAYOUT["local_rotations"]].reshape(-1, 21, 3, 3)
     return root, local
 
 

@@ -32,6 +32,15 @@ class FileError : public std::runtime_error {
   int line_;
 };
 
+// Throws InvalidArgument naming the options struct, the field, the range and the value unless
+// lo <= value <= hi (NaN is outside every range): "fit options: window must be in [2, 100000], got 1".
+inline void check_range(const char* options, const char* field, double value, double lo, double hi) {
+  if (value >= lo && value <= hi) return;
+  char text[256];
+  std::snprintf(text, sizeof text, "%s: %s must be in [%g, %g], got %g", options, field, lo, hi, value);
+  throw InvalidArgument(text);
+}
+
 }  // namespace grammar
 
 #define GRAMMAR_ASSERT(cond)                                                              \

@@ -16,6 +16,7 @@
 #include <functional>
 #include <limits>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "grammar/camera.h"
@@ -37,6 +38,17 @@ struct FitWeights {
                                    // p is the decoder's and gets gradients too, as in HuMoR
   double prior_consistency = 1.0;  // |g_t - g(x_t)|^2: interaction state against decoded joints
 };
+
+// FitWeights' fields by name: the one list that validation, the bindings and reports go through.
+inline constexpr std::pair<const char*, double FitWeights::*> kFitWeightFields[] = {
+    {"data", &FitWeights::data},
+    {"motion_prior", &FitWeights::motion_prior},
+    {"initial_prior", &FitWeights::initial_prior},
+    {"joint_consistency", &FitWeights::joint_consistency},
+    {"bone_length", &FitWeights::bone_length},
+    {"contact_velocity", &FitWeights::contact_velocity},
+    {"contact_height", &FitWeights::contact_height},
+    {"prior_consistency", &FitWeights::prior_consistency}};
 
 struct FitOptions {
   FitWeights weights;
@@ -70,6 +82,11 @@ struct FitOptions {
   // feet at their contact height and still while in contact.
   bool clean_contacts = true;
   ContactCleanupOptions cleanup;
+
+  // Throws InvalidArgument naming the field, its value and the range it must be in: window >= 2,
+  // 0 <= overlap < window, iterations, warm-up and batch sizes not negative (batch_windows >= 1),
+  // start_smoothing >= 0, fallback_ratio >= 0, every weight >= 0. The fits call it first.
+  void validate() const;
 };
 
 // What the optimiser reports after each L-BFGS iteration; return false to cancel.
@@ -97,11 +114,23 @@ enum class WindowOutcome {
   kNotFitted,  // no rollout iterations (FitOptions::iterations 0) or a track under 2 frames
 };
 
+// What the solver did with one window, from Ceres's summaries of the stages of its batch. The
+// windows of a batch are solved as one problem, so they share the termination and iterations.
+struct FitSummary {
+  std::string termination = "not solved";  // the last stage's termination type and Ceres's message
+  int stages = 0;                          // warm-up stages and the full one that ran
+  int iterations = 0;                      // L-BFGS iterations over all of them
+  // The window's loss (weighted terms, all frames) at the starting and the final parameters.
+  double initial_cost = std::numeric_limits<double>::quiet_NaN();
+  double final_cost = std::numeric_limits<double>::quiet_NaN();
+};
+
 struct WindowReport {
   WindowOutcome outcome = WindowOutcome::kKept;
   // Mean data error of the fitted rollout over the initialiser's (metres or pixels, as the data
   // term's); NaN where it was not measured.
   double error_ratio = std::numeric_limits<double>::quiet_NaN();
+  FitSummary summary;
   bool kept() const { return outcome == WindowOutcome::kKept; }
 };
 
@@ -150,7 +179,10 @@ struct FitTerms {
 // latents of steps 1 .. T-1 (latent_size() each).
 class RolloutObjective {
  public:
-  static constexpr int kStateParameters = 141;
+  // Where the initial state's parts start among a window's parameters (the layout above).
+  static constexpr int kPTrans = 0, kPRoot = 3, kPBody = 6, kPTransVel = kPBody + 3 * kNumBodyJoints,
+                       kPRootAngVel = kPTransVel + 3, kPJointVel = kPRootAngVel + 3;
+  static constexpr int kStateParameters = kPJointVel + 3 * kNumJoints;  // 141
   static constexpr int kBoneParameters = kNumBodyJoints;
 
   // windows: observed joints, T x 66 each (NaN where missing), ground at z = 0. The model and
@@ -183,6 +215,8 @@ class RolloutObjective {
   // gradient is not null (num_parameters() numbers).
   double evaluate(const double* parameters, double* gradient, int frames = 0);
   const FitTerms& last_terms() const { return terms_; }
+  // Each window's loss (its weighted terms) over all frames at these parameters.
+  std::vector<double> window_costs(const double* parameters);
   const FitTimings& timings() const { return timings_; }
 
   // Makes 2D keypoints the data term in place of the 3D joints: per window T x 44 pixels and
@@ -241,31 +275,7 @@ FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatr
                        const Plane& ground = Plane(0, 0, 1, 0), const FitOptions& options = {},
                        const FitCallback& callback = nullptr);
 
-// Gaussian smoothing over time (sigma in frames): trans linearly, rotations as sign-aligned
-// quaternions; joints by FK.
-MotionClip smooth_motion(const MotionClip& clip, double sigma);
-
 // Window starts for a track of T frames: every window - overlap frames, the last one ending at T.
 std::vector<int> window_starts(int frames, int window, int overlap);
-
-// Rigid motion taking the world to the frame of a plane (the plane becomes z = 0, its normal +z)
-// and back; `to_plane * p` for points.
-Eigen::Isometry3d plane_frame(const Plane& ground);
-
-// Backward passes the fitter is built from, exposed for their finite-difference tests.
-namespace fit_detail {
-// Re-canonicalisation of one motion state (339 numbers, in the previous step's frame) into its
-// own canonical frame: fills x and returns the yaw psi and origin o of the new frame in the old.
-void canonicalize(const double* x_hat, double* x, double* psi, Vec3* origin);
-// Adds to dx_hat the gradient from dL/dx, dL/dpsi and dL/dorigin.
-void canonicalize_backward(const double* x_hat, double psi, const double* dx, double dpsi, const Vec3& dorigin,
-                           double* dx_hat);
-// Forward kinematics' backward pass with respect to the local rotation matrices (Euclidean
-// gradients), the root translation and the offsets, given dL/dp_j.
-void fk_backward_matrices(const FkResult& fk, const Offsets& offsets, const JointPositions& dp, Vec3* dtrans,
-                          std::array<Mat3, kNumJoints>* dlocals, Offsets* doffsets);
-// dL/dw for R = exp(w) from the Euclidean gradient dL/dR.
-Vec3 axis_angle_gradient(const Vec3& w, const Mat3& dR);
-}  // namespace fit_detail
 
 }  // namespace grammar

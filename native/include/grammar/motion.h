@@ -98,4 +98,8 @@ ContactLabels contact_labels(const MotionClip& clip, const ContactOptions& optio
 // Joint velocities by central differences (one-sided at the ends), T x 66, m/s.
 RowMatrix joint_velocities(const MotionClip& clip);
 
+// Gaussian smoothing over time (sigma in frames): trans linearly, rotations as sign-aligned
+// quaternions; joints by FK.
+MotionClip smooth_motion(const MotionClip& clip, double sigma);
+
 }  // namespace grammar

@@ -49,4 +49,17 @@ Vec4 matrix_to_quaternion(const Mat3& R);  // w >= 0
 // Projects a nearly orthonormal matrix onto SO(3) (closest rotation, via SVD).
 Mat3 project_to_rotation(const Mat3& M);
 
+// Rotations by angle a about one axis, and their derivatives d/da.
+Mat3 rot_x(double a);
+Mat3 rot_y(double a);
+Mat3 rot_z(double a);
+Mat3 rot_x_derivative(double a);
+Mat3 rot_y_derivative(double a);
+Mat3 rot_z_derivative(double a);
+
+// dL/dw for R = exp_so3(w), from the Euclidean gradient dL/dR: since dR = R hat(J_r(w) dw), it is
+// J_r(w)^T vee(M - M^T) with M = R^T dL/dR. R is exp_so3(w), given where the caller has it.
+Vec3 axis_angle_gradient(const Vec3& w, const Mat3& R, const Mat3& dR);
+inline Vec3 axis_angle_gradient(const Vec3& w, const Mat3& dR) { return axis_angle_gradient(w, exp_so3(w), dR); }
+
 }  // namespace grammar

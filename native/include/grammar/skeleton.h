@@ -83,4 +83,13 @@ FkGradient forward_kinematics_backward(const JointRotations& rotations, const Of
                                        const FkResult& fk, const JointPositions& grad_positions,
                                        const std::array<Mat3, kNumJoints>* grad_globals = nullptr);
 
+// The same pass up to the local rotation matrices: fills the Euclidean gradients dL/dR_j
+// (dlocals, R_0 the root's), dL/dtrans and dL/doffsets, for callers whose rotations are not
+// axis-angles (the fit's decoded states). forward_kinematics_backward is this, then
+// axis_angle_gradient (rotation.h) of each.
+void forward_kinematics_backward_matrices(const FkResult& fk, const Offsets& offsets,
+                                          const JointPositions& grad_positions,
+                                          const std::array<Mat3, kNumJoints>* grad_globals, Vec3* dtrans,
+                                          std::array<Mat3, kNumJoints>* dlocals, Offsets* doffsets);
+
 }  // namespace grammar
