@@ -4,7 +4,7 @@ one `*_keypoints.json` per frame. Synthetic, reproducible from the seed:
 
   camera    1920 x 1080, focal length 1400 px, 1.6 m above the floor, pitched 8 degrees down,
             rolled 3 degrees, 5 m from the person's mean position, seeing them from the side-front
-  keypoints the SMPL joints that have a BODY_25 counterpart (keypoints.py), the face points and
+  keypoints the SMPL joints that have a BODY_25 counterpart (grammar/io/keypoints.py), the face points and
             toes placed from the head and ankles; Gaussian noise of 4 px, 3% of keypoints 30 to 120 px
             off, confidences 0.6 to 1 (0 where dropped)
 
@@ -19,8 +19,8 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "python"))
-from grammar.eval_video import look_rotation, project  # noqa: E402
-from grammar.keypoints import LAYOUTS  # noqa: E402
+from grammar.eval.video import look_rotation, project  # noqa: E402
+from grammar.io.keypoints import LAYOUTS  # noqa: E402
 
 NAMES = ("pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
          "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head",

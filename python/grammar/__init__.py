@@ -76,8 +76,10 @@ from ._native import (  # noqa: E402, F401
 from .mocap import CaptureClip, convert_bvh  # noqa: F401
 from .api import (QUALITY, FitResult, estimate_ground, fit_joints3d, fit_keypoints2d,  # noqa: F401
                   intrinsics_matrix, load_prior, models_dir)
-from .tracks import Track, TrackFormatError, read_track  # noqa: F401
-from .keypoints import KeypointFormatError, Keypoints2D, read_keypoints  # noqa: F401
+from .io.errors import KeypointFormatError, TrackFormatError  # noqa: F401
+from .io.tracks import Track, read_track  # noqa: F401
+from .io.keypoints import Keypoints2D, read_keypoints  # noqa: F401
+from .io import keypoints  # noqa: F401, E402  the add-on reads grammar.keypoints.FORMATS (addon/grammar_blender/api.py)
 
 __version__ = "0.1.0"
 CONTACT_JOINT_NAMES = tuple(JOINT_NAMES[j] for j in CONTACT_JOINTS)

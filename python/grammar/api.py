@@ -9,17 +9,18 @@ The fit runs natively at 30 Hz with the GIL released; other rates are resampled 
 result is returned at the input's rate. `progress` is called with a dict after every optimiser
 iteration, and `cancel` (a threading.Event or anything with is_set()) stops the fit between
 iterations: the result is then the initialiser's motion with `cancelled` set.
+FitResult and its file are grammar.io.results'; the readers of tracks and keypoints are grammar.io's.
 """
 from __future__ import annotations
 
-import dataclasses
 import os
 from typing import Callable
 
 import numpy as np
 
 from . import _native, limits
-from .atomic import atomic_write
+from .io.keypoints import Keypoints2D, check_image_size
+from .io.results import FitResult
 
 FIT_RATE = 30.0
 PRIORS = ("grammar", "humor", "none")
@@ -75,216 +76,6 @@ def check_model(model, pose, path: str) -> dict:
     return check
 
 
-@dataclasses.dataclass
-class FitResult:
-    """A fitted motion at the input's frame rate, in the input's world frame (metres, z up).
-
-    trans T x 3 (pelvis), root_orient T x 3 and pose_body T x 63 (axis-angle, AMASS layout),
-    joints T x 22 x 3, contacts T x 9 (probabilities, CONTACT_JOINT_NAMES order), interaction
-    T x 22 x 2 (signed distance to the ground and its rate), ground (nx, ny, nz, d), offsets 22 x 3
-    and bone_lengths 22 (pelvis 0) of the fitted skeleton, fps, prior, timings (seconds; also the
-    number of rollout windows and of those that kept the initialiser's motion, `fallbacks`) and
-    whether it was cancelled. `initial` holds the initialiser's joints (T x 22 x 3).
-    window_kept (bools) and window_reason (words: "kept", "ran away: data error 1.4 times the
-    initialiser's", "non-finite rollout", "cancelled", "not fitted") say per rollout window
-    whether the prior's rollout was kept or the initialiser's motion stands in its place, and
-    why; both are empty when no prior was used and None for result files that predate them.
-    prior_kept counts the kept windows and prior_summary() says it in a line.
-    For 2D keypoints also the camera: camera_K (3 x 3 intrinsics), camera_R and camera_t (world to
-    camera, OpenCV axes: x right, y down, z forward) and `joints_camera` (T x 22 x 3 in its frame)."""
-    trans: np.ndarray
-    root_orient: np.ndarray
-    pose_body: np.ndarray
-    joints: np.ndarray
-    contacts: np.ndarray
-    interaction: np.ndarray
-    ground: np.ndarray
-    offsets: np.ndarray
-    bone_lengths: np.ndarray
-    fps: float
-    prior: str
-    initial: np.ndarray
-    timings: dict
-    cancelled: bool = False
-    camera_K: np.ndarray | None = None
-    camera_R: np.ndarray | None = None
-    camera_t: np.ndarray | None = None
-    window_kept: np.ndarray | None = None
-    window_reason: tuple | None = None
-
-    @property
-    def num_frames(self) -> int:
-        return len(self.trans)
-
-    @property
-    def prior_kept(self) -> int | None:
-        """How many rollout windows kept the prior's rollout (None where not recorded)."""
-        return None if self.window_kept is None else int(np.count_nonzero(self.window_kept))
-
-    @property
-    def windows(self) -> int | None:
-        return None if self.window_kept is None else len(self.window_kept)
-
-    def prior_summary(self) -> str:
-        """One line on the prior: "prior kept on 3 of 4 windows; the initialiser's motion stands in
-        for the others (window 2: ran away: data error 1.4 times the initialiser's)"."""
-        if self.window_kept is None:
-            return "prior kept: not recorded (a result file without window records)"
-        if self.windows == 0:
-            return f"prior not used (prior {self.prior!r}): the motion is the initialiser's"
-        text = f"prior kept on {self.prior_kept} of {self.windows} windows"
-        by_reason: dict[str, list[int]] = {}
-        for i, (kept, reason) in enumerate(zip(self.window_kept, self.window_reason)):
-            if not kept:
-                by_reason.setdefault(reason, []).append(i + 1)
-        if not by_reason:
-            return text
-        parts = []
-        for reason, numbers in list(by_reason.items())[:4]:
-            listed = ", ".join(map(str, numbers[:6])) + (f" and {len(numbers) - 6} more" if len(numbers) > 6 else "")
-            parts.append(f"window{'s' if len(numbers) > 1 else ''} {listed}: {reason}")
-        if len(by_reason) > 4:
-            parts.append(f"{sum(len(v) for v in list(by_reason.values())[4:])} more windows")
-        return text + "; the initialiser's motion stands in for the others (" + "; ".join(parts) + ")"
-
-    @property
-    def joints_camera(self) -> np.ndarray | None:
-        """The joints in the camera's frame (T x 22 x 3), for results of 2D keypoints."""
-        if self.camera_R is None:
-            return None
-        return self.joints @ self.camera_R.T + self.camera_t
-
-    @classmethod
-    def load(cls, path: str) -> "FitResult":
-        """Reads a result file written by save() (or by `grammar data convert`)."""
-        from .tracks import read_track
-        track = read_track(path)
-        if track.result is None:
-            raise ValueError(f"{path}: not a result file (it has joints but no trans, root_orient, pose_body, offsets)")
-        return track.result
-
-    @classmethod
-    def from_arrays(cls, data: dict, fps: float) -> "FitResult":
-        """A result from the arrays of a result file; fields older files lack are derived
-        (interaction from the motion and ground, bone lengths from the offsets)."""
-        def field(name, shape):
-            a = np.asarray(data[name], dtype=np.float64)
-            if a.shape[1:] != shape[1:] or (shape[0] is not None and len(a) != shape[0]):
-                want = " x ".join("T" if n is None else str(n) for n in shape)
-                raise ValueError(f"{name!r} must be {want}, got {' x '.join(map(str, a.shape))}")
-            if not np.isfinite(a).all():
-                raise ValueError(f"{name!r} holds NaN or infinite values")
-            return a
-        trans = field("trans", (None, 3))
-        T = len(trans)
-        if T == 0:
-            raise ValueError("the result has no frames")
-        root = field("root_orient", (T, 3))
-        body = field("pose_body", (T, 63))
-        offsets = field("offsets", (22, 3))
-        ground = _check_ground(data["ground"]) if "ground" in data else np.array([0.0, 0.0, 1.0, 0.0])
-        rotations = np.concatenate([root[:, None], body.reshape(T, 21, 3)], axis=1)
-        clip = _native.MotionClip(fps, offsets, trans, rotations)
-        contacts = field("contacts", (T, 9)) if "contacts" in data else np.zeros((T, 9))
-        interaction = (field("interaction", (T, 22, 2)) if "interaction" in data
-                       else _native.interaction_states(clip, ground))
-        initial = field("initial_joints", (T, 22, 3)) if "initial_joints" in data else clip.joints
-        prior = str(data["prior"]) if "prior" in data else "capture"
-        camera = {}
-        if "camera_R" in data:
-            camera = dict(camera_K=field("camera_K", (3, 3)), camera_R=field("camera_R", (3, 3)),
-                          camera_t=field("camera_t", (3,)))
-        return cls(trans=trans, root_orient=root, pose_body=body, joints=clip.joints, contacts=contacts,
-                   interaction=interaction, ground=ground, offsets=offsets, bone_lengths=np.linalg.norm(offsets, axis=1),
-                   fps=float(fps), prior=prior, initial=initial, timings={},
-                   cancelled=bool(data["cancelled"]) if "cancelled" in data else False, **camera,
-                   **_window_records(data))
-
-    def save(self, path: str) -> None:
-        """Writes the result as .npz with DESIGN.md's fields, atomically (grammar.atomic)."""
-        camera = {}
-        if self.camera_R is not None:
-            camera = dict(camera_K=self.camera_K, camera_R=self.camera_R, camera_t=self.camera_t,
-                          joints_camera=self.joints_camera)
-        if self.window_kept is not None:
-            camera.update(window_kept=np.asarray(self.window_kept, dtype=bool),
-                          window_reason=np.array(list(self.window_reason), dtype=np.str_))
-        atomic_write(path, lambda f: np.savez(f, **camera, trans=self.trans, root_orient=self.root_orient, pose_body=self.pose_body, joints=self.joints,
-                 contacts=self.contacts, interaction=self.interaction, ground=self.ground,
-                 bone_lengths=self.bone_lengths, offsets=self.offsets, fps=np.float64(self.fps),
-                 joint_names=np.array(_native.JOINT_NAMES), contact_joint_names=np.array(
-                     [_native.JOINT_NAMES[j] for j in _native.CONTACT_JOINTS]),
-                 initial_joints=self.initial, prior=np.array(self.prior), cancelled=np.bool_(self.cancelled)))
-
-
-def _window_records(data) -> dict:
-    """window_kept and window_reason of a result file, checked; none for older files."""
-    if "window_kept" not in data and "window_reason" not in data:
-        return {}
-    if "window_kept" not in data or "window_reason" not in data:
-        raise ValueError("a result file needs both 'window_kept' and 'window_reason', or neither")
-    kept, reason = np.asarray(data["window_kept"]), np.asarray(data["window_reason"])
-    if kept.ndim != 1 or kept.dtype != np.bool_:
-        raise ValueError(f"'window_kept' must be one bool per window, got {kept.dtype} of shape {kept.shape}")
-    if reason.ndim != 1 or reason.dtype.kind != "U" or len(reason) != len(kept):
-        raise ValueError(f"'window_reason' must be one string per window ({len(kept)}), got {reason.dtype} "
-                         f"of shape {reason.shape}")
-    return dict(window_kept=kept, window_reason=tuple(str(r) for r in reason))
-
-
-def check_joints(joints) -> np.ndarray:
-    """joints as a float array, checked: T x 22 x 3, some frames, no infinities, not everything missing,
-    and in metres (a span over 200 units is taken for centimetres or millimetres; no value beyond
-    limits.MAX_COORDINATE_M; some frame spans limits.MIN_BODY_SPAN_M). Raises ValueError."""
-    a = limits.real_array(joints, "joints")
-    if a.ndim != 3 or a.shape[1:] != (22, 3):
-        raise ValueError(f"joints must be T x 22 x 3 (SMPL-22 joints, metres), got shape {a.shape}")
-    if len(a) == 0:
-        raise ValueError("joints: the track has no frames")
-    if np.isinf(a).any():
-        raise ValueError("joints hold infinite values; mark missing joints with NaN instead")
-    missing = np.isnan(a).any(axis=2)
-    if missing.all():
-        raise ValueError("joints: every joint of every frame is missing (NaN)")
-    seen = a[~missing]
-    extent = np.ptp(seen, axis=0).max() if len(seen) > 1 else 0.0
-    if extent > 200.0:
-        raise ValueError(f"joints span {extent:.0f} units: they look like centimetres or millimetres; "
-                         "convert them to metres")
-    far = np.abs(seen).max()
-    if far > limits.MAX_COORDINATE_M:
-        t = int(np.argwhere(np.nan_to_num(np.abs(a)) == far)[0][0])
-        raise ValueError(f"joints: frame {t} has a joint {far:g} m from the origin; expected metres within "
-                         f"{limits.MAX_COORDINATE_M:g} m")
-    span = float(_frame_spans(a, missing).max())
-    if span < limits.MIN_BODY_SPAN_M:
-        raise ValueError(f"joints: no frame spans more than {span:.3g} m (all the joints at one point, such as all "
-                         f"zeros, is no body); expected a body of at least {limits.MIN_BODY_SPAN_M:g} m")
-    return a
-
-
-def _frame_spans(a: np.ndarray, missing: np.ndarray) -> np.ndarray:
-    """The largest extent of each frame's seen joints (0 where fewer than two are seen)."""
-    lo = np.where(missing[..., None], np.inf, a).min(axis=1)
-    hi = np.where(missing[..., None], -np.inf, a).max(axis=1)
-    ext = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
-    return ext.max(axis=1)
-
-
-def _check_ground(ground) -> np.ndarray:
-    g = limits.real_array(ground, "ground").reshape(-1)
-    if g.shape != (4,) or not np.isfinite(g).all():
-        raise ValueError(f"ground must be 4 finite numbers (nx, ny, nz, d), got {ground!r}")
-    n = np.linalg.norm(g[:3])
-    if not (np.isfinite(n) and n >= 1e-9):
-        raise ValueError(f"ground normal must be a non-zero, finite vector, got {ground!r}")
-    g = g / n  # the plane n.p + d = 0 is the same after scaling
-    if abs(g[3]) > limits.MAX_COORDINATE_M:
-        raise ValueError(f"ground: the plane lies {abs(g[3]):g} m from the origin; expected within "
-                         f"{limits.MAX_COORDINATE_M:g} m (nx, ny, nz, d in metres), got {ground!r}")
-    return g
-
-
 def _fill_gaps(a: np.ndarray) -> np.ndarray:
     """Missing joints filled by linear interpolation in time (for resampling only)."""
     out = a.copy()
@@ -316,7 +107,7 @@ def estimate_ground(joints, fps: float = 30.0) -> np.ndarray:
     keeps most of the time (its 20th percentile after 0.3 s of smoothing), less the toe joint's
     2 cm clearance. Meant for standing, walking and running; a clip that never touches the floor
     (swimming, lying down) needs the ground given."""
-    a = check_joints(joints)
+    a = limits.check_joints(joints)
     toes = a[:, [_native.JOINT_NAMES.index("left_foot"), _native.JOINT_NAMES.index("right_foot")], 2]
     ok = ~np.isnan(toes)
     if not ok.any():
@@ -384,11 +175,11 @@ def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: 
     laid over it (window, overlap, iterations, warmup_frames, warmup_iterations, batch_windows,
     weights={...}, init={...}). Raises ValueError with what is wrong for bad input."""
     del seed
-    a = check_joints(joints)
+    a = limits.check_joints(joints)
     fps = limits.check_fps(fps)
     limits.check_frames(len(a), "joints")
     limits.check_resampled_frames(len(a), fps, FIT_RATE, "joints")
-    g = estimate_ground(a, fps) if isinstance(ground, str) and ground == "estimate" else _check_ground(ground)
+    g = estimate_ground(a, fps) if isinstance(ground, str) and ground == "estimate" else limits.check_ground(ground)
     options = fit_options(quality, options)
     model, pose = load_prior(prior)
     T_in = len(a)
@@ -492,7 +283,6 @@ def intrinsics_matrix(intrinsics=None, image_size=None) -> np.ndarray:
         return np.array([[f[0], 0, f[2]], [0, f[1], f[3]], [0, 0, 1.0]])
     if image_size is None:
         raise ValueError("the camera is unknown: give the intrinsics (fx, fy, cx, cy) or the image size (W, H)")
-    from .keypoints import check_image_size
     width, height = check_image_size(image_size)
     return np.asarray(_native.default_intrinsics(width, height))
 
@@ -511,8 +301,9 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     monocular scale (default: the training data's mean body, 1.48 m by skeleton_height). prior, quality, options, progress and cancel as fit_joints3d's
     (options' "init2d" holds the 2D initialiser's fields). optimise_ground False keeps the first
     estimate of the ground. The result is in a world with the ground at z = 0 and the camera
-    looking along +y; camera_K, camera_R, camera_t place the camera. Raises ValueError."""
-    from .keypoints import Keypoints2D
+    looking along +y; camera_K, camera_R, camera_t place the camera, ground_camera and
+    initial_ground_camera are the fitted and the first ground in the camera's frame. Raises
+    ValueError."""
     if isinstance(keypoints, Keypoints2D):
         points, conf, w = check_keypoints2d(keypoints.points, keypoints.confidence, keypoints.weights)
         fps = keypoints.fps if fps is None else fps
@@ -540,4 +331,5 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel))
     return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior,
                    camera_K=np.asarray(r["camera_K"]), camera_R=np.asarray(r["camera_R"]),
-                   camera_t=np.asarray(r["camera_t"]).reshape(3))
+                   camera_t=np.asarray(r["camera_t"]).reshape(3), ground_camera=np.asarray(r["ground_camera"]),
+                   initial_ground_camera=np.asarray(r["initial_ground_camera"]))

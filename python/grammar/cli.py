@@ -117,7 +117,8 @@ def _numbers(text: str | None, count: int, what: str):
 
 def _cmd_fit(args) -> int:
     import time
-    from . import api, limits, tracks
+    from . import api, limits
+    from .io import tracks
     from .atomic import check_output_path
     if (args.joints3d is None) == (args.keypoints2d is None):
         raise ValueError("give one track: --joints3d (3D joints) or --keypoints2d (2D keypoints, with --format)")
@@ -140,10 +141,9 @@ def _cmd_fit(args) -> int:
             print(text, file=sys.stderr, flush=True)
 
     if args.keypoints2d is not None:
-        from .keypoints import read_keypoints
+        from .io.keypoints import check_image_size, read_keypoints
         if args.format is None:
             raise ValueError("--keypoints2d needs --format (openpose, openpose25b, openpose18, coco17 or mediapipe)")
-        from .keypoints import check_image_size
         size = check_image_size(_numbers(args.image_size, 2, "--image-size"), "--image-size")
         kp = read_keypoints(args.keypoints2d, args.format, fps=args.fps if args.fps is not None else 30.0,
                             person=args.person, camera=args.camera, image_size=size)
@@ -255,15 +255,15 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:2] == ["eval", "noisy"]:  # its own argument parser (grammar.eval_noisy)
-        from . import eval_noisy
-        return eval_noisy.main(argv[2:])
+    if argv[:2] == ["eval", "noisy"]:  # its own argument parser (grammar.eval.noisy)
+        from .eval import noisy
+        return noisy.main(argv[2:])
     if argv[:2] == ["eval", "video"]:
-        from . import eval_video
-        return eval_video.main(argv[2:])
+        from .eval import video
+        return video.main(argv[2:])
     if argv[:2] == ["eval", "caliscope"]:
-        from . import eval_caliscope
-        return eval_caliscope.main(argv[2:])
+        from .eval import caliscope
+        return caliscope.main(argv[2:])
     args = parser().parse_args(argv)
     args.argv = argv
     try:

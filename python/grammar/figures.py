@@ -67,7 +67,7 @@ def _frame_indices(n_frames: int, count: int) -> np.ndarray:
     return np.unique(np.linspace(0, n_frames - 1, count).round().astype(int))
 
 
-def _draw_view(ax, poses: Sequence[np.ndarray], contacts: Sequence[np.ndarray], labels: Sequence[str],
+def draw_view(ax, poses: Sequence[np.ndarray], contacts: Sequence[np.ndarray], labels: Sequence[str],
                horizontal, title: str, xlabel: str) -> None:
     """Draws poses (each 22 x 3) side by side; ``horizontal(pose)`` gives the plotted horizontal
     coordinate per joint (22,), centred on the pelvis by the caller. ``labels`` go above each pose."""
@@ -133,9 +133,9 @@ def plot_rig_frames(clips: Sequence[tuple[str, object]], path: str | os.PathLike
         labels = [f"frame {i}\nheading {a:+.0f}°" for i, a in zip(idx, yaw)]
         rig = getattr(capture, "rig", "")
         name = title if (not rig or rig in title) else f"{title} ({rig})"
-        _draw_view(axes[row, 0], poses, cts, labels, lambda p: p[:, 0],
+        draw_view(axes[row, 0], poses, cts, labels, lambda p: p[:, 0],
                    f"{name}: front (average facing towards viewer)", "x (m), viewer's right →")
-        _draw_view(axes[row, 1], poses, cts, labels, lambda p: -p[:, 1],
+        draw_view(axes[row, 1], poses, cts, labels, lambda p: -p[:, 1],
                    f"{name}: side (seen from the person's right)", "forward (m) →")
     handles = [Line2D([], [], color=LEFT_COLOUR, lw=2, label="left"),
                Line2D([], [], color=RIGHT_COLOUR, lw=2, label="right"),

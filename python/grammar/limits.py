@@ -95,3 +95,57 @@ def real_array(value, what: str) -> np.ndarray:
 
 def _kind_name(dtype: np.dtype) -> str:
     return {"U": "text", "S": "bytes", "V": "raw records", "M": "dates", "m": "time spans"}.get(dtype.kind, "not numbers")
+
+
+def check_joints(joints) -> np.ndarray:
+    """joints as a float array, checked: T x 22 x 3, some frames, no infinities, not everything missing,
+    and in metres (a span over 200 units is taken for centimetres or millimetres; no value beyond
+    MAX_COORDINATE_M; some frame spans MIN_BODY_SPAN_M). Raises ValueError."""
+    a = real_array(joints, "joints")
+    if a.ndim != 3 or a.shape[1:] != (22, 3):
+        raise ValueError(f"joints must be T x 22 x 3 (SMPL-22 joints, metres), got shape {a.shape}")
+    if len(a) == 0:
+        raise ValueError("joints: the track has no frames")
+    if np.isinf(a).any():
+        raise ValueError("joints hold infinite values; mark missing joints with NaN instead")
+    missing = np.isnan(a).any(axis=2)
+    if missing.all():
+        raise ValueError("joints: every joint of every frame is missing (NaN)")
+    seen = a[~missing]
+    extent = np.ptp(seen, axis=0).max() if len(seen) > 1 else 0.0
+    if extent > 200.0:
+        raise ValueError(f"joints span {extent:.0f} units: they look like centimetres or millimetres; "
+                         "convert them to metres")
+    far = np.abs(seen).max()
+    if far > MAX_COORDINATE_M:
+        t = int(np.argwhere(np.nan_to_num(np.abs(a)) == far)[0][0])
+        raise ValueError(f"joints: frame {t} has a joint {far:g} m from the origin; expected metres within "
+                         f"{MAX_COORDINATE_M:g} m")
+    span = float(_frame_spans(a, missing).max())
+    if span < MIN_BODY_SPAN_M:
+        raise ValueError(f"joints: no frame spans more than {span:.3g} m (all the joints at one point, such as all "
+                         f"zeros, is no body); expected a body of at least {MIN_BODY_SPAN_M:g} m")
+    return a
+
+
+def _frame_spans(a: np.ndarray, missing: np.ndarray) -> np.ndarray:
+    """The largest extent of each frame's seen joints (0 where fewer than two are seen)."""
+    lo = np.where(missing[..., None], np.inf, a).min(axis=1)
+    hi = np.where(missing[..., None], -np.inf, a).max(axis=1)
+    ext = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
+    return ext.max(axis=1)
+
+
+def check_ground(ground) -> np.ndarray:
+    """The plane (nx, ny, nz, d) of n.p + d = 0 as 4 floats with |n| = 1, checked; raises ValueError."""
+    g = real_array(ground, "ground").reshape(-1)
+    if g.shape != (4,) or not np.isfinite(g).all():
+        raise ValueError(f"ground must be 4 finite numbers (nx, ny, nz, d), got {ground!r}")
+    n = np.linalg.norm(g[:3])
+    if not (np.isfinite(n) and n >= 1e-9):
+        raise ValueError(f"ground normal must be a non-zero, finite vector, got {ground!r}")
+    g = g / n  # the plane n.p + d = 0 is the same after scaling
+    if abs(g[3]) > MAX_COORDINATE_M:
+        raise ValueError(f"ground: the plane lies {abs(g[3]):g} m from the origin; expected within "
+                         f"{MAX_COORDINATE_M:g} m (nx, ny, nz, d in metres), got {ground!r}")
+    return g

@@ -1,4 +1,4 @@
-"""The reports of trained motion models: validation metrics (grammar.evaluate), a PNG strip of
+"""The reports of trained motion models: validation metrics (grammar.eval.evaluate), a PNG strip of
 motions sampled from each model's conditional priors (front and side views), and a model card
 per weight file.
 
@@ -18,7 +18,8 @@ import sys
 
 import numpy as np
 
-from . import _native, dataset, evaluate, train
+from . import _native, dataset, train
+from .eval import evaluate
 from .rollout import initial_states, rollout
 
 LICENCE = """\
@@ -78,8 +79,8 @@ def sample_strip(models: list[str], png: str, data: str, seconds: float = 5.0, s
         poses = [joints[i] - np.array([joints[i, 0, 0], joints[i, 0, 1], 0.0]) for i in idx]
         labels = [f"t = {i / 30:.1f} s" for i in idx]
         cts = [contacts[i] for i in idx]
-        figures._draw_view(axes[row, 0], poses, cts, labels, lambda p: p[:, 0], f"{title}: front (x-z)", "x (m)")
-        figures._draw_view(axes[row, 1], poses, cts, labels, lambda p: p[:, 1], f"{title}: side (y-z)", "y (m)")
+        figures.draw_view(axes[row, 0], poses, cts, labels, lambda p: p[:, 0], f"{title}: front (x-z)", "x (m)")
+        figures.draw_view(axes[row, 1], poses, cts, labels, lambda p: p[:, 1], f"{title}: side (y-z)", "y (m)")
     fig.suptitle(f"{seconds:g} s sampled from the conditional priors (temperature {temperature:g}, seed {seed}); "
                  "green rings: predicted contact; black line: the floor", y=0.995)
     fig.tight_layout()

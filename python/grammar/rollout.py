@@ -224,7 +224,7 @@ def sample_to_file(model_path: str, out: str, seconds: float = 5.0, seed: int = 
 
 def _start_clip(start: str):
     """The motion of a --start file: a result of `grammar data convert` or `grammar fit`."""
-    from .tracks import read_track
+    from .io.tracks import read_track
     if str(start).lower().endswith(".bvh"):
         raise ValueError(f"{start}: a BVH file; convert it first (grammar data convert {start} --out START.npz)")
     track = read_track(start)

@@ -30,8 +30,8 @@ import atheris
 import numpy as np
 
 with atheris.instrument_imports(include=["grammar"]):
-    from grammar import keypoints as kp
-    from grammar import tracks
+    from grammar.io import keypoints as kp
+    from grammar.io import results, tracks
     from grammar._native import JOINT_NAMES
 
 MEMORY_LIMIT_BYTES = 6 << 30  # address space: numpy, atheris and the module reserve ~1.5 GiB
@@ -110,7 +110,7 @@ def npz_file(fdp) -> bytes:
     result = fdp.ConsumeBool()
     arrays = {}
     for name, shape in fields.items():
-        wanted = name in ("joints", "fps") or (result and name in tracks._RESULT_FIELDS)
+        wanted = name in ("joints", "fps") or (result and name in results.RESULT_FIELDS)
         if fdp.ConsumeIntInRange(0, 15) < (12 if wanted else 1):
             arrays[name] = array(fdp, list(shape))
     if fdp.ConsumeIntInRange(0, 7) == 0:

@@ -461,7 +461,7 @@ def test_no_npz_loader_runs_pickled_code(tmp_path, capsys):
 
 
 def test_every_np_load_in_the_package_refuses_pickles():
-    sources = list((REPO / "python" / "grammar").glob("*.py")) + list((REPO / "addon").rglob("*.py"))
+    sources = list((REPO / "python" / "grammar").rglob("*.py")) + list((REPO / "addon").rglob("*.py"))
     calls = [(p.name, line) for p in sources for line in p.read_text().splitlines() if "np.load(" in line]
     assert calls, "no np.load found: the check would be vacuous"
     assert all("allow_pickle=False" in line for _, line in calls), calls

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import grammar
-from grammar import keypoints as kp
+from grammar.io import keypoints as kp
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 CALISCOPE = ROOT.parent / "shared" / "data" / "caliscope-holistic" / "xy_HOLISTIC.csv"

@@ -1,4 +1,4 @@
-"""Figure-5-like picture of the noisy-joints fits: `python -m grammar.fit_report --eval build/eval/noisy.json
+"""Figure-5-like picture of the noisy-joints fits: `python -m grammar.eval.fits --eval build/eval/noisy.json
 --png docs/fit_noisy.png`. Picks the evaluated clip with the lowest pelvis that both priors fitted (the hard case of Table 2),
 fits it again exactly as `grammar eval noisy` did (same noise seed), and draws front and side views
 of the ground truth, the noisy input, the initialiser, the HuMoR baseline and GraMMaR.
@@ -11,11 +11,14 @@ import sys
 
 import numpy as np
 
-from . import api, eval_noisy
+from .. import api, figures
+from ..atomic import atomic_write
+from . import metrics, noisy
+from .harness import test_clips
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m grammar.fit_report", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m grammar.eval.fits", description=__doc__.split("\n\n")[0])
     p.add_argument("--eval", default="build/eval/noisy.json", help="grammar eval noisy's JSON")
     p.add_argument("--data", default="build/data/motion_v1.grmd")
     p.add_argument("--png", default="docs/fit_noisy.png")
@@ -29,7 +32,6 @@ def main(argv=None) -> int:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from . import figures
 
     with open(a.eval) as f:
         ev = json.load(f)
@@ -47,18 +49,18 @@ def main(argv=None) -> int:
         print(f"fit_report: clip {a.clip!r} is not in {a.eval}", file=sys.stderr)
         return 2
     k = k[0]
-    pieces = eval_noisy.test_clips(a.data, every)
+    pieces = test_clips(a.data, every)
     piece = pieces[k]
     truth = piece["joints"]
     seed = clips[k].get("seed", seed0 + k)
-    noisy = truth + np.random.default_rng(seed).normal(0.0, eval_noisy.SIGMA, truth.shape)
+    noisy = truth + np.random.default_rng(seed).normal(0.0, noisy.SIGMA, truth.shape)
     options = dict(fallback_ratio=1e9) if a.no_fallback else {}
     fits = {prior: api.fit_joints3d(noisy, 30.0, prior=prior, options=options) for prior in ("humor", "grammar")}
     err = lambda j: np.linalg.norm(j - truth, axis=2).mean() * 1000  # noqa: E731
     rows = [("ground truth", truth, piece["contacts"]),
-            (f"noisy input ({err(noisy):.0f} mm)", noisy, eval_noisy.heuristic_contacts(noisy)),
+            (f"noisy input ({err(noisy):.0f} mm)", noisy, metrics.contact_labels(noisy)),
             (f"initialiser ({err(fits['grammar'].initial):.0f} mm)", fits["grammar"].initial,
-             eval_noisy.heuristic_contacts(fits["grammar"].initial)),
+             metrics.contact_labels(fits["grammar"].initial)),
             (f"HuMoR baseline ({err(fits['humor'].joints):.0f} mm)", fits["humor"].joints, fits["humor"].contacts),
             (f"GraMMaR ({err(fits['grammar'].joints):.0f} mm)", fits["grammar"].joints, fits["grammar"].contacts)]
     idx = np.linspace(0, len(truth) - 1, a.frames).round().astype(int)
@@ -68,13 +70,12 @@ def main(argv=None) -> int:
         poses = [joints[i] - np.array([truth[i, 0, 0], truth[i, 0, 1], 0.0]) for i in idx]
         labels = [f"t = {i / 30:.1f} s" for i in idx]
         cts = [np.asarray(contacts[i]) > 0.5 for i in idx]
-        figures._draw_view(axes[r, 0], poses, cts, labels, lambda q: q[:, 0], f"{title}: front (x-z)", "x (m)")
-        figures._draw_view(axes[r, 1], poses, cts, labels, lambda q: q[:, 1], f"{title}: side (y-z)", "y (m)")
+        figures.draw_view(axes[r, 0], poses, cts, labels, lambda q: q[:, 0], f"{title}: front (x-z)", "x (m)")
+        figures.draw_view(axes[r, 1], poses, cts, labels, lambda q: q[:, 1], f"{title}: side (y-z)", "y (m)")
     fig.suptitle(f"{piece['name']} (minimum pelvis height {truth[:, 0, 2].min():.2f} m), noise sigma 0.04 m"
                  f"{', rollouts without the fallback' if a.no_fallback else ''}; "
                  "each pose is centred on the true pelvis; green rings: contact; black line: the floor", y=0.995)
     fig.tight_layout()
-    from .atomic import atomic_write
     atomic_write(a.png, lambda f: fig.savefig(f, dpi=80, format="png"))
     plt.close(fig)
     print(f"wrote {a.png}: clip {piece['name']}")

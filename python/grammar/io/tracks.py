@@ -9,7 +9,8 @@ Two kinds of file hold 3D joints (metres, z up, SMPL-22 order, NaN or an empty c
 - `.csv`: one row per frame. With a header, the columns `<joint>_x, <joint>_y, <joint>_z` for the 22
   joint names are used (in any order; others such as `frame` are ignored); without one, 66 numbers
   per row, or 67 with a leading frame index. A first line `# fps: 25` gives the frame rate.
-Errors are TrackFormatError (a ValueError) naming the file and what is wrong with it.
+Errors are TrackFormatError (a grammar.FileFormatError, so a ValueError) naming the file, the line
+and column or the array, and the offending value.
 """
 from __future__ import annotations
 
@@ -19,17 +20,9 @@ import os
 
 import numpy as np
 
-from . import _native, limits
-
-DEFAULT_FPS = 30.0
-_RESULT_FIELDS = ("trans", "root_orient", "pose_body", "offsets")
-# Arrays of a track or result file that must hold numbers (checked before any is used).
-_NUMERIC_FIELDS = _RESULT_FIELDS + ("joints", "fps", "contacts", "interaction", "ground", "initial_joints",
-                                    "bone_lengths", "camera_K", "camera_R", "camera_t")
-
-
-class TrackFormatError(ValueError):
-    """A track file that cannot be read: the message names the file and the problem."""
+from .. import _native, limits
+from .errors import TrackFormatError
+from .results import DEFAULT_FPS, FitResult, is_result, read_npz, result_of_file
 
 
 @dataclasses.dataclass
@@ -38,7 +31,7 @@ class Track:
     joints: np.ndarray
     fps: float
     path: str
-    result: object = None
+    result: FitResult | None = None
 
     @property
     def is_result(self) -> bool:
@@ -73,25 +66,9 @@ def read_track(path: str, fps: float | None = None) -> Track:
 
 
 def _read_npz(path: str) -> Track:
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
-    except Exception as e:  # zipfile.BadZipFile, ValueError (pickled arrays), OSError
-        raise TrackFormatError(f"{path}: not a readable .npz file ({_npz_problem(e)})") from None
-    for name in _NUMERIC_FIELDS:
-        if name in data:
-            try:
-                limits.real_array(data[name], repr(name))
-            except ValueError as e:
-                raise TrackFormatError(f"{path}: {e}") from None
-    fps = _fps_field(path, data)
-    if all(k in data for k in _RESULT_FIELDS):
-        from .api import FitResult
-        try:
-            limits.check_frames(len(np.atleast_1d(data["trans"])), "the result")
-            result = FitResult.from_arrays(data, fps)
-        except ValueError as e:
-            raise TrackFormatError(f"{path}: {e}") from None
+    data, fps = read_npz(path)
+    if is_result(data):
+        result = result_of_file(path, data, fps)
         return Track(result.joints, result.fps, path, result)
     if "joints" not in data:
         raise TrackFormatError(f"{path}: no 'joints' array (T x 22 x 3); it holds {', '.join(data) or 'nothing'}")
@@ -101,23 +78,6 @@ def _read_npz(path: str) -> Track:
     if joints.ndim != 3 or joints.shape[1:] != (22, 3):
         raise TrackFormatError(f"{path}: 'joints' must be T x 22 x 3 (SMPL-22 joints), got {joints.shape}")
     return Track(_checked(path, joints), fps, path)
-
-
-def _fps_field(path: str, data: dict) -> float:
-    if "fps" not in data:
-        return DEFAULT_FPS
-    try:
-        return limits.check_fps(data["fps"], "'fps'")
-    except ValueError as e:
-        raise TrackFormatError(f"{path}: {e}") from None
-
-
-def _npz_problem(e: Exception) -> str:
-    """What np.load's error means, in words (its pickle message speaks of allow_pickle)."""
-    text = str(e)
-    if "pickle" in text.lower():
-        return "it holds pickled Python objects, which are never loaded; save plain arrays"
-    return text or type(e).__name__
 
 
 def _read_csv(path: str) -> Track:
@@ -193,9 +153,8 @@ def _is_number(s: str) -> bool:
 
 
 def _checked(path: str, joints: np.ndarray) -> np.ndarray:
-    from .api import check_joints
     try:
         limits.check_frames(len(joints), "the track")
-        return check_joints(joints)
+        return limits.check_joints(joints)
     except ValueError as e:
         raise TrackFormatError(f"{path}: {e}") from None

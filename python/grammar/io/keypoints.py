@@ -24,7 +24,7 @@ toes (big toe or foot index, where the layout has one); 0 for the spine and coll
 detector marks. Several people in a frame: `person=` picks one by its index, else one track is
 followed, starting from the largest person and then the one nearest the last frame's. Missing
 frames and joints have zero confidence (and NaN points). Bad files raise KeypointFormatError (a
-ValueError) naming the file and the frame.
+grammar.FileFormatError, so a ValueError) naming the file, the frame or line, and the problem.
 """
 from __future__ import annotations
 
@@ -37,7 +37,8 @@ import re
 
 import numpy as np
 
-from . import _native, limits
+from .. import _native, limits
+from .errors import KeypointFormatError
 
 # Detector joint names, in each layout's order.
 LAYOUTS = {
@@ -84,10 +85,6 @@ _MAPPING = {
     "left_wrist": [(("left_wrist",), 1.0)],
     "right_wrist": [(("right_wrist",), 1.0)],
 }
-
-
-class KeypointFormatError(ValueError):
-    """A keypoint file that cannot be read: the message names the file, the frame and the problem."""
 
 
 @dataclasses.dataclass

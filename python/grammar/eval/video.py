@@ -7,7 +7,7 @@ detector-like noise: Gaussian 3 to 8 px (per clip), 5% outliers (20 to 150 px of
 keypoints and 2% of the frames dropped, confidences 0.6 to 1 (outliers 0.3 to 0.9), and the
 OpenPose BODY_25 joint weights (keypoints.mapping: no spine or collars, hips and toes at half
 weight). Rows: the 2D initialiser (on its first ground estimate), the HuMoR baseline and GraMMaR,
-all through grammar's native fit_keypoints2d with the same seed. Metrics, per clip then averaged:
+all through grammar.fit_keypoints2d with the same seed. Metrics, per clip then averaged:
 
   normal     angle between the fitted ground normal and the true one, in the camera (degrees);
              mean, median and worst 1% over the clips
@@ -26,7 +26,10 @@ import time
 
 import numpy as np
 
-from .eval_noisy import TOES, _procrustes, benchmark, test_clips
+from .. import _native, api
+from ..io.keypoints import mapping
+from . import metrics
+from .harness import benchmark
 
 WIDTH, HEIGHT = 1920, 1080
 ROWS = ("truth", "initialiser", "humor", "grammar")
@@ -76,7 +79,6 @@ def random_camera(rng: np.random.Generator, joints: np.ndarray, attempts: int = 
 
 def detector_track(rng: np.random.Generator, joints: np.ndarray, camera: dict):
     """(points T x 22 x 2, confidence T x 22, weights 22): the clip as a detector would see it."""
-    from .keypoints import mapping
     uv, _ = project(joints, camera["K"], camera["R"], camera["t"])
     T = len(uv)
     sigma = rng.uniform(3.0, 8.0)
@@ -96,36 +98,19 @@ def detector_track(rng: np.random.Generator, joints: np.ndarray, camera: dict):
     return points, confidence, weights, sigma
 
 
-def angle_between(a: np.ndarray, b: np.ndarray) -> float:
-    c = np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b))
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-
-
-def _rigid_first_frame(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """X (T x J x 3) moved by the rigid motion that best aligns its first frame with Y's."""
-    x0, y0 = X[0].mean(0), Y[0].mean(0)
-    U, _, Vt = np.linalg.svd((X[0] - x0).T @ (Y[0] - y0))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = U @ D @ Vt
-    return (X - x0) @ R + y0
-
-
-def metrics(joints, truth, labels, normal=None, true_normal=None, height=None, true_height=None) -> dict:
-    err = lambda a, b: float(np.linalg.norm(a - b, axis=2).mean() * 1000)  # noqa: E731
-    m = dict(w_mpjpe=err(_rigid_first_frame(joints, truth), truth), pa_mpjpe=err(_procrustes(joints, truth), truth))
-    acc = joints[2:] - 2 * joints[1:-1] + joints[:-2]
-    m["accel"] = float(np.linalg.norm(acc, axis=2).mean() * 1000)
-    toe_v = np.linalg.norm(np.gradient(joints[:, TOES, :2], axis=0), axis=2) * 30.0 * 100
-    touching = labels[:, [5, 6]] > 0.5
-    m["skating"] = float(toe_v[touching].mean()) if touching.any() else None
-    m["normal"] = angle_between(normal, true_normal) if normal is not None else None
+def row_metrics(joints, truth, labels, normal=None, true_normal=None, height=None, true_height=None) -> dict:
+    """The table's metrics of one row on one clip (the module's text)."""
+    m = dict(w_mpjpe=metrics.joint_error_mm(metrics.rigid_first_frame(joints, truth), truth),
+             pa_mpjpe=metrics.joint_error_mm(metrics.procrustes(joints, truth), truth))
+    m["accel"] = metrics.accel_mm(joints)
+    m["skating"] = metrics.skating_cm_s(joints, labels)
+    m["normal"] = metrics.angle_deg(normal, true_normal) if normal is not None else None
     m["height"] = abs(height - true_height) if height is not None else None
     return m
 
 
 def _fit_one(args) -> dict:
     piece, seed, options = args
-    from . import _native, api
     _native.set_num_threads(1)
     rng = np.random.default_rng(seed)
     truth, labels = piece["joints"], piece["contacts"]
@@ -134,23 +119,23 @@ def _fit_one(args) -> dict:
     true_normal = camera["R"] @ np.array([0.0, 0.0, 1.0])
     out = dict(name=piece["name"], seed=seed, pixel_sigma=sigma, rows={}, seconds={}, fallbacks={},
                camera={k: (float(v) if np.isscalar(v) else np.asarray(v).tolist()) for k, v in camera.items()})
-    out["rows"]["truth"] = metrics(truth, truth, labels)
+    out["rows"]["truth"] = row_metrics(truth, truth, labels)
     for prior in ("humor", "grammar"):
-        model, pose = api.load_prior(prior)
+        api.load_prior(prior)  # loaded (and checked) once per process, outside the fit's time
         t0 = time.time()
-        r = _native.fit_keypoints2d(model, pose, points, confidence, weights, camera["K"], options)
+        r = api.fit_keypoints2d(points, intrinsics=camera["K"], prior=prior, options=options, confidence=confidence,
+                                weights=weights)
         out["seconds"][prior] = time.time() - t0
-        out["fallbacks"][prior] = r["fallbacks"]
-        R, t = np.asarray(r["camera_R"]), np.asarray(r["camera_t"]).reshape(3)
-        height = float(-(R.T @ t)[2])
-        out["rows"][prior] = metrics(np.asarray(r["clip"].joints), truth, labels, R @ [0.0, 0.0, 1.0], true_normal,
-                                     height, camera["height"])
+        out["fallbacks"][prior] = r.timings["fallbacks"]
+        height = float(-(r.camera_R.T @ r.camera_t)[2])
+        out["rows"][prior] = row_metrics(r.joints, truth, labels, r.camera_R @ [0.0, 0.0, 1.0], true_normal,
+                                         height, camera["height"])
         if prior == "grammar":
-            g0 = np.asarray(r["initial_ground_camera"])
+            g0 = r.initial_ground_camera
             # The initialiser's camera height: the first ground estimate's distance from the lens.
-            out["rows"]["initialiser"] = metrics(np.asarray(r["init_clip"].joints), truth, labels, g0[:3],
-                                                 true_normal, float(g0[3]), camera["height"])
-            out["seconds"]["initialiser"] = r["timings"]["initialiser"]
+            out["rows"]["initialiser"] = row_metrics(r.initial, truth, labels, g0[:3], true_normal, float(g0[3]),
+                                                     camera["height"])
+            out["seconds"]["initialiser"] = r.timings["initialiser"]
     return out
 
 

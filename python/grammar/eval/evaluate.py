@@ -5,7 +5,7 @@ Rollouts: 30 steps from real initial states, with latents from the posterior enc
 follows real motion feeding back its own predictions) and from the conditional priors (free
 generation); ground penetration, foot skating, bone-length drift, joint error, contact accuracy.
 
-    python -m grammar.evaluate models/grammar.grmw models/humor.grmw --json build/eval/metrics.json
+    python -m grammar.eval.evaluate models/grammar.grmw models/humor.grmw --json build/eval/metrics.json
 """
 from __future__ import annotations
 
@@ -15,8 +15,9 @@ import sys
 
 import numpy as np
 
-from . import _native, dataset, train
-from .rollout import WorldFrames, rollout
+from .. import _native, dataset, train
+from ..atomic import atomic_write
+from ..rollout import WorldFrames, rollout
 
 FOOT = [7, 8, 10, 11]                        # ankles, toes (SMPL "foot")
 FOOT_HEIGHT = np.array([0.08, 0.08, 0.06, 0.06])  # contact heights of contact_labels (m)
@@ -154,7 +155,7 @@ def evaluate(model_path: str, val: _native.TransitionSet, seed: int = 0) -> dict
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m grammar.evaluate", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m grammar.eval.evaluate", description=__doc__.split("\n")[0])
     p.add_argument("models", nargs="+")
     p.add_argument("--data", default="build/data/motion_v1.grmd")
     p.add_argument("--split", default="val")
@@ -165,7 +166,6 @@ def main(argv=None) -> int:
     results = [evaluate(m, s, a.seed) for m in a.models]
     text = json.dumps(results, indent=1, default=float)
     if a.json:
-        from .atomic import atomic_write
         atomic_write(a.json, lambda f: f.write(text), mode="w")
     print(text)
     return 0

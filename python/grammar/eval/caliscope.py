@@ -25,7 +25,10 @@ import tomllib
 
 import numpy as np
 
-from .eval_noisy import _procrustes, write_results
+from .. import api
+from ..io.keypoints import mapping, to_smpl
+from . import metrics
+from .harness import write_results
 
 DEFAULT_DIR = os.path.join("..", "shared", "data", "caliscope-holistic")
 FPS = 24.0
@@ -89,7 +92,6 @@ def read_views(folder: str):
 
 def triangulated_smpl(tri: np.ndarray):
     """The triangulated landmarks on the SMPL joints with a counterpart: (S x 22 x 3, NaN where none)."""
-    from .keypoints import mapping
     out = np.full((len(tri), 22, 3), np.nan)
     for j, (sources, _) in enumerate(mapping("mediapipe")):
         if sources:
@@ -98,8 +100,6 @@ def triangulated_smpl(tri: np.ndarray):
 
 
 def fit_view(port: int, camera: dict, raw: np.ndarray, prior: str, quality: str) -> dict:
-    from . import api
-    from .keypoints import to_smpl
     K = np.array(camera["matrix"], dtype=np.float64)
     seen = raw[..., 2] > 0
     pts = raw[..., :2].copy()
@@ -119,10 +119,6 @@ def fit_view(port: int, camera: dict, raw: np.ndarray, prior: str, quality: str)
                 frames_with_feet=int(seen[:, feet].any(axis=1).sum()), frames_seen=int(seen.any(axis=1).sum()))
 
 
-def angle(a, b) -> float:
-    return float(np.degrees(np.arccos(np.clip(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
-
-
 def joint_distances(a: np.ndarray, b: np.ndarray) -> dict:
     """Mean joint distance (mm) of a to b over joints both have: raw, after one similarity for the
     whole clip, and after one per frame."""
@@ -131,15 +127,11 @@ def joint_distances(a: np.ndarray, b: np.ndarray) -> dict:
     A, B = a[:, cols], b[:, cols]
     frames = ok[:, cols].all(axis=1)
     A, B = A[frames], B[frames]
-    raw = float(np.linalg.norm(A - B, axis=2).mean() * 1000)
+    raw = metrics.joint_error_mm(A, B)
     x, y = A.reshape(-1, 3), B.reshape(-1, 3)
-    mx, my = x.mean(0), y.mean(0)
-    U, S, Vt = np.linalg.svd((x - mx).T @ (y - my))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = U @ D @ Vt
-    s = (S * np.diag(D)).sum() / ((x - mx) ** 2).sum()
-    sim = float(np.linalg.norm(s * (x - mx) @ R + my - y, axis=1).mean() * 1000)
-    pa = float(np.linalg.norm(_procrustes(A, B) - B, axis=2).mean() * 1000)
+    s = metrics.similarity(x, y)[0]
+    sim = float(np.linalg.norm(metrics.similarity_align(x, y) - y, axis=1).mean() * 1000)
+    pa = metrics.joint_error_mm(metrics.procrustes(A, B), B)
     return dict(raw=raw, similarity=sim, pa=pa, scale=float(s))
 
 
@@ -156,11 +148,11 @@ def evaluate(folder: str, prior: str = "grammar", quality: str = "standard") -> 
         except ValueError as e:  # a view that cannot be fitted (say, it never shows the hips)
             failed[p] = str(e)
     ports = [v["port"] for v in views]
-    pair_normals = {f"{a['port']}-{b['port']}": angle(a["normal"], b["normal"])
+    pair_normals = {f"{a['port']}-{b['port']}": metrics.angle_deg(a["normal"], b["normal"])
                     for i, a in enumerate(views) for b in views[i + 1:]}
     pair_motion = {f"{a['port']}-{b['port']}": joint_distances(a["joints"], b["joints"])
                    for i, a in enumerate(views) for b in views[i + 1:]}
-    per_view = {v["port"]: dict(normal_vs_legs=angle(v["normal"], vertical), camera_height=v["camera_height"],
+    per_view = {v["port"]: dict(normal_vs_legs=metrics.angle_deg(v["normal"], vertical), camera_height=v["camera_height"],
                                  to_triangulation=joint_distances(v["joints"], truth), fallbacks=v["fallbacks"],
                                  windows=v["windows"], seconds=v["seconds"], frames_seen=v["frames_seen"],
                                  frames_with_feet=v["frames_with_feet"], normal=v["normal"].tolist())

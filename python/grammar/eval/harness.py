@@ -1,0 +1,82 @@
+"""What the benchmarks on the test split share: their clips (90-frame pieces of the test clips at
+30 Hz) and their command line (`grammar eval NAME`: arguments, clips fitted in parallel with
+progress, PREFIX.json and PREFIX.md written)."""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as futures
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from .. import dataset
+from ..atomic import atomic_write
+
+CLIP = 90
+
+
+def test_clips(data_path: str, every: int = 1, limit: int | None = None) -> list[dict]:
+    """90-frame pieces of the test clips (non-overlapping), every `every`-th, at most `limit`."""
+    data = dataset.read(data_path)
+    pieces = []
+    for i, c in enumerate(data.clips):
+        if c.split != "test" or c.frames < CLIP:
+            continue
+        a = data.clip_arrays(i)
+        for s in range(0, c.frames - CLIP + 1, CLIP):
+            pieces.append(dict(name=f"{c.name}@{s}", joints=a["joints"][s:s + CLIP].astype(np.float64),
+                               contacts=a["contacts"][s:s + CLIP].astype(np.float64)))
+    pieces = pieces[::every]
+    return pieces[:limit] if limit else pieces
+
+
+def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=None) -> int:
+    """The command line of a benchmark on the test clips (`grammar eval NAME`): its arguments, the
+    clips fitted in parallel by fit_one((piece, seed, options)) with progress on stderr (plus
+    describe(clip result) where given), and PREFIX.json (summary and clips) and PREFIX.md."""
+    p = argparse.ArgumentParser(prog=f"grammar eval {name}", description=doc.split("\n\n")[0])
+    p.add_argument("--data", default="build/data/motion_v1.grmd", help="data set (grammar data build)")
+    p.add_argument("--out", default=f"build/eval_{name}", help="output prefix: PREFIX.json and PREFIX.md")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (clip k gets seed + k)")
+    p.add_argument("--every", type=int, default=1, help="use every N-th clip (1: all)")
+    p.add_argument("--max-clips", type=int, default=None)
+    p.add_argument("--jobs", type=int, default=2, help="clips fitted in parallel, one thread each")
+    p.add_argument("--iterations", type=int, default=None, help="L-BFGS iterations of the full stage")
+    p.add_argument("--window", type=int, default=None, help="frames per rollout window (default: the fit's)")
+    p.add_argument("--overlap", type=int, default=None, help="frames shared by neighbouring windows")
+    a = p.parse_args(argv)
+    if not os.path.exists(a.data):
+        print(f"grammar eval {name}: {a.data} not found (run `grammar data build` first)", file=sys.stderr)
+        return 2
+    pieces = test_clips(a.data, a.every, a.max_clips)
+    if not pieces:
+        print(f"grammar eval {name}: no test clips of {CLIP} frames", file=sys.stderr)
+        return 2
+    options = {k: v for k, v in (("iterations", a.iterations), ("window", a.window), ("overlap", a.overlap))
+               if v is not None}
+    jobs = [(piece, a.seed + k, options) for k, piece in enumerate(pieces)]
+    t0 = time.time()
+    per_clip = []
+    with futures.ProcessPoolExecutor(max_workers=max(1, a.jobs)) as pool:
+        for k, r in enumerate(pool.map(fit_one, jobs)):
+            per_clip.append(r)
+            if describe or (k + 1) % 10 == 0 or k + 1 == len(jobs):
+                el = time.time() - t0
+                print(f"eval {name}: {k + 1}/{len(jobs)} clips, {el:.0f} s, eta "
+                      f"{el / (k + 1) * (len(jobs) - k - 1):.0f} s" + (f" | {describe(r)}" if describe else ""),
+                      file=sys.stderr, flush=True)
+    s = summarise(per_clip)
+    s["command"] = f"grammar eval {name} " + " ".join(sys.argv[1:] if argv is None else argv)
+    s["seconds"] = time.time() - t0
+    write_results(a.out, dict(summary=s, clips=per_clip), markdown(s))
+    return 0
+
+
+def write_results(prefix: str, record: dict, md: str) -> None:
+    """PREFIX.json and PREFIX.md, and the Markdown on stdout."""
+    atomic_write(prefix + ".json", lambda f: json.dump(record, f, indent=1), mode="w")
+    atomic_write(prefix + ".md", lambda f: f.write(md), mode="w")
+    print(md)
