@@ -170,11 +170,12 @@ def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: 
 
     ground: the known plane n.p + d = 0 (default z = 0), or "estimate" for a level floor found
     under the track (estimate_ground). prior: "grammar" (the ground-aware prior), "humor" (the
-    baseline) or "none" (the initialiser alone). seed: the fit is deterministic; the seed is
-    recorded for the command line's sake. quality: a preset of QUALITY; options: FitOptions fields
-    laid over it (window, overlap, iterations, warmup_frames, warmup_iterations, batch_windows,
-    weights={...}, init={...}). Raises ValueError with what is wrong for bad input."""
-    del seed
+    baseline) or "none" (the initialiser alone). seed: the fit is deterministic; the seed (a whole
+    number, or None) is recorded in the result (FitResult.seed, the file's `seed`). quality: a
+    preset of QUALITY; options: FitOptions fields laid over it (window, overlap, iterations,
+    warmup_frames, warmup_iterations, batch_windows, weights={...}, init={...}). Raises
+    ValueError with what is wrong for bad input."""
+    seed = _check_seed(seed)
     a = limits.check_joints(joints)
     fps = limits.check_fps(fps)
     limits.check_frames(len(a), "joints")
@@ -186,7 +187,16 @@ def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: 
     track = a if abs(fps - FIT_RATE) < 1e-9 or T_in < 2 else _resample_track(a, fps)
 
     r = _native.fit_joints3d(model, pose, track, g, options, _native_callback(progress, cancel))
-    return _result(r, fps, T_in, resampled=track is not a, ground=g, prior=prior)
+    return _result(r, fps, T_in, resampled=track is not a, ground=g, prior=prior, seed=seed)
+
+
+def _check_seed(seed) -> int | None:
+    """The seed to record: None or a whole number (ValueError otherwise)."""
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be a whole number, got {seed!r}")
+    return int(seed)
 
 
 def _native_callback(progress, cancel):
@@ -199,7 +209,8 @@ def _native_callback(progress, cancel):
     return callback
 
 
-def _result(r: dict, fps: float, T_in: int, resampled: bool, ground: np.ndarray, prior: str, **camera) -> FitResult:
+def _result(r: dict, fps: float, T_in: int, resampled: bool, ground: np.ndarray, prior: str, seed: int | None,
+            **camera) -> FitResult:
     """A FitResult at the input's rate and length from a native fit's dict (at 30 Hz)."""
     clip, init = r["clip"], r["init_clip"]
     contacts = np.asarray(r["contacts"], np.float64)
@@ -225,7 +236,7 @@ def _result(r: dict, fps: float, T_in: int, resampled: bool, ground: np.ndarray,
         initial=fit_length(init.joints), timings=dict(r["timings"], windows=r["windows"], fallbacks=r["fallbacks"],
                                                    body_scale=r["body_scale"]),
         cancelled=bool(r["cancelled"]), window_kept=np.array(r["window_kept"], dtype=bool),
-        window_reason=tuple(r["window_reason"]), **camera)
+        window_reason=tuple(r["window_reason"]), seed=seed, **camera)
 
 
 def check_keypoints2d(points, confidence=None, weights=None):
@@ -290,7 +301,7 @@ def intrinsics_matrix(intrinsics=None, image_size=None) -> np.ndarray:
 def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_size=None,
                     height: float | None = None, prior: str = "grammar", options: dict | None = None,
                     progress: Callable[[dict], object] | None = None, cancel=None, quality: str = "standard",
-                    optimise_ground: bool = True, confidence=None, weights=None) -> FitResult:
+                    optimise_ground: bool = True, confidence=None, weights=None, seed: int | None = 0) -> FitResult:
     """Fits 3D motion, the ground plane and the camera's pose to a 2D keypoint track from a static
     camera (the ground unknown).
 
@@ -302,8 +313,9 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     (options' "init2d" holds the 2D initialiser's fields). optimise_ground False keeps the first
     estimate of the ground. The result is in a world with the ground at z = 0 and the camera
     looking along +y; camera_K, camera_R, camera_t place the camera, ground_camera and
-    initial_ground_camera are the fitted and the first ground in the camera's frame. Raises
-    ValueError."""
+    initial_ground_camera are the fitted and the first ground in the camera's frame. seed as
+    fit_joints3d's (recorded). Raises ValueError."""
+    seed = _check_seed(seed)
     if isinstance(keypoints, Keypoints2D):
         points, conf, w = check_keypoints2d(keypoints.points, keypoints.confidence, keypoints.weights)
         fps = keypoints.fps if fps is None else fps
@@ -329,7 +341,7 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     if resampled:
         points, conf = _resample_keypoints(points, conf, fps)
     r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel))
-    return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior,
+    return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior, seed=seed,
                    camera_K=np.asarray(r["camera_K"]), camera_R=np.asarray(r["camera_R"]),
                    camera_t=np.asarray(r["camera_t"]).reshape(3), ground_camera=np.asarray(r["ground_camera"]),
                    initial_ground_camera=np.asarray(r["initial_ground_camera"]))

@@ -152,7 +152,8 @@ def _cmd_fit(args) -> int:
         say(f"fit: {kp.num_frames} frames of {args.format} keypoints at {kp.fps:g} fps, prior {args.prior}, "
             f"quality {args.quality}")
         result = api.fit_keypoints2d(kp, intrinsics=_numbers(args.intrinsics, 4, "--intrinsics"),
-                                     height=args.height, prior=args.prior, progress=progress, quality=args.quality)
+                                     height=args.height, prior=args.prior, progress=progress, quality=args.quality,
+                                     seed=args.seed)
     else:
         if args.format or args.intrinsics or args.image_size or args.height or args.person is not None:
             raise ValueError("--format, --intrinsics, --image-size, --height and --person are for --keypoints2d")

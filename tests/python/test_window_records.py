@@ -127,6 +127,26 @@ def test_without_a_prior_the_command_line_says_it_was_not_used(walk, tmp_path, c
     assert back.windows == 0 and back.window_reason == ()
 
 
+def test_the_seed_is_recorded_in_the_result_and_its_file(walk, tmp_path):
+    """`grammar fit --seed` is recorded, as the README says: FitResult.seed and the file's `seed`
+    (the fit itself is deterministic); a seed that is not a whole number is refused, in a call
+    and in a file."""
+    src = tmp_path / "in.npz"
+    np.savez(src, joints=walk[:40], fps=30.0)
+    out = tmp_path / "out.npz"
+    assert cli.main(["fit", "--joints3d", str(src), "--prior", "none", "--seed", "7", "--out", str(out), "--quiet"]) == 0
+    with np.load(out) as f:
+        assert int(f["seed"]) == 7
+        fields = {k: f[k] for k in f.files}
+    assert grammar.FitResult.load(str(out)).seed == 7
+    assert grammar.fit_joints3d(walk[:40], 30.0, prior="none").seed == 0
+    with pytest.raises(ValueError, match="seed must be a whole number, got 1.5"):
+        grammar.fit_joints3d(walk[:40], 30.0, prior="none", seed=1.5)
+    np.savez(tmp_path / "bad.npz", **dict(fields, seed=np.float64(0.5)))
+    with pytest.raises(grammar.TrackFormatError, match=r"bad.npz: 'seed' must be a whole number, got 0.5"):
+        grammar.FitResult.load(str(tmp_path / "bad.npz"))
+
+
 def test_cancelled_and_unfitted_windows_say_so(walk):
     stop = threading.Event()
     stop.set()

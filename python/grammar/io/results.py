@@ -17,7 +17,7 @@ RESULT_FIELDS = ("trans", "root_orient", "pose_body", "offsets")
 # Arrays of a track or result file that must hold numbers (checked before any is used).
 NUMERIC_FIELDS = RESULT_FIELDS + ("joints", "fps", "contacts", "interaction", "ground", "initial_joints",
                                   "bone_lengths", "camera_K", "camera_R", "camera_t", "ground_camera",
-                                  "initial_ground_camera")
+                                  "initial_ground_camera", "seed")
 
 
 def read_npz(path: str) -> tuple[dict, float]:
@@ -88,7 +88,8 @@ class FitResult:
     For 2D keypoints also the camera: camera_K (3 x 3 intrinsics), camera_R and camera_t (world to
     camera, OpenCV axes: x right, y down, z forward), `joints_camera` (T x 22 x 3 in its frame), and
     the ground in the camera's frame, fitted (ground_camera) and the initialiser's first estimate
-    (initial_ground_camera), each (nx, ny, nz, d)."""
+    (initial_ground_camera), each (nx, ny, nz, d). seed: the seed the fit was given (the fit is
+    deterministic: it is a record, `grammar fit --seed`), None for files without one."""
     trans: np.ndarray
     root_orient: np.ndarray
     pose_body: np.ndarray
@@ -110,6 +111,7 @@ class FitResult:
     window_reason: tuple | None = None
     ground_camera: np.ndarray | None = None
     initial_ground_camera: np.ndarray | None = None
+    seed: int | None = None
 
     @property
     def num_frames(self) -> int:
@@ -201,7 +203,7 @@ class FitResult:
                    interaction=interaction, ground=ground, offsets=offsets, bone_lengths=np.linalg.norm(offsets, axis=1),
                    fps=float(fps), prior=prior, initial=initial, timings={},
                    cancelled=bool(data["cancelled"]) if "cancelled" in data else False, **camera,
-                   **_window_records(data))
+                   **_window_records(data), seed=_seed(data))
 
     def save(self, path: str) -> None:
         """Writes the result as .npz with DESIGN.md's fields, atomically (grammar.atomic)."""
@@ -212,6 +214,8 @@ class FitResult:
         for name in ("ground_camera", "initial_ground_camera"):
             if getattr(self, name) is not None:
                 camera[name] = getattr(self, name)
+        if self.seed is not None:
+            camera["seed"] = np.int64(self.seed)
         if self.window_kept is not None:
             camera.update(window_kept=np.asarray(self.window_kept, dtype=bool),
                           window_reason=np.array(list(self.window_reason), dtype=np.str_))
@@ -221,6 +225,16 @@ class FitResult:
                  joint_names=np.array(_native.JOINT_NAMES), contact_joint_names=np.array(
                      [_native.JOINT_NAMES[j] for j in _native.CONTACT_JOINTS]),
                  initial_joints=self.initial, prior=np.array(self.prior), cancelled=np.bool_(self.cancelled)))
+
+
+def _seed(data) -> int | None:
+    """The recorded seed of a result file, checked to be a whole number; None for files without one."""
+    if "seed" not in data:
+        return None
+    seed = limits.number(data["seed"], "'seed'")
+    if not (np.isfinite(seed) and seed == int(seed) and abs(seed) <= limits.MAX_FILE_INTEGER):
+        raise ValueError(f"'seed' must be a whole number, got {seed:g}")
+    return int(seed)
 
 
 def _window_records(data) -> dict:
