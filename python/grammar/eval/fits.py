@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     k = ([i for i, c in enumerate(clips) if c["name"] == a.clip] if a.clip else
          [min(fitted, key=lambda i: clips[i]["min_pelvis"])])
     if not k:
-        print(f"fit_report: clip {a.clip!r} is not in {a.eval}", file=sys.stderr)
+        print(f"grammar.eval.fits: clip {a.clip!r} is not in {a.eval}", file=sys.stderr)
         return 2
     k = k[0]
     pieces = test_clips(a.data, every)
