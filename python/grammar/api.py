@@ -24,8 +24,9 @@ from .io.results import FitResult
 
 FIT_RATE = 30.0
 PRIORS = ("grammar", "humor", "none")
-# FitOptions per quality preset: "draft" is about 4x faster than "standard" and smoother; "high" runs
-# the rollout optimisation twice as long.
+# FitOptions per quality preset: "draft" is about 3x faster than "standard" (bench/quality_speed.py:
+# 3.1x and 3.6x on the example walk, docs/RESULTS.md) and smoother; "high" runs the rollout
+# optimisation twice as long.
 QUALITY = {
     "draft": {"iterations": 60, "warmup_iterations": 10, "init": {"max_iterations": 5}},
     "standard": {},
