@@ -243,6 +243,21 @@ def test_absurd_3d_tracks(joints, part):
         grammar.fit_joints3d(joints, 30.0)
 
 
+def test_bad_tracks_and_keypoint_files_are_file_format_errors_naming_file_and_place(tmp_path):
+    """The README's promise: every bad file is a grammar.FileFormatError naming the file and the
+    line, frame or array at fault; tracks and keypoints raise its subclasses."""
+    csv_path = tmp_path / "bad.csv"
+    csv_path.write_text("\n".join([",".join(["0"] * 66), ",".join(["0"] * 65 + ["x"])]) + "\n")
+    with pytest.raises(grammar.FileFormatError, match=re.escape(f"{csv_path}, line 2, column 66: 'x' is not a number")) as e:
+        grammar.read_track(csv_path)
+    assert isinstance(e.value, grammar.TrackFormatError)
+    kp_path = tmp_path / "bad.json"
+    kp_path.write_text(json.dumps([{"image_id": 0, "keypoints": [1.0] * 50}]))
+    with pytest.raises(grammar.FileFormatError, match=re.escape(f"{kp_path}, frame 0: expected 17 keypoints")) as e:
+        grammar.read_keypoints(kp_path, "coco17")
+    assert isinstance(e.value, grammar.KeypointFormatError)
+
+
 def test_complex_dtype_is_refused_not_cast(tmp_path, recwarn):
     with pytest.raises(ValueError, match=r"joints must hold real numbers, got complex values"):
         grammar.fit_joints3d(standing().astype(np.complex128), 30.0)
