@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from grammar import _native, cli, dataset, evaluate, model_report, train
+from grammar import _native, cli, dataset, model_report, train
+from grammar.eval import evaluate
 from grammar.mocap import convert_bvh
 
 

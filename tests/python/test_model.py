@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 import grammar
-from grammar import _native, cli, dataset, evaluate, model_report, rollout, train
+from grammar import _native, cli, dataset, model_report, rollout, train
+from grammar.eval import evaluate
 from grammar.mocap import convert_bvh
 
 SMALL = dict(train.SIZES["small"], interaction=True)
