@@ -243,6 +243,21 @@ def test_absurd_3d_tracks(joints, part):
         grammar.fit_joints3d(joints, 30.0)
 
 
+def test_bad_tracks_and_keypoint_files_are_file_format_errors_naming_file_and_place(tmp_path):
+    """The README's promise: every bad file is a grammar.FileFormatError naming the file and the
+    line, frame or array at fault; tracks and keypoints raise its subclasses."""
+    csv_path = tmp_path / "bad.csv"
+    csv_path.write_text("\n".join([",".join(["0"] * 66), ",".join(["0"] * 65 + ["x"])]) + "\n")
+    with pytest.raises(grammar.FileFormatError, match=re.escape(f"{csv_path}, line 2, column 66: 'x' is not a number")) as e:
+        grammar.read_track(csv_path)
+    assert isinstance(e.value, grammar.TrackFormatError)
+    kp_path = tmp_path / "bad.json"
+    kp_path.write_text(json.dumps([{"image_id": 0, "keypoints": [1.0] * 50}]))
+    with pytest.raises(grammar.FileFormatError, match=re.escape(f"{kp_path}, frame 0: expected 17 keypoints")) as e:
+        grammar.read_keypoints(kp_path, "coco17")
+    assert isinstance(e.value, grammar.KeypointFormatError)
+
+
 def test_complex_dtype_is_refused_not_cast(tmp_path, recwarn):
     with pytest.raises(ValueError, match=r"joints must hold real numbers, got complex values"):
         grammar.fit_joints3d(standing().astype(np.complex128), 30.0)
@@ -461,7 +476,7 @@ def test_no_npz_loader_runs_pickled_code(tmp_path, capsys):
 
 
 def test_every_np_load_in_the_package_refuses_pickles():
-    sources = list((REPO / "python" / "grammar").glob("*.py")) + list((REPO / "addon").rglob("*.py"))
+    sources = list((REPO / "python" / "grammar").rglob("*.py")) + list((REPO / "addon").rglob("*.py"))
     calls = [(p.name, line) for p in sources for line in p.read_text().splitlines() if "np.load(" in line]
     assert calls, "no np.load found: the check would be vacuous"
     assert all("allow_pickle=False" in line for _, line in calls), calls
