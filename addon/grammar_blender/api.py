@@ -21,7 +21,7 @@ import grammar
 from . import scene as scene_writer
 
 PRIORS = ("grammar", "humor", "none")
-FORMATS = ("joints3d",) + tuple(grammar.keypoints.FORMATS)
+FORMATS = ("joints3d",) + tuple(grammar.io.keypoints.FORMATS)
 GROUNDS = ("known", "estimate")
 QUALITIES = tuple(grammar.QUALITY)
 

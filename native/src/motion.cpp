@@ -151,16 +151,18 @@ MotionClip resample(const MotionClip& clip, double fps, const ResampleOptions& o
   return out;
 }
 
-RowMatrix joint_velocities(const MotionClip& clip) {
-  const int T = clip.num_frames();
-  RowMatrix v = RowMatrix::Zero(T, clip.joints.cols());
+RowMatrix joint_velocities(const RowMatrix& joints, double fps) {
+  const int T = static_cast<int>(joints.rows());
+  RowMatrix v = RowMatrix::Zero(T, joints.cols());
   if (T < 2) return v;
   for (int t = 0; t < T; ++t) {
     const int a = std::max(t - 1, 0), b = std::min(t + 1, T - 1);
-    v.row(t) = (clip.joints.row(b) - clip.joints.row(a)) * (clip.fps / (b - a));
+    v.row(t) = (joints.row(b) - joints.row(a)) * (fps / (b - a));
   }
   return v;
 }
+
+RowMatrix joint_velocities(const MotionClip& clip) { return joint_velocities(clip.joints, clip.fps); }
 
 double estimate_floor(const MotionClip& clip, const FloorOptions& options) {
   const int T = clip.num_frames();
@@ -191,10 +193,15 @@ void shift_vertically(MotionClip& clip, double dz) {
   for (int j = 0; j < kNumJoints; ++j) clip.joints.col(3 * j + 2).array() += dz;
 }
 
-ContactLabels contact_labels(
-    const MotionClip& clip, const ContactOptions& options) {
-  const int T = clip.num_frames();
-  const RowMatrix vel = joint_velocities(clip);
+ContactLabels contact_labels(const MotionClip& clip, const ContactOptions& options) {
+  return contact_labels(clip.joints, clip.fps, options);
+}
+
+ContactLabels contact_labels(const RowMatrix& joints, double fps, const ContactOptions& options) {
+  if (joints.cols() != 3 * kNumJoints)
+    throw InvalidArgument("contact_labels: expected T x 66 joints, got " + std::to_string(joints.cols()) + " columns");
+  const int T = static_cast<int>(joints.rows());
+  const RowMatrix vel = joint_velocities(joints, fps);
   Eigen::Matrix<double, Eigen::Dynamic, kNumContactJoints, Eigen::RowMajor> labels(T, kNumContactJoints);
   for (int c = 0; c < kNumContactJoints; ++c) {
     const int j = kContactJoints[c];
@@ -202,7 +209,7 @@ ContactLabels contact_labels(
                           : (j == kLeftFoot || j == kRightFoot) ? options.toe_height
                                                                  : options.other_height;
     for (int t = 0; t < T; ++t)
-      labels(t, c) = (clip.joints(t, 3 * j + 2) < height && vel.block<1, 3>(t, 3 * j).norm() < options.max_speed) ? 1.0 : 0.0;
+      labels(t, c) = (joints(t, 3 * j + 2) < height && vel.block<1, 3>(t, 3 * j).norm() < options.max_speed) ? 1.0 : 0.0;
   }
   return labels;
 }

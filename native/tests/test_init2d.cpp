@@ -80,7 +80,7 @@ View view(const MotionClip& clip, const Camera& cam, double noise, uint32_t seed
 
 Eigen::VectorXd all_weights() { return Eigen::VectorXd::Ones(22); }
 
-// What a detector gives (grammar.keypoints' OpenPose BODY_25 mapping): no spine or collars; the
+// What a detector gives (grammar.io.keypoints' OpenPose BODY_25 mapping): no spine or collars; the
 // hips, pelvis, neck, head and toes at half weight.
 Eigen::VectorXd detector_weights() {
   Eigen::VectorXd w = Eigen::VectorXd::Ones(22);
@@ -119,7 +119,7 @@ TEST(Camera, DefaultIntrinsicsAndProjection) {
 }
 
 // The walk clip (CMU 01_01) is forward jumps: its accelerations are well beyond the defaults'
-// smoothness, which suit everyday motion (the benchmark's, eval_video.py), so these tests loosen it.
+// smoothness, which suit everyday motion (the benchmark's, eval/video.py), so these tests loosen it.
 Init2DOptions jumping() {
   Init2DOptions o;
   o.translation_smoothness = 0.003;

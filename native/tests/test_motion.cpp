@@ -550,7 +550,10 @@ TEST(ContactLabels, ThresholdsScaleWithFrameRate) {
     for (int t = 0; t < 10; ++t) set_joint(clip, t, kLeftFoot, Vec3(-0.1, 0.004 * t, 0.02));
     const auto labels = contact_labels(clip);
     EXPECT_EQ(labels(5, contact_column(kLeftFoot)), fps == 30.0 ? 1.0 : 0.0) << fps;
+    // The rule on the joints alone (no skeleton: noisy tracks) gives the same labels.
+    EXPECT_EQ(contact_labels(clip.joints, fps), labels) << fps;
   }
+  EXPECT_THROW(contact_labels(RowMatrix::Zero(10, 65), 30.0), InvalidArgument);
 }
 
 // ---------------------------------------------------------------------------------------------

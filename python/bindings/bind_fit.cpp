@@ -81,7 +81,7 @@ ContactCleanupOptions cleanup_from(const py::dict& d) {
 
 }  // namespace
 
-// (0, 1e12]: 1e9 switches the fallback off (grammar.fit_report --no-fallback); 1e-9 forces it.
+// (0, 1e12]: 1e9 switches the fallback off (grammar.eval.fits --no-fallback); 1e-9 forces it.
 constexpr Range kFallbackRatio{0.0, 1e12, true};
 
 FitOptions py_convert::fit_options_from(const py::dict& d, const FitOptions& base) {

@@ -72,6 +72,21 @@ void wrap_motion(py::module_& m) {
       py::arg("dz"), "A copy of the clip moved up by dz metres.");
   m.def("contact_labels", [](const MotionClip& c) { return Eigen::MatrixXd(contact_labels(c)); }, py::arg("clip"),
         "Contact labels (T x 9) for the contact joints, floor at z = 0, at the clip's own rate.");
+  {
+    const ContactOptions c;  // contact_labels' rule, for metrics that must use the same thresholds
+    py::dict d;
+    d["max_speed"] = c.max_speed;
+    d["toe_height"] = c.toe_height;
+    d["other_height"] = c.other_height;
+    d["pelvis_height"] = c.pelvis_height;
+    m.attr("CONTACT_OPTIONS") = d;
+  }
+  m.def("joint_contact_labels", [](const Array& joints, double fps) {
+    if (joints.ndim() != 3 || joints.shape(1) != kNumJoints || joints.shape(2) != 3)
+      throw InvalidArgument("joint_contact_labels: expected T x 22 x 3 joints, got " + shape_string(joints));
+    return Eigen::MatrixXd(contact_labels(to_rows(joints), fps));
+  }, py::arg("joints"), py::arg("fps"),
+        "contact_labels' rule on joints alone (T x 22 x 3, need not lie on a skeleton), floor at z = 0.");
   m.def("joint_velocities",
         [](const MotionClip& c) { return from_rows(joint_velocities(c), {c.num_frames(), kNumJoints, 3}); },
         py::arg("clip"), "Joint velocities (T x 22 x 3, m/s), central differences.");

@@ -237,7 +237,10 @@ def _result(r: dict, fps: float, T_in: int, resampled: bool, ground: np.ndarray,
         initial=fit_length(init.joints), timings=dict(r["timings"], windows=r["windows"], fallbacks=r["fallbacks"],
                                                    body_scale=r["body_scale"]),
         cancelled=bool(r["cancelled"]), window_kept=np.array(r["window_kept"], dtype=bool),
-        window_reason=tuple(r["window_reason"]), seed=seed, **camera)
+        window_reason=tuple(r["window_reason"]), window_termination=tuple(r["window_termination"]),
+        window_iterations=np.array(r["window_iterations"], dtype=np.int64),
+        window_initial_cost=np.array(r["window_initial_cost"], dtype=np.float64),
+        window_final_cost=np.array(r["window_final_cost"], dtype=np.float64), seed=seed, **camera)
 
 
 def check_keypoints2d(points, confidence=None, weights=None):

@@ -21,7 +21,7 @@ struct Init2DOptions {
   double pose_prior_weight = 1.0;        // on the pose prior's negative log-likelihood
   // Sigmas of the root's and every rotation's acceleration. Pixels leave depth free, so these
   // are tight: at 0.01 m and 0.05 rad the legs swing in depth from frame to frame (joint
-  // accelerations 10x the truth's on the benchmark clips, eval_video.py).
+  // accelerations 10x the truth's on the benchmark clips, eval/video.py).
   double translation_smoothness = 0.001;  // m per frame^2
   double rotation_smoothness = 0.005;     // rad per frame^2
   double height = 0.0;                   // m: the person's height; 0 keeps the mean skeleton's

@@ -94,9 +94,12 @@ struct ContactOptions {
 // Contact labels (T x 9, 0 or 1, kContactJoints order) for a clip whose floor is z = 0,
 // computed at the clip's own rate.
 ContactLabels contact_labels(const MotionClip& clip, const ContactOptions& options = {});
+// The same rule on joints alone (T x 66 at fps), which need not lie on a skeleton (noisy tracks).
+ContactLabels contact_labels(const RowMatrix& joints, double fps, const ContactOptions& options = {});
 
 // Joint velocities by central differences (one-sided at the ends), T x 66, m/s.
 RowMatrix joint_velocities(const MotionClip& clip);
+RowMatrix joint_velocities(const RowMatrix& joints, double fps);
 
 // Gaussian smoothing over time (sigma in frames): trans linearly, rotations as sign-aligned
 // quaternions; joints by FK.

@@ -17,10 +17,11 @@ import numpy as np
 
 from .. import _native, dataset, train
 from ..atomic import atomic_write
-from ..rollout import WorldFrames, rollout
+from ..rollout import LAYOUT, WorldFrames, rollout
 
 FOOT = [7, 8, 10, 11]                        # ankles, toes (SMPL "foot")
-FOOT_HEIGHT = np.array([0.08, 0.08, 0.06, 0.06])  # contact heights of contact_labels (m)
+_CONTACT = _native.CONTACT_OPTIONS           # contact_labels' heights (m): ankles, then toes
+FOOT_HEIGHT = np.array([_CONTACT["other_height"]] * 2 + [_CONTACT["toe_height"]] * 2)
 FEET_IN_CONTACTS = [3, 4, 5, 6]              # ankles and toes among the 9 contact joints
 
 
@@ -42,15 +43,18 @@ def one_step(model, s: _native.TransitionSet, n: int = 20000) -> dict:
     out = model.decode(z, t["x_prev"], t["g_prev"] if gi else None)
     x, y = out["x"], t["x_next"]
     B = len(x)
-    rot = lambda v: v[:, 18:207].reshape(B, 21, 3, 3)
+    rot = lambda v: v[:, LAYOUT["local_rotations"]].reshape(B, 21, 3, 3)
+    root = lambda v: v[:, LAYOUT["root"]].reshape(B, 3, 3)
+    error_cm = lambda part: 100 * np.linalg.norm((x[:, LAYOUT[part]] - y[:, LAYOUT[part]]).reshape(B, 22, 3),
+                                                 axis=2).mean()
     g, gt = out["g"].reshape(B, 22, 2), t["g_next"].reshape(B, 22, 2)
     c = out["contact_logits"] > 0
     return dict(
-        trans_cm=100 * np.linalg.norm(x[:, :3] - y[:, :3], axis=1).mean(),
-        root_orientation_deg=_angle_deg(x[:, 6:15].reshape(B, 3, 3), y[:, 6:15].reshape(B, 3, 3)).mean(),
+        trans_cm=100 * np.linalg.norm(x[:, LAYOUT["trans"]] - y[:, LAYOUT["trans"]], axis=1).mean(),
+        root_orientation_deg=_angle_deg(root(x), root(y)).mean(),
         joint_rotations_deg=_angle_deg(rot(x), rot(y)).mean(),
-        joints_cm=100 * np.linalg.norm((x[:, 207:273] - y[:, 207:273]).reshape(B, 22, 3), axis=2).mean(),
-        joint_velocities_cm_s=100 * np.linalg.norm((x[:, 273:] - y[:, 273:]).reshape(B, 22, 3), axis=2).mean(),
+        joints_cm=error_cm("joints"),
+        joint_velocities_cm_s=error_cm("joint_velocities"),
         ground_distance_cm=100 * np.abs(g[..., 0] - gt[..., 0]).mean(),
         ground_velocity_cm_s=100 * np.abs(g[..., 1] - gt[..., 1]).mean(),
         contact_accuracy_feet=(c[:, FEET_IN_CONTACTS] == (t["contacts"][:, FEET_IN_CONTACTS] > 0.5)).mean(),
@@ -64,7 +68,7 @@ def _chain_truth(next_states: np.ndarray) -> np.ndarray:
     joints = np.zeros((B, T, 22, 3))
     for t in range(T):
         xs = next_states[:, t]
-        joints[:, t] = world.points(xs[:, 207:273].reshape(B, 22, 3))
+        joints[:, t] = world.points(xs[:, LAYOUT["joints"]].reshape(B, 22, 3))
         _, yaw, origin = _native.recanonicalize(xs)
         world.advance(yaw, origin)
     return joints
@@ -99,7 +103,7 @@ def rollouts(model, s: _native.TransitionSet, steps: int = 30, n: int = 256, see
     truth_g = np.stack([q["g_next"] for q in seq], axis=1)
     labels = np.stack([q["contacts"] for q in seq], axis=1) > 0.5
     gi = model.config["interaction"]
-    truth = np.concatenate([t0["x_prev"][:, None, 207:273].reshape(-1, 1, 22, 3), _chain_truth(truth_next)], axis=1)
+    truth = np.concatenate([t0["x_prev"][:, None, LAYOUT["joints"]].reshape(-1, 1, 22, 3), _chain_truth(truth_next)], axis=1)
     out = {"truth": plausibility(truth, t0["offsets"])}
     for mode in ("posterior", "prior"):
         r = rollout(model, t0["x_prev"], t0["g_prev"] if gi else None, steps, seed=seed, mode=mode,

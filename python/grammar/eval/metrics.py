@@ -100,14 +100,6 @@ def contact_accuracy(contacts: np.ndarray | None, labels: np.ndarray) -> float |
 
 def contact_labels(joints: np.ndarray, fps: float = 30.0) -> np.ndarray:
     """The data set's contact labels (T x 9, 0 or 1) of joints (T x 22 x 3, finite) that need not
-    lie on a skeleton, such as noisy input: the native rule (_native.contact_labels, motion.h's
-    ContactOptions: slow and near the floor, per joint). That rule takes a MotionClip and looks
-    at each contact joint's own track alone, so each track goes in as a clip whose bones all have
-    length zero (every joint at its pelvis, trans) and its own column comes out."""
-    T = len(joints)
-    offsets, rotations = np.zeros((22, 3)), np.zeros((T, 22, 3))
-    labels = np.empty((T, len(_native.CONTACT_JOINTS)))
-    for c, j in enumerate(_native.CONTACT_JOINTS):
-        clip = _native.MotionClip(fps, offsets, np.ascontiguousarray(joints[:, j]), rotations)
-        labels[:, c] = np.asarray(_native.contact_labels(clip))[:, c]
-    return labels
+    lie on a skeleton, such as noisy input: the native rule (motion.h's ContactOptions: slow and
+    near the floor, per joint)."""
+    return np.asarray(_native.joint_contact_labels(np.ascontiguousarray(joints, np.float64), fps))

@@ -17,7 +17,10 @@ RESULT_FIELDS = ("trans", "root_orient", "pose_body", "offsets")
 # Arrays of a track or result file that must hold numbers (checked before any is used).
 NUMERIC_FIELDS = RESULT_FIELDS + ("joints", "fps", "contacts", "interaction", "ground", "initial_joints",
                                   "bone_lengths", "camera_K", "camera_R", "camera_t", "ground_camera",
-                                  "initial_ground_camera", "seed")
+                                  "initial_ground_camera", "seed", "window_iterations", "window_initial_cost",
+                                  "window_final_cost")
+# The solver's summary per rollout window (FitSummary in fit.h), saved where the fit gave one.
+SOLVER_FIELDS = ("window_termination", "window_iterations", "window_initial_cost", "window_final_cost")
 
 
 def read_npz(path: str) -> tuple[dict, float]:
@@ -84,7 +87,11 @@ class FitResult:
     initialiser's", "non-finite rollout", "cancelled", "not fitted") say per rollout window
     whether the prior's rollout was kept or the initialiser's motion stands in its place, and
     why; both are empty when no prior was used and None for result files that predate them.
-    prior_kept counts the kept windows and prior_summary() says it in a line.
+    prior_kept counts the kept windows and prior_summary() says it in a line. The solver's summary
+    of each window (its batch's, as windows are solved together): window_termination (Ceres's
+    termination type and message), window_iterations (L-BFGS iterations over all stages), and
+    window_initial_cost, window_final_cost (the window's own loss before and after); None where
+    no prior was used or the file predates them.
     For 2D keypoints also the camera: camera_K (3 x 3 intrinsics), camera_R and camera_t (world to
     camera, OpenCV axes: x right, y down, z forward), `joints_camera` (T x 22 x 3 in its frame), and
     the ground in the camera's frame, fitted (ground_camera) and the initialiser's first estimate
@@ -112,6 +119,10 @@ class FitResult:
     ground_camera: np.ndarray | None = None
     initial_ground_camera: np.ndarray | None = None
     seed: int | None = None
+    window_termination: tuple | None = None
+    window_iterations: np.ndarray | None = None
+    window_initial_cost: np.ndarray | None = None
+    window_final_cost: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -203,7 +214,7 @@ class FitResult:
                    interaction=interaction, ground=ground, offsets=offsets, bone_lengths=np.linalg.norm(offsets, axis=1),
                    fps=float(fps), prior=prior, initial=initial, timings={},
                    cancelled=bool(data["cancelled"]) if "cancelled" in data else False, **camera,
-                   **_window_records(data), seed=_seed(data))
+                   **_window_records(data), **_solver_records(data), seed=_seed(data))
 
     def save(self, path: str) -> None:
         """Writes the result as .npz with DESIGN.md's fields, atomically (grammar.atomic)."""
@@ -219,6 +230,11 @@ class FitResult:
         if self.window_kept is not None:
             camera.update(window_kept=np.asarray(self.window_kept, dtype=bool),
                           window_reason=np.array(list(self.window_reason), dtype=np.str_))
+        if self.window_termination is not None:
+            camera.update(window_termination=np.array(list(self.window_termination), dtype=np.str_),
+                          window_iterations=np.asarray(self.window_iterations, dtype=np.int64),
+                          window_initial_cost=np.asarray(self.window_initial_cost, dtype=np.float64),
+                          window_final_cost=np.asarray(self.window_final_cost, dtype=np.float64))
         atomic_write(path, lambda f: np.savez(f, **camera, trans=self.trans, root_orient=self.root_orient, pose_body=self.pose_body, joints=self.joints,
                  contacts=self.contacts, interaction=self.interaction, ground=self.ground,
                  bone_lengths=self.bone_lengths, offsets=self.offsets, fps=np.float64(self.fps),
@@ -252,3 +268,22 @@ def _window_records(data) -> dict:
     return dict(window_kept=kept, window_reason=tuple(str(r) for r in reason))
 
 
+def _solver_records(data) -> dict:
+    """The solver's summary per window (SOLVER_FIELDS) of a result file, checked; none for files
+    without them."""
+    present = [name for name in SOLVER_FIELDS if name in data]
+    if not present:
+        return {}
+    if len(present) != len(SOLVER_FIELDS):
+        raise ValueError(f"a result file needs all of {', '.join(SOLVER_FIELDS)}, or none")
+    termination = np.asarray(data["window_termination"])
+    if termination.ndim != 1 or termination.dtype.kind != "U":
+        raise ValueError(f"'window_termination' must be one string per window, got {termination.dtype} "
+                         f"of shape {termination.shape}")
+    out = dict(window_termination=tuple(str(t) for t in termination))
+    for name in SOLVER_FIELDS[1:]:
+        a = np.asarray(data[name])
+        if a.shape != termination.shape:
+            raise ValueError(f"{name!r} must be one number per window ({len(termination)}), got shape {a.shape}")
+        out[name] = a.astype(np.int64 if name == "window_iterations" else np.float64)
+    return out
