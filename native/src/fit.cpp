@@ -327,6 +327,24 @@ Eigen::Isometry3d accept_camera(const Camera& fitted, const std::vector<WindowRe
   return before.inverse() * after;
 }
 
+// Records each window's report in result; a window that did not stand gets the initialiser's
+// motion (and contacts from it) in place of its rollout, one that stands is moved by to_kept.
+void settle_windows(const Batch& batch, const std::vector<WindowReport>& reports, const MotionClip& init,
+                    const std::vector<int>& starts, int W, const Eigen::Isometry3d& to_kept,
+                    std::vector<MotionClip>* clips, std::vector<RowMatrix>* contacts, FitResult* result) {
+  for (int i = 0; i < batch.size(); ++i) {
+    const int k = batch.first + i;
+    result->window_reports.push_back(reports[i]);
+    if (!reports[i].kept()) {
+      (*clips)[i] = slice(init, starts[k], starts[k] + W);
+      (*contacts)[i] = heuristic_contacts((*clips)[i]);
+      ++result->fallbacks;
+    } else if (!to_kept.isApprox(Eigen::Isometry3d::Identity())) {
+      (*clips)[i] = moved((*clips)[i], to_kept);
+    }
+  }
+}
+
 }  // namespace
 
 void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, MotionClip* init,
@@ -388,19 +406,11 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
     const Eigen::Isometry3d to_kept = optimise_camera ? accept_camera(fitted_camera, reports, data, init)
                                                       : Eigen::Isometry3d::Identity();
     for (int i = 0; i < batch.size(); ++i) {
-      const int k = batch.first + i;
       reports[i].summary = solved;
       reports[i].summary.initial_cost = initial_costs[i];
       reports[i].summary.final_cost = final_costs[i];
-      result->window_reports.push_back(reports[i]);
-      if (!reports[i].kept()) {
-        clips[i] = slice(*init, starts[k], starts[k] + W);
-        contacts[i] = heuristic_contacts(clips[i]);
-        ++result->fallbacks;
-      } else if (!to_kept.isApprox(Eigen::Isometry3d::Identity())) {
-        clips[i] = moved(clips[i], to_kept);
-      }
     }
+    settle_windows(batch, reports, *init, starts, W, to_kept, &clips, &contacts, result);
     for (auto& c : clips) window_clips.push_back(std::move(c));
     for (auto& c : contacts) window_contacts.push_back(std::move(c));
     result->timings.forward += objective.timings().forward;

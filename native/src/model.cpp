@@ -647,13 +647,13 @@ void recanonicalize(Matrix* x, std::vector<Mat3>* yaw, std::vector<Vec3>* origin
   if (yaw) yaw->resize(B);
   if (origin) origin->resize(B);
   for (Eigen::Index b = 0; b < B; ++b) {
-    double in[kMotionStateSize], out[kMotionStateSize], psi;
-    Vec3 o;
+    double in[kMotionStateSize], out[kMotionStateSize];
     for (int k = 0; k < kMotionStateSize; ++k) in[k] = (*x)(k, b);
-    canonicalize_state(in, out, &psi, &o);
+    const CanonicalFrame c = canonical_frame(read_matrix(in + kXRoot), read3(in + kXTrans));
+    state_in_frame(in, c, out);
     for (int k = 0; k < kMotionStateSize; ++k) (*x)(k, b) = static_cast<Scalar>(out[k]);
-    if (yaw) (*yaw)[b] = rot_z(psi);
-    if (origin) (*origin)[b] = o;
+    if (yaw) (*yaw)[b] = c.yaw;
+    if (origin) (*origin)[b] = c.origin;
   }
 }
 
