@@ -4,8 +4,10 @@
 # schedule and seeds, side by side with one thread each (two cores):
 #   stage 1: 100 epochs from scratch, 10-step rollouts, into build/robust1/;
 #   stage 2: 25 epochs of fine-tuning on 30-step rollouts, into build/robust/.
-# Each epoch draws its augmented clips anew (about 12 s on one core), so this takes about 1.3 times
-# train_models.sh: under the 3 hours per model allowed. Resumable across sessions: run it again
+# Each epoch draws its augmented clips anew (7 s) and holds 1.24x the transitions (CMU counted 5
+# times). On a 2-core 2.0 GHz Xeon an epoch took 190 s (GraMMaR) and 165 s (baseline) side by side,
+# so stage 1 is about 5 h of wall time and stage 2 about 1 h more: some 3 h of both cores per model,
+# the budget's limit. Resumable across sessions: run it again
 # and each stage continues from its checkpoint (a finished one trains nothing more). When both are done,
 # compare with python -m grammar.source_report and grammar eval noisy before copying into models/.
 # GRAMMAR=PATH picks the grammar command, e.g. a venv's with a build tuned to this CPU (pip install .

@@ -13,7 +13,7 @@ CanonicalFrame canonical_frame(const Mat3& root_orientation, const Vec3& trans) 
   const Vec3 forward = root_orientation.col(1);
   CanonicalFrame c;
   c.angle = std::atan2(-forward.x(), forward.y());
-  c.yaw = Eigen::AngleAxisd(c.angle, Vec3::UnitZ()).toRotationMatrix();
+  c.yaw = rot_z(c.angle);
   c.origin = Vec3(trans.x(), trans.y(), 0.0);
   return c;
 }
@@ -34,10 +34,7 @@ void state_in_frame(const double* x_in, const CanonicalFrame& c, double* x) {
 }
 
 void canonicalize_state(const double* x_hat, double* x, double* psi, Vec3* origin) {
-  CanonicalFrame c = canonical_frame(read_matrix(x_hat + kXRoot), read3(x_hat + kXTrans));
-  // rot_z, as its backward pass differentiates it: its (2, 2) entry is exactly 1, where
-  // AngleAxis's (1 - cos) + cos can be 1 ulp off (state.h).
-  c.yaw = rot_z(c.angle);
+  const CanonicalFrame c = canonical_frame(read_matrix(x_hat + kXRoot), read3(x_hat + kXTrans));
   state_in_frame(x_hat, c, x);
   *psi = c.angle;
   *origin = c.origin;

@@ -34,13 +34,9 @@ inline void write_matrix(const Mat3& R, double* x) {
 }
 
 // Rotation about z taking the world into the canonical frame of a root orientation and position.
-// canonical_frame builds yaw with Eigen's AngleAxis, as the training states were built;
-// canonicalize_state with rot_z (rotation.h), as the fits were tuned. The two differ at most in
-// their (2, 2) entry, by 1 ulp; they become one with the next retraining, which changes every
-// fitted number anyway (to keep them apart keeps the evaluations' numbers to the digit).
 struct CanonicalFrame {
   double angle = 0.0;               // the yaw, radians about z
-  Mat3 yaw = Mat3::Identity();      // world-from-canonical rotation about z by angle
+  Mat3 yaw = Mat3::Identity();      // world-from-canonical rotation about z: rot_z(angle)
   Vec3 origin = Vec3::Zero();       // (pelvis x, pelvis y, 0)
 };
 CanonicalFrame canonical_frame(const Mat3& root_orientation, const Vec3& trans);
