@@ -84,9 +84,18 @@ def test_a_model_with_garbage_weights_is_refused_with_the_file_named(walk, tmp_p
     assert grammar.fit_joints3d(walk[:30], 30.0, prior="humor", options=QUICK).windows == 1  # the others still fit
 
 
-def test_a_normal_fit_reports_kept_windows_consistent_with_its_fallbacks(walk, check_window_records):
+def test_a_normal_fit_reports_kept_windows_consistent_with_its_fallbacks(walk, check_window_records, tmp_path):
     r = grammar.fit_joints3d(walk[100:350], 30.0, options=QUICK)  # windows start at 0, 80 and 160
     check_window_records(r, windows=3)
+    # The solver's summary per window: one batch of 3, so they share termination and iterations;
+    # L-BFGS lowers the batch's loss, the sum of the windows' (one window alone may rise a little).
+    assert len(set(r.window_termination)) == 1 and ":" in r.window_termination[0], r.window_termination
+    assert r.window_iterations.tolist() == [r.window_iterations[0]] * 3 and r.window_iterations[0] > 0
+    assert r.window_final_cost.sum() < r.window_initial_cost.sum(), (r.window_initial_cost, r.window_final_cost)
+    r.save(str(tmp_path / "fit.npz"))
+    back = grammar.FitResult.load(str(tmp_path / "fit.npz"))
+    assert back.window_termination == r.window_termination
+    np.testing.assert_array_equal(back.window_final_cost, r.window_final_cost)
 
 
 def test_a_forced_fallback_is_reported_in_the_result_the_file_and_the_command_line(walk, tmp_path, monkeypatch,
