@@ -143,16 +143,7 @@ void check_objective_gradient(bool interaction, bool keypoints = false) {
 
   // The check catches a missing term: the analytic gradient of the objective without it, against
   // the differences of the objective with it, must fail by far.
-  const std::vector<std::pair<const char*, double FitWeights::*>> all_terms = {
-      {"data", &FitWeights::data},
-      {"motion_prior", &FitWeights::motion_prior},
-      {"initial_prior", &FitWeights::initial_prior},
-      {"joint_consistency", &FitWeights::joint_consistency},
-      {"bone_length", &FitWeights::bone_length},
-      {"contact_velocity", &FitWeights::contact_velocity},
-      {"contact_height", &FitWeights::contact_height},
-      {"prior_consistency", &FitWeights::prior_consistency}};
-  for (const auto& [name, term] : all_terms) {
+  for (const auto& [name, term] : kFitWeightFields) {
     if (!interaction && term == &FitWeights::prior_consistency) continue;  // the baseline has no g
     FitWeights without = w;
     without.*term = 0.0;

@@ -69,11 +69,9 @@ def source_sets(data_path: str, normalise_size: bool = True, canonical_skeleton:
     data = dataset.read(data_path)
     mean = np.asarray(_native.mean_skeleton(api.load_prior("none")[1]))
     leg = _native.leg_length(mean)
-    canonical = {None: None, "mean": mean}.get(canonical_skeleton)
-    if canonical_skeleton == "training":
-        canonical = training_skeleton(data)
-    elif canonical_skeleton not in (None, "mean"):
+    if canonical_skeleton not in (None, "mean", "training"):
         raise ValueError(f"canonical_skeleton must be 'mean' or 'training', not {canonical_skeleton!r}")
+    canonical = training_skeleton(data) if canonical_skeleton == "training" else mean if canonical_skeleton else None
     sets = {}
     for label, collection, split in SOURCES:
         s = _native.TransitionSet()
