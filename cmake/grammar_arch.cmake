@@ -35,3 +35,8 @@ endif()
 # inline function), so memory that one side allocated can be freed by the other: a fit with Ceres's
 # EIGEN_SPARSE solver aborted with "double free or corruption". One alignment on both sides.
 add_compile_definitions(EIGEN_MAX_ALIGN_BYTES=16)
+# No contraction of a * b + c into one FMA by the compiler: under gnu++17 GCC contracts wherever it
+# sees both operations, so a float depended on which function got inlined where. Moving code
+# between files (issue 16) changed the last bit of the root's gradient, and the fits 0.1 mm. Eigen's
+# own kernels still use FMA explicitly (pmadd), the same wherever they are inlined.
+add_compile_options(-ffp-contract=off)
