@@ -347,7 +347,7 @@ void settle_windows(const Batch& batch, const std::vector<WindowReport>& reports
 
 }  // namespace
 
-void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, MotionClip* init,
+void fit_windows(const MotionModel* model, const PosePrior& prior, WindowData* data, MotionClip* init,
                  const FitOptions& options, const FitCallback& callback, FitResult* result) {
   const bool keypoints = data->points.size() > 0;
   const int T = init->num_frames();
@@ -383,10 +383,16 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
     // A few windows are a chain of matrix-vector products: a second thread only waits (and
     // slows everything down whenever another process wants the core).
     const ScopedThreads threads(batch.size() < 8 ? 1 : Eigen::nbThreads());
-    RolloutObjective objective(model, prior, batch.joints, options.weights, single);
+    RolloutObjective objective(model, prior, batch.joints, options.weights, single && options.single_window_bones);
     // The camera is fitted with the first batch and held for the others.
     const bool optimise_camera = keypoints && data->optimise_camera && batch.index == 0;
-    if (keypoints) objective.set_keypoints(batch.points, batch.weights, data->camera, data->pixel_sigma, optimise_camera);
+    const Keypoints2DTerm* keypoint_term = nullptr;
+    if (keypoints) {
+      auto term = std::make_unique<Keypoints2DTerm>(batch.points, batch.weights, data->camera, data->pixel_sigma,
+                                                    optimise_camera);
+      keypoint_term = term.get();
+      objective.set_data_term(std::move(term));
+    }
     Eigen::VectorXd params = objective.initial_parameters(batch.starts);
     const std::vector<double> initial_costs = objective.window_costs(params.data());
     bool cancelled = false;
@@ -400,7 +406,8 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
     std::vector<MotionClip> clips;
     std::vector<RowMatrix> contacts;
     objective.motions(params.data(), &clips, &contacts);
-    const Camera fitted_camera = optimise_camera ? objective.camera(params.data()) : data->camera;
+    const Camera fitted_camera =
+        optimise_camera ? keypoint_term->camera(objective.data_parameters(params.data())) : data->camera;
     std::vector<WindowReport> reports =
         judge_windows(batch, clips, contacts, *init, *data, fitted_camera, starts, W, options.fallback_ratio);
     const Eigen::Isometry3d to_kept = optimise_camera ? accept_camera(fitted_camera, reports, data, init)
@@ -432,7 +439,7 @@ void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, M
 
 using namespace fit_internal;
 
-FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatrix& observed, const Plane& ground,
+FitResult fit_joints3d(const MotionModel* model, const PosePrior& prior, const RowMatrix& observed, const Plane& ground,
                        const FitOptions& options, const FitCallback& callback) {
   const auto start = Clock::now();
   if (observed.cols() != 3 * kNumJoints)

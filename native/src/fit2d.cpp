@@ -139,7 +139,7 @@ Plane ground_in_camera(const Camera& c) {
 
 }  // namespace
 
-Fit2DResult fit_keypoints2d(MotionModel* model, const PosePrior& prior, const RowMatrix& points,
+Fit2DResult fit_keypoints2d(const MotionModel* model, const PosePrior& prior, const RowMatrix& points,
                             const RowMatrix& confidence, const Eigen::VectorXd& weights, const Mat3& K,
                             const Fit2DOptions& options, const FitCallback& callback) {
   const auto start = Clock::now();

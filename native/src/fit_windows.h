@@ -35,18 +35,18 @@ struct WindowData {
   RowMatrix points, weights;  // 2D data: T x 44 pixels and T x 22 weights; empty for 3D data
   Camera camera;              // 2D data: world to camera; the fitted one on return
   double pixel_sigma = 100.0;
-  bool optimise_camera = false;  // the camera's tilt and height (RolloutObjective::set_keypoints)
+  bool optimise_camera = false;  // the camera's tilt and height (Keypoints2DTerm, data_term.h)
 };
 
 // Fits the rollout to data starting from init (the initialiser's motion in the world; moved with
 // the camera when that is optimised) and fills result's clip (cleaned up), contacts, windows,
 // fallbacks, window_reports and timings. With no model, or result->cancelled already set, the
 // clip is init (no windows without a model; with one, every window reports why).
-void fit_windows(MotionModel* model, const PosePrior& prior, WindowData* data, MotionClip* init,
+void fit_windows(const MotionModel* model, const PosePrior& prior, WindowData* data, MotionClip* init,
                  const FitOptions& options, const FitCallback& callback, FitResult* result);
 
 // Throws InvalidArgument saying what is wrong when model (not null) fails check_rollout.
-void check_model(MotionModel* model, const PosePrior& prior);
+void check_model(const MotionModel* model, const PosePrior& prior);
 
 // A motion moved rigidly by A (trans, root orientation and joints; the body is unchanged).
 MotionClip moved(const MotionClip& clip, const Eigen::Isometry3d& A);

@@ -2,50 +2,26 @@
 
 #include <algorithm>
 #include <cmath>
+#include <functional>
 #include <limits>
 #include <string>
 
 #include "grammar/camera.h"
 #include "grammar/errors.h"
+#include "grammar/robust_loss.h"
 #include "init_terms.h"
 
 namespace grammar {
-
-Camera Camera::from_image_size(int width, int height) {
-  if (width < 1 || height < 1)
-    throw InvalidArgument("image size must be positive, got " + std::to_string(width) + " x " + std::to_string(height));
-  Camera c;
-  const double f = std::max(width, height);
-  c.K << f, 0, 0.5 * width, 0, f, 0.5 * height, 0, 0, 1;
-  return c;
-}
-
-Eigen::Vector2d Camera::project(const Vec3& world) const {
-  const Vec3 q = K * (R * world + t);
-  return q.head<2>() / q(2);
-}
-
-Offsets mean_skeleton(const PosePrior& prior) {
-  Offsets offsets = prior.bone_directions();
-  for (int j = 1; j < kNumJoints; ++j) offsets.row(j) *= prior.mean_bone_lengths()(j);
-  return offsets;
-}
 
 namespace {
 
 using namespace init_terms;
 
-// Geman-McClure on the squared norm s of a residual block: rho(s) = s sigma^2 / (s + sigma^2),
-// about s for small errors and at most sigma^2 for outliers.
+// robust_loss.h's Geman-McClure as a Ceres loss (its weight comes from a ScaledLoss around it).
 class GemanMcClure : public ceres::LossFunction {
  public:
   explicit GemanMcClure(double sigma) : s2_(sigma * sigma) {}
-  void Evaluate(double s, double rho[3]) const override {
-    const double d = s + s2_;
-    rho[0] = s * s2_ / d;
-    rho[1] = s2_ * s2_ / (d * d);
-    rho[2] = -2.0 * s2_ * s2_ / (d * d * d);
-  }
+  void Evaluate(double s, double rho[3]) const override { geman_mcclure(s, s2_, 1.0, rho); }
 
  private:
   double s2_;
@@ -129,67 +105,53 @@ std::vector<FramePose> starting_poses_2d(const RowMatrix& points, const RowMatri
 // reprojection cost plus a cost on turning and moving between frames (dynamic programming), so
 // that the root follows the person instead of flipping between mirror-image fits; the root's
 // axis-angle vectors are then made a continuous path.
-void fit_roots(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights, const Mat3& K,
-               const double* bones, double pixel_sigma, std::vector<FramePose>* poses) {
+// What the roots are fitted to: the keypoints, their confidences and joint weights, the
+// intrinsics and the skeleton's bones.
+struct RootData {
+  const RowMatrix& points;
+  const RowMatrix& confidence;
+  const Eigen::VectorXd& weights;
+  const Mat3& K;
+  const double* bones;
+  double pixel_sigma;
+};
+
+// Frame t's root (trans and orientation) fitted to its torso keypoints from f, the body held.
+// False, with f unchanged, when fewer than 4 torso keypoints are usable.
+bool fit_torso(const RootData& d, int t, FramePose* f, double* cost) {
   static const int torso[] = {kPelvis, kLeftHip, kRightHip, kSpine1, kSpine2, kSpine3, kNeck,
                               kLeftCollar, kRightCollar, kLeftShoulder, kRightShoulder, kHead};
-  constexpr int kHeadings = 4;
-  constexpr double kTurnCost = 500.0;  // per rad^2 between frames (a half-turn: about 5000 px^2)
-  constexpr double kMoveCost = 500.0;  // per m^2 between frames
-  const int T = static_cast<int>(poses->size());
-  std::vector<std::vector<FramePose>> fits(T);
-  std::vector<std::vector<double>> costs(T);
-  for (int t = 0; t < T; ++t) {
-    // The four headings, and the last frame's best fit carried on (the root's usual case).
-    const int starts = t > 0 ? kHeadings + 1 : kHeadings;
-    for (int start = 0; start < starts; ++start) {
-      FramePose f = (*poses)[t];
-      if (start == kHeadings) {
-        const size_t best = std::min_element(costs[t - 1].begin(), costs[t - 1].end()) - costs[t - 1].begin();
-        f = fits[t - 1][best];
-        std::copy(std::begin((*poses)[t].body), std::end((*poses)[t].body), f.body);
-      } else {
-        const Vec3 aa = log_so3(exp_so3(Vec3(0.0, -0.5 * M_PI * start, 0.0)) * upright(true));
-        for (int k = 0; k < 3; ++k) f.root[k] = aa(k);
-      }
-      ceres::Problem problem;
-      int terms = 0;
-      for (int j : torso) {
-        const double w = confidence(t, j) * weights(j);
-        if (!(w > 0)) continue;
-        const std::vector<int> chain = ancestors(j);
-        problem.AddResidualBlock(
-            dynamic_cost(new ReprojectionResidual{j, chain, bones, K(0, 0), K(1, 1), K(0, 2), K(1, 2),
-                                                  points(t, 2 * j), points(t, 2 * j + 1)},
-                         2 + static_cast<int>(chain.size()), 2),
-            new ceres::ScaledLoss(new GemanMcClure(pixel_sigma), w, ceres::TAKE_OWNERSHIP), chain_blocks(f, chain));
-        ++terms;
-      }
-      if (terms < 4) break;  // too little to say: the frame keeps its starting pose
-      for (int b = 0; b < kNumBodyJoints; ++b)
-        if (problem.HasParameterBlock(f.body + 3 * b)) problem.SetParameterBlockConstant(f.body + 3 * b);
-      ceres::Solver::Options options;
-      options.max_num_iterations = 20;
-      options.logging_type = ceres::SILENT;
-      ceres::Solver::Summary summary;
-      ceres::Solve(options, &problem, &summary);
-      if (f.trans[2] > 0) {
-        fits[t].push_back(f);
-        costs[t].push_back(summary.final_cost);
-      }
-    }
-    if (fits[t].empty()) {
-      fits[t].push_back((*poses)[t]);
-      costs[t].push_back(0.0);
-    }
+  ceres::Problem problem;
+  int terms = 0;
+  for (int j : torso) {
+    const double w = d.confidence(t, j) * d.weights(j);
+    if (!(w > 0)) continue;
+    const std::vector<int> chain = ancestors(j);
+    problem.AddResidualBlock(
+        dynamic_cost(new ReprojectionResidual{j, chain, d.bones, d.K(0, 0), d.K(1, 1), d.K(0, 2), d.K(1, 2),
+                                              d.points(t, 2 * j), d.points(t, 2 * j + 1)},
+                     2 + static_cast<int>(chain.size()), 2),
+        new ceres::ScaledLoss(new GemanMcClure(d.pixel_sigma), w, ceres::TAKE_OWNERSHIP), chain_blocks(*f, chain));
+    ++terms;
   }
-  // Viterbi over the fits.
-  auto transition = [&](const FramePose& a, const FramePose& b) {
-    const Mat3 Ra = exp_so3(Eigen::Map<const Vec3>(a.root)), Rb = exp_so3(Eigen::Map<const Vec3>(b.root));
-    const double turn = log_so3(Ra.transpose() * Rb).squaredNorm();
-    const double move = (Eigen::Map<const Vec3>(a.trans) - Eigen::Map<const Vec3>(b.trans)).squaredNorm();
-    return kTurnCost * turn + kMoveCost * move;
-  };
+  if (terms < 4) return false;
+  for (int b = 0; b < kNumBodyJoints; ++b)
+    if (problem.HasParameterBlock(f->body + 3 * b)) problem.SetParameterBlockConstant(f->body + 3 * b);
+  ceres::Solver::Options options;
+  options.max_num_iterations = 20;
+  options.logging_type = ceres::SILENT;
+  ceres::Solver::Summary summary;
+  ceres::Solve(options, &problem, &summary);
+  *cost = summary.final_cost;
+  return true;
+}
+
+// Viterbi over candidate fits per frame: the index of each frame's fit on the path of least
+// fit cost plus transition cost.
+std::vector<int> cheapest_path(const std::vector<std::vector<FramePose>>& fits,
+                               const std::vector<std::vector<double>>& costs,
+                               const std::function<double(const FramePose&, const FramePose&)>& transition) {
+  const int T = static_cast<int>(fits.size());
   std::vector<std::vector<double>> total(T);
   std::vector<std::vector<int>> from(T);
   total[0] = costs[0];
@@ -206,11 +168,57 @@ void fit_roots(const RowMatrix& points, const RowMatrix& confidence, const Eigen
       from[t].push_back(arg);
     }
   }
+  std::vector<int> path(T);
   int k = static_cast<int>(std::min_element(total[T - 1].begin(), total[T - 1].end()) - total[T - 1].begin());
   for (int t = T - 1; t >= 0; --t) {
-    (*poses)[t] = fits[t][k];
+    path[t] = k;
     k = from[t][k];
   }
+  return path;
+}
+
+void fit_roots(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights, const Mat3& K,
+               const double* bones, double pixel_sigma, std::vector<FramePose>* poses) {
+  constexpr int kHeadings = 4;
+  constexpr double kTurnCost = 500.0;  // per rad^2 between frames (a half-turn: about 5000 px^2)
+  constexpr double kMoveCost = 500.0;  // per m^2 between frames
+  const RootData data{points, confidence, weights, K, bones, pixel_sigma};
+  const int T = static_cast<int>(poses->size());
+  std::vector<std::vector<FramePose>> fits(T);
+  std::vector<std::vector<double>> costs(T);
+  for (int t = 0; t < T; ++t) {
+    // The four headings, and the last frame's best fit carried on (the root's usual case).
+    const int starts = t > 0 ? kHeadings + 1 : kHeadings;
+    for (int start = 0; start < starts; ++start) {
+      FramePose f = (*poses)[t];
+      if (start == kHeadings) {
+        const size_t best = std::min_element(costs[t - 1].begin(), costs[t - 1].end()) - costs[t - 1].begin();
+        f = fits[t - 1][best];
+        std::copy(std::begin((*poses)[t].body), std::end((*poses)[t].body), f.body);
+      } else {
+        const Vec3 aa = log_so3(exp_so3(Vec3(0.0, -0.5 * M_PI * start, 0.0)) * upright(true));
+        for (int k = 0; k < 3; ++k) f.root[k] = aa(k);
+      }
+      double cost = 0.0;
+      if (!fit_torso(data, t, &f, &cost)) break;  // too little to say: the frame keeps its starting pose
+      if (f.trans[2] > 0) {
+        fits[t].push_back(f);
+        costs[t].push_back(cost);
+      }
+    }
+    if (fits[t].empty()) {
+      fits[t].push_back((*poses)[t]);
+      costs[t].push_back(0.0);
+    }
+  }
+  auto transition = [&](const FramePose& a, const FramePose& b) {
+    const Mat3 Ra = exp_so3(Eigen::Map<const Vec3>(a.root)), Rb = exp_so3(Eigen::Map<const Vec3>(b.root));
+    const double turn = log_so3(Ra.transpose() * Rb).squaredNorm();
+    const double move = (Eigen::Map<const Vec3>(a.trans) - Eigen::Map<const Vec3>(b.trans)).squaredNorm();
+    return kTurnCost * turn + kMoveCost * move;
+  };
+  const std::vector<int> path = cheapest_path(fits, costs, transition);
+  for (int t = 0; t < T; ++t) (*poses)[t] = fits[t][path[t]];
   for (int t = 1; t < T; ++t) {
     const Vec3 previous = Eigen::Map<const Vec3>((*poses)[t - 1].root);
     Eigen::Map<Vec3> root((*poses)[t].root);
@@ -218,11 +226,8 @@ void fit_roots(const RowMatrix& points, const RowMatrix& confidence, const Eigen
   }
 }
 
-}  // namespace
-
-InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights,
-                          const Mat3& K, double fps, const PosePrior& prior, const Init2DOptions& o,
-                          const InitCallback& callback) {
+void check_input_2d(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights,
+                    const Mat3& K, double fps, const Init2DOptions& o) {
   const int T = static_cast<int>(points.rows());
   if (points.cols() != 2 * kNumJoints)
     throw InvalidArgument("2D keypoints: expected T x 44 (22 joints x 2), got " + std::to_string(points.cols()) + " columns");
@@ -239,21 +244,78 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
     throw InvalidArgument("2D initialiser options: sigmas must be positive, the height not negative, chunks >= 3");
   if (o.max_iterations < 0)
     throw InvalidArgument("2D initialiser options: max_iterations must be >= 0, got " + std::to_string(o.max_iterations));
+}
+
+// The confidences, zero where they are not finite and non-negative or the point is not finite.
+RowMatrix usable_confidence(const RowMatrix& points, const RowMatrix& confidence) {
   RowMatrix conf = confidence;
-  for (int t = 0; t < T; ++t)
+  for (int t = 0; t < conf.rows(); ++t)
     for (int j = 0; j < kNumJoints; ++j) {
       const bool finite = points.block<1, 2>(t, 2 * j).allFinite();
       if (!(std::isfinite(conf(t, j)) && conf(t, j) >= 0) || !finite) conf(t, j) = 0.0;
     }
+  return conf;
+}
 
+// One chunk's whole-body fit, frames [begin, end), at one robust scale: reprojection, the pose
+// prior and smoothness, with up to two frames before it held as anchors. Adds its iterations and
+// cost to *result; false when the callback cancelled.
+bool solve_chunk(const RootData& d, const PosePrior& prior, const Init2DOptions& o, int begin, int end, int chunks,
+                 const InitCallback& callback, std::vector<FramePose>* poses, InitResult* result) {
+  const int anchor = std::min(begin, 2);
+  ceres::Problem problem;
+  for (int t = begin; t < end; ++t) {
+    for (int j = 0; j < kNumJoints; ++j) {
+      const double w = d.confidence(t, j) * d.weights(j);
+      if (!(w > 0)) continue;
+      const std::vector<int> chain = ancestors(j);
+      const int n = 2 + static_cast<int>(chain.size());
+      auto* cost = dynamic_cost(new ReprojectionResidual{j, chain, d.bones, d.K(0, 0), d.K(1, 1), d.K(0, 2),
+                                                         d.K(1, 2), d.points(t, 2 * j), d.points(t, 2 * j + 1)},
+                                n, 2);
+      problem.AddResidualBlock(cost, new ceres::ScaledLoss(new GemanMcClure(d.pixel_sigma), w, ceres::TAKE_OWNERSHIP),
+                               chain_blocks((*poses)[t], chain));
+    }
+    std::vector<double*> body;
+    for (int j = 0; j < kNumBodyJoints; ++j) body.push_back((*poses)[t].body + 3 * j);
+    if (o.pose_prior_weight > 0) problem.AddResidualBlock(new PosePriorResidual(prior, o.pose_prior_weight), nullptr, body);
+    for (double* b : frame_blocks((*poses)[t]))
+      if (!problem.HasParameterBlock(b)) problem.AddParameterBlock(b, 3);
+  }
+  add_smoothness(&problem, poses, begin - anchor, end, o.translation_smoothness, o.rotation_smoothness);
+  for (int t = begin - anchor; t < begin; ++t)
+    for (double* b : frame_blocks((*poses)[t]))
+      if (problem.HasParameterBlock(b)) problem.SetParameterBlockConstant(b);
+  ceres::Solver::Options options;
+  options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
+  options.max_num_iterations = o.max_iterations;
+  options.logging_type = ceres::SILENT;
+  Progress progress;
+  progress.callback = &callback;
+  progress.index = begin / o.chunk_frames;
+  progress.count = chunks;
+  options.callbacks.push_back(&progress);
+  ceres::Solver::Summary summary;
+  ceres::Solve(options, &problem, &summary);
+  result->iterations += static_cast<int>(summary.iterations.size());
+  result->final_cost += summary.final_cost;
+  return !progress.cancelled;
+}
+
+}  // namespace
+
+InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights,
+                          const Mat3& K, double fps, const PosePrior& prior, const Init2DOptions& o,
+                          const InitCallback& callback) {
+  check_input_2d(points, confidence, weights, K, fps, o);
+  const int T = static_cast<int>(points.rows());
+  const RowMatrix conf = usable_confidence(points, confidence);
   Offsets offsets = mean_skeleton(prior);
   if (o.height > 0) offsets *= o.height / skeleton_height(offsets);
   double bones[kBones];
   to_bones(offsets, bones);
   std::vector<FramePose> poses = starting_poses_2d(points, conf, K, offsets);
   fit_roots(points, conf, weights, K, bones, o.pixel_sigma, &poses);
-  std::vector<std::vector<int>> chains(kNumJoints);
-  for (int j = 0; j < kNumJoints; ++j) chains[j] = ancestors(j);
 
   InitResult result;
   const int chunks = (T + o.chunk_frames - 1) / o.chunk_frames;
@@ -262,50 +324,13 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
   std::vector<double> sigmas = {o.pixel_sigma};
   if (o.refine_sigma > 0 && o.refine_sigma < o.pixel_sigma) sigmas.push_back(o.refine_sigma);
   for (int begin = 0; begin < T && !result.cancelled; begin += o.chunk_frames)
-  for (const double sigma : sigmas) {
-    const int end = std::min(T, begin + o.chunk_frames), anchor = std::min(begin, 2);
-    ceres::Problem problem;
-    for (int t = begin; t < end; ++t) {
-      for (int j = 0; j < kNumJoints; ++j) {
-        const double w = conf(t, j) * weights(j);
-        if (!(w > 0)) continue;
-        const int n = 2 + static_cast<int>(chains[j].size());
-        auto* cost = dynamic_cost(new ReprojectionResidual{j, chains[j], bones, K(0, 0), K(1, 1), K(0, 2), K(1, 2),
-                                                           points(t, 2 * j), points(t, 2 * j + 1)},
-                                  n, 2);
-        problem.AddResidualBlock(cost, new ceres::ScaledLoss(new GemanMcClure(sigma), w, ceres::TAKE_OWNERSHIP),
-                                 chain_blocks(poses[t], chains[j]));
+    for (const double sigma : sigmas) {
+      const RootData data{points, conf, weights, K, bones, sigma};
+      if (!solve_chunk(data, prior, o, begin, std::min(T, begin + o.chunk_frames), chunks, callback, &poses, &result)) {
+        result.cancelled = true;
+        break;
       }
-      std::vector<double*> body;
-      for (int j = 0; j < kNumBodyJoints; ++j) body.push_back(poses[t].body + 3 * j);
-      if (o.pose_prior_weight > 0)
-        problem.AddResidualBlock(new PosePriorResidual(prior, o.pose_prior_weight), nullptr, body);
-      for (double* b : frame_blocks(poses[t]))
-        if (!problem.HasParameterBlock(b)) problem.AddParameterBlock(b, 3);
     }
-    add_smoothness(&problem, &poses, begin - anchor, end, o.translation_smoothness, o.rotation_smoothness);
-    for (int t = begin - anchor; t < begin; ++t)
-      for (double* b : frame_blocks(poses[t]))
-        if (problem.HasParameterBlock(b)) problem.SetParameterBlockConstant(b);
-    ceres::Solver::Options options;
-    options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
-    options.max_num_iterations = o.max_iterations;
-    options.logging_type = ceres::SILENT;
-    Progress progress;
-    progress.callback = &callback;
-    progress.index = begin / o.chunk_frames;
-    progress.count = chunks;
-    options.callbacks.push_back(&progress);
-    ceres::Solver::Summary summary;
-    ceres::Solve(options, &problem, &summary);
-    result.iterations += static_cast<int>(summary.iterations.size());
-    result.final_cost += summary.final_cost;
-    if (progress.cancelled) {
-      result.cancelled = true;
-      break;
-    }
-  }
-
   result.clip = clip_from_poses(poses, offsets, fps);
   return result;
 }

@@ -90,27 +90,13 @@ std::string ModelConfig::describe() const {
 }
 
 LossTerms& LossTerms::operator+=(const LossTerms& o) {
-  reconstruction_x += o.reconstruction_x;
-  reconstruction_g += o.reconstruction_g;
-  kl_motion += o.kl_motion;
-  kl_interaction += o.kl_interaction;
-  consistency += o.consistency;
-  contact += o.contact;
-  joint_consistency += o.joint_consistency;
-  total += o.total;
+  for (const auto& [name, field] : kLossTermFields) this->*field += o.*field;
   return *this;
 }
 
 LossTerms LossTerms::scaled(double s) const {
   LossTerms r = *this;
-  r.reconstruction_x *= s;
-  r.reconstruction_g *= s;
-  r.kl_motion *= s;
-  r.kl_interaction *= s;
-  r.consistency *= s;
-  r.contact *= s;
-  r.joint_consistency *= s;
-  r.total *= s;
+  for (const auto& [name, field] : kLossTermFields) r.*field *= s;
   return r;
 }
 
@@ -346,7 +332,7 @@ Prediction MotionModel::decode(const Matrix& z, const Matrix& x_prev, const Matr
 }
 
 MotionModel::DecodeGradient MotionModel::decode_backward(const DecodeCache& cache, const Matrix& dx_in,
-                                                         const Matrix& dg_in, const Matrix& dlogits) {
+                                                         const Matrix& dg_in, const Matrix& dlogits) const {
   const Eigen::Index B = cache.x_prev.cols();
   const bool gi = config_.interaction;
   auto or_zero = [&](const Matrix& m, int rows, const char* what) {
@@ -393,14 +379,14 @@ MotionModel::DecodeGradient MotionModel::decode_backward(const DecodeCache& cach
   if (gi) dout.middleRows(kResidualSize, kInteractionStateSize) = (dg.array().colwise() * norm_.dg_std.array()).matrix();
   dout.bottomRows(kContactOut) = or_zero(dlogits, kContactOut, "dlogits");
   Matrix din;
-  decoder_.backward(cache.mlp, dout, &din, &grad.z, /*accumulate=*/false);
+  decoder_.input_gradient(cache.mlp, dout, &din, &grad.z);
   grad.x_prev += (din.topRows(kMotionStateSize).array().colwise() / norm_.x_std.array()).matrix();
   if (gi)
     grad.g_prev += (din.bottomRows(kInteractionStateSize).array().colwise() / norm_.g_std.array()).matrix();
   return grad;
 }
 
-MotionModel::PriorTerm MotionModel::prior_nll(const Matrix& z, const Matrix& x_prev, const Matrix& g_prev) {
+MotionModel::PriorTerm MotionModel::prior_nll(const Matrix& z, const Matrix& x_prev, const Matrix& g_prev) const {
   const bool gi = config_.interaction;
   const int Lm = config_.latent_motion, Lg = gi ? config_.latent_interaction : 0;
   const Eigen::Index B = x_prev.cols();
@@ -428,13 +414,13 @@ MotionModel::PriorTerm MotionModel::prior_nll(const Matrix& z, const Matrix& x_p
   const Matrix om = motion_prior_.forward(xp, nullptr, &cm);
   const Matrix dom = branch(om, z.topRows(Lm), Lm, term.z.topRows(Lm));
   Matrix din;
-  motion_prior_.backward(cm, dom, &din, nullptr, /*accumulate=*/false);
+  motion_prior_.input_gradient(cm, dom, &din, nullptr);
   term.x_prev = (din.array().colwise() / norm_.x_std.array()).matrix();
   if (gi) {
     nn::Mlp::Cache cg;
     const Matrix og = interaction_prior_.forward(normalize(g_prev, norm_.g_mean, norm_.g_std), nullptr, &cg);
     const Matrix dog = branch(og, z.bottomRows(Lg), Lg, term.z.bottomRows(Lg));
-    interaction_prior_.backward(cg, dog, &din, nullptr, /*accumulate=*/false);
+    interaction_prior_.input_gradient(cg, dog, &din, nullptr);
     term.g_prev = (din.array().colwise() / norm_.g_std.array()).matrix();
   }
   return term;
@@ -454,10 +440,19 @@ LossTerms MotionModel::evaluate(const Transitions& batch, const LossWeights& wei
   return const_cast<MotionModel*>(this)->run(batch, weights, nullptr, false, predicted);
 }
 
-LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const Matrix* noise, bool backward,
-                           Prediction* predicted) {
+// What one pass of the training loss keeps from its forward half for its backward half.
+struct MotionModel::Forward {
+  int B = 0, Lm = 0, Lg = 0;
+  bool gi = false, backward = false;
+  Scalar inv_B = 0;
+  nn::Mlp::Cache c_qm, c_pm, c_qg, c_pg, c_dec;
+  Gaussian qm, pm, qg, pg;
+  Matrix xp, gp, sigma_eps, out, dout, g_hat, r_phys, x_hat, dx_hat, dr_rot;
+  Matrix dmq, dlq, dmp, dlp, dmqg, dlqg, dmpg, dlpg;  // KL gradients
+};
+
+void MotionModel::check_batch(const Transitions& batch) const {
   const int B = batch.size();
-  const bool gi = config_.interaction;
   auto expect = [&](const Matrix& m, int rows, const char* what) {
     if (m.rows() != rows || m.cols() != B)
       throw InvalidArgument(std::string("batch ") + what + ": expected " + std::to_string(rows) + " x " +
@@ -468,100 +463,134 @@ LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const
   expect(batch.x_prev, kMotionStateSize, "x_prev");
   expect(batch.contacts, kContactOut, "contacts");
   expect(batch.offsets, 3 * kNumJoints, "offsets");
-  if (gi) {
+  if (config_.interaction) {
     expect(batch.g_prev, kInteractionStateSize, "g_prev");
     expect(batch.g_next, kInteractionStateSize, "g_next");
   }
-  const int Lm = config_.latent_motion, Lg = gi ? config_.latent_interaction : 0;
-  const Scalar inv_B = 1.0f / static_cast<Scalar>(B);
-  LossTerms loss;
+}
 
+LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const Matrix* noise, bool backward,
+                           Prediction* predicted) {
+  check_batch(batch);
+  Forward f;
+  f.B = batch.size();
+  f.gi = config_.interaction;
+  f.backward = backward;
+  f.Lm = config_.latent_motion;
+  f.Lg = f.gi ? config_.latent_interaction : 0;
+  f.inv_B = 1.0f / static_cast<Scalar>(f.B);
+  LossTerms loss;
+  encode_and_decode(batch, noise, &f);
+  output_losses(batch, w, &f, &loss);
+  loss.joint_consistency = joint_consistency_loss(batch, w, &f);
+  loss.total = w.reconstruction_x * loss.reconstruction_x + w.reconstruction_g * loss.reconstruction_g +
+               w.kl * (loss.kl_motion + loss.kl_interaction) + w.consistency * loss.consistency +
+               w.contact * loss.contact + w.joint_consistency * loss.joint_consistency;
+  if (predicted) {
+    predicted->x = f.x_hat;
+    predicted->g = f.gi ? f.g_hat : interaction_from_state(f.x_hat);
+    predicted->contact_logits = f.out.bottomRows(kContactOut);
+  }
+  if (backward) backpropagate(noise != nullptr, &f);
+  return loss;
+}
+
+void MotionModel::encode_and_decode(const Transitions& batch, const Matrix* noise, Forward* f) const {
   // Encoders and priors.
-  const Matrix xp = normalize(batch.x_prev, norm_.x_mean, norm_.x_std);
+  const bool keep = f->backward;
+  f->xp = normalize(batch.x_prev, norm_.x_mean, norm_.x_std);
   const Matrix xn = normalize(batch.x_next, norm_.x_mean, norm_.x_std);
-  nn::Mlp::Cache c_qm, c_pm, c_qg, c_pg, c_dec;
-  const Gaussian qm = split(motion_encoder_.forward(vstack(xp, xn), nullptr, backward ? &c_qm : nullptr), Lm);
-  const Gaussian pm = split(motion_prior_.forward(xp, nullptr, backward ? &c_pm : nullptr), Lm);
-  Matrix gp, gn;
-  Gaussian qg, pg;
-  if (gi) {
-    gp = normalize(batch.g_prev, norm_.g_mean, norm_.g_std);
-    gn = normalize(batch.g_next, norm_.g_mean, norm_.g_std);
-    qg = split(interaction_encoder_.forward(vstack(gp, gn), nullptr, backward ? &c_qg : nullptr), Lg);
-    pg = split(interaction_prior_.forward(gp, nullptr, backward ? &c_pg : nullptr), Lg);
+  f->qm = split(motion_encoder_.forward(vstack(f->xp, xn), nullptr, keep ? &f->c_qm : nullptr), f->Lm);
+  f->pm = split(motion_prior_.forward(f->xp, nullptr, keep ? &f->c_pm : nullptr), f->Lm);
+  if (f->gi) {
+    f->gp = normalize(batch.g_prev, norm_.g_mean, norm_.g_std);
+    const Matrix gn = normalize(batch.g_next, norm_.g_mean, norm_.g_std);
+    f->qg = split(interaction_encoder_.forward(vstack(f->gp, gn), nullptr, keep ? &f->c_qg : nullptr), f->Lg);
+    f->pg = split(interaction_prior_.forward(f->gp, nullptr, keep ? &f->c_pg : nullptr), f->Lg);
   }
 
   // Latent: reparameterised sample, or the posterior mean.
-  Matrix z(Lm + Lg, B);
-  z.topRows(Lm) = qm.mean;
-  if (gi) z.bottomRows(Lg) = qg.mean;
-  Matrix sigma_eps;  // exp(0.5 log_var) * eps, for the backward pass
+  Matrix z(f->Lm + f->Lg, f->B);
+  z.topRows(f->Lm) = f->qm.mean;
+  if (f->gi) z.bottomRows(f->Lg) = f->qg.mean;
   if (noise) {
-    Matrix log_var(Lm + Lg, B);
-    log_var.topRows(Lm) = qm.log_var;
-    if (gi) log_var.bottomRows(Lg) = qg.log_var;
-    sigma_eps = ((0.5f * log_var.array()).exp() * noise->array()).matrix();
-    z += sigma_eps;
+    Matrix log_var(f->Lm + f->Lg, f->B);
+    log_var.topRows(f->Lm) = f->qm.log_var;
+    if (f->gi) log_var.bottomRows(f->Lg) = f->qg.log_var;
+    f->sigma_eps = ((0.5f * log_var.array()).exp() * noise->array()).matrix();  // for the backward pass
+    z += f->sigma_eps;
   }
 
   // Decoder.
-  const Matrix dec_in = gi ? vstack(xp, gp) : xp;
-  const Matrix out = decoder_.forward(dec_in, &z, backward ? &c_dec : nullptr);
-  Matrix dout = Matrix::Zero(out.rows(), B);
+  const Matrix dec_in = f->gi ? vstack(f->xp, f->gp) : f->xp;
+  f->out = decoder_.forward(dec_in, &z, keep ? &f->c_dec : nullptr);
+}
+
+void MotionModel::output_losses(const Transitions& batch, const LossWeights& w, Forward* f, LossTerms* loss) const {
+  const int B = f->B;
+  const Scalar inv_B = f->inv_B;
+  const Matrix& out = f->out;
+  Matrix& dout = f->dout;
+  dout = Matrix::Zero(out.rows(), B);
   const auto r_x = out.topRows(kResidualSize);
 
   // Reconstruction of x (in normalised residual units).
   const Matrix t_x = normalize(residual_targets(batch.x_prev, batch.x_next), norm_.dx_mean, norm_.dx_std);
-  loss.reconstruction_x = (r_x - t_x).cast<double>().squaredNorm() * inv_B;
+  loss->reconstruction_x = (r_x - t_x).cast<double>().squaredNorm() * inv_B;
   dout.topRows(kResidualSize) = (2.0f * w.reconstruction_x * inv_B) * (r_x - t_x);
 
   // Reconstruction of g.
-  Matrix g_hat;
-  if (gi) {
+  if (f->gi) {
     const auto r_g = out.middleRows(kResidualSize, kInteractionStateSize);
     const Matrix t_g = normalize(batch.g_next - batch.g_prev, norm_.dg_mean, norm_.dg_std);
-    loss.reconstruction_g = (r_g - t_g).cast<double>().squaredNorm() * inv_B;
+    loss->reconstruction_g = (r_g - t_g).cast<double>().squaredNorm() * inv_B;
     dout.middleRows(kResidualSize, kInteractionStateSize) = (2.0f * w.reconstruction_g * inv_B) * (r_g - t_g);
-    g_hat = batch.g_prev +
-            ((r_g.array().colwise() * norm_.dg_std.array()).colwise() + norm_.dg_mean.array()).matrix();
+    f->g_hat = batch.g_prev +
+               ((r_g.array().colwise() * norm_.dg_std.array()).colwise() + norm_.dg_mean.array()).matrix();
   }
 
   // KL terms.
-  Matrix dmq, dlq, dmp, dlp, dmqg, dlqg, dmpg, dlpg;
-  loss.kl_motion = gaussian_kl(qm, pm, w.kl, backward ? &dmq : nullptr, &dlq, &dmp, &dlp);
-  if (gi) loss.kl_interaction = gaussian_kl(qg, pg, w.kl, backward ? &dmqg : nullptr, &dlqg, &dmpg, &dlpg);
+  loss->kl_motion = gaussian_kl(f->qm, f->pm, w.kl, f->backward ? &f->dmq : nullptr, &f->dlq, &f->dmp, &f->dlp);
+  if (f->gi)
+    loss->kl_interaction =
+        gaussian_kl(f->qg, f->pg, w.kl, f->backward ? &f->dmqg : nullptr, &f->dlqg, &f->dmpg, &f->dlpg);
 
   // Contacts: binary cross-entropy with logits.
   {
     const auto logits = out.bottomRows(kContactOut).array();
     const auto y = batch.contacts.array();
     const nn::Array softplus = logits.max(0.0f) + (-logits.abs()).exp().log1p();
-    loss.contact = (softplus - y * logits).cast<double>().sum() * inv_B;
+    loss->contact = (softplus - y * logits).cast<double>().sum() * inv_B;
     const nn::Array sigmoid = 1.0f / (1.0f + (-logits).exp());
     dout.bottomRows(kContactOut) = ((w.contact * inv_B) * (sigmoid - y)).matrix();
   }
 
   // The predicted state in physical units; the physical residual gradients below are converted
   // to normalised-residual gradients through dx_std.
-  const Matrix r_phys = physical_residuals(r_x);
-  const Matrix x_hat = apply_residuals(batch.x_prev, r_phys);
-  Matrix dx_hat = Matrix::Zero(kMotionStateSize, B);  // physical gradients of additive parts
-  Matrix dr_rot = Matrix::Zero(kResidualSize, B);     // physical gradients of axis-angle residuals
+  f->r_phys = physical_residuals(r_x);
+  f->x_hat = apply_residuals(batch.x_prev, f->r_phys);
+  f->dx_hat = Matrix::Zero(kMotionStateSize, B);  // physical gradients of additive parts
+  f->dr_rot = Matrix::Zero(kResidualSize, B);     // physical gradients of axis-angle residuals
 
   // Consistency of the predicted g with the predicted joints on the true ground (z = 0 here).
-  if (gi) {
-    const Matrix f = interaction_from_state(x_hat);
-    const Matrix d = ((g_hat - f).array().colwise() / norm_.dg_std.array()).matrix();
-    loss.consistency = d.cast<double>().squaredNorm() * inv_B;
+  if (f->gi) {
+    const Matrix fx = interaction_from_state(f->x_hat);
+    const Matrix d = ((f->g_hat - fx).array().colwise() / norm_.dg_std.array()).matrix();
+    loss->consistency = d.cast<double>().squaredNorm() * inv_B;
     const Matrix dg = ((2.0f * w.consistency * inv_B) * d.array()).colwise() / norm_.dg_std.array();
     dout.middleRows(kResidualSize, kInteractionStateSize).array() += dg.array().colwise() * norm_.dg_std.array();
     for (int j = 0; j < kNumJoints; ++j) {
-      dx_hat.row(kXJoints + 3 * j + 2) -= dg.row(2 * j);
-      dx_hat.row(kXJointVel + 3 * j + 2) -= dg.row(2 * j + 1);
+      f->dx_hat.row(kXJoints + 3 * j + 2) -= dg.row(2 * j);
+      f->dx_hat.row(kXJointVel + 3 * j + 2) -= dg.row(2 * j + 1);
     }
   }
+}
 
-  // Joint consistency: predicted joints against forward kinematics of the predicted rotations.
+double MotionModel::joint_consistency_loss(const Transitions& batch, const LossWeights& w, Forward* f) const {
+  // Predicted joints against forward kinematics of the predicted rotations.
+  const int B = f->B;
+  const Scalar inv_B = f->inv_B;
+  const Matrix& x_hat = f->x_hat;
   const double fk_scale = norm_.dx_std.segment(kRJoints, 66).cast<double>().mean();
   std::vector<double> fk_loss(B, 0.0);
 #pragma omp parallel for schedule(static)
@@ -581,12 +610,12 @@ LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const
       const Vec3 diff = (get3(x_hat, kXJoints + 3 * j, b) - p[j]) / fk_scale;
       sum += diff.squaredNorm();
       const Vec3 g = (2.0 * w.joint_consistency * inv_B / fk_scale) * diff;
-      dx_hat.block<3, 1>(kXJoints + 3 * j, b) += g.cast<Scalar>();
+      f->dx_hat.block<3, 1>(kXJoints + 3 * j, b) += g.cast<Scalar>();
       dp[j] = -g;
       dG[j].setZero();
     }
     fk_loss[b] = sum;
-    if (!backward) continue;
+    if (!f->backward) continue;
     std::array<Mat3, kNumJoints> dR;  // Euclidean gradients of the predicted rotations
     for (int j = kNumJoints - 1; j >= 1; --j) {
       const int par = kParents[j];
@@ -597,45 +626,36 @@ LossTerms MotionModel::run(const Transitions& batch, const LossWeights& w, const
     }
     dR[0] = dG[0];
     for (int k = 0; k < kNumJoints; ++k)
-      dr_rot.block<3, 1>(r_rotation(k), b) +=
-          rotation_residual_gradient(get3(r_phys, r_rotation(k), b), R[k], dR[k]).cast<Scalar>();
-    dx_hat.block<3, 1>(0, b) += dp[0].cast<Scalar>();
+      f->dr_rot.block<3, 1>(r_rotation(k), b) +=
+          rotation_residual_gradient(get3(f->r_phys, r_rotation(k), b), R[k], dR[k]).cast<Scalar>();
+    f->dx_hat.block<3, 1>(0, b) += dp[0].cast<Scalar>();
   }
-  for (double v : fk_loss) loss.joint_consistency += v;
-  loss.joint_consistency *= inv_B;
+  double loss = 0.0;
+  for (double v : fk_loss) loss += v;
+  return loss * inv_B;
+}
 
-  loss.total = w.reconstruction_x * loss.reconstruction_x + w.reconstruction_g * loss.reconstruction_g +
-               w.kl * (loss.kl_motion + loss.kl_interaction) + w.consistency * loss.consistency +
-               w.contact * loss.contact + w.joint_consistency * loss.joint_consistency;
-
-  if (predicted) {
-    predicted->x = x_hat;
-    predicted->g = gi ? g_hat : interaction_from_state(x_hat);
-    predicted->contact_logits = out.bottomRows(kContactOut);
-  }
-  if (!backward) return loss;
-
+void MotionModel::backpropagate(bool sampled, Forward* f) {
   // Physical residual gradients to normalised ones.
-  for (const auto& a : kAdditive) dr_rot.middleRows(a[1], a[2]) += dx_hat.middleRows(a[0], a[2]);
-  dout.topRows(kResidualSize).array() += dr_rot.array().colwise() * norm_.dx_std.array();
+  for (const auto& a : kAdditive) f->dr_rot.middleRows(a[1], a[2]) += f->dx_hat.middleRows(a[0], a[2]);
+  f->dout.topRows(kResidualSize).array() += f->dr_rot.array().colwise() * norm_.dx_std.array();
 
   // Back through the decoder, the reparameterisation and the encoders/priors.
   Matrix dz;
-  decoder_.backward(c_dec, dout, nullptr, &dz);
-  if (noise) {
-    Matrix dlog_var = 0.5f * (dz.array() * sigma_eps.array()).matrix();
-    dlq += dlog_var.topRows(Lm);
-    if (gi) dlqg += dlog_var.bottomRows(Lg);
+  decoder_.backward(f->c_dec, f->dout, nullptr, &dz);
+  if (sampled) {
+    Matrix dlog_var = 0.5f * (dz.array() * f->sigma_eps.array()).matrix();
+    f->dlq += dlog_var.topRows(f->Lm);
+    if (f->gi) f->dlqg += dlog_var.bottomRows(f->Lg);
   }
-  dmq += dz.topRows(Lm);
-  motion_encoder_.backward(c_qm, vstack(dmq, dlq), nullptr, nullptr);
-  motion_prior_.backward(c_pm, vstack(dmp, dlp), nullptr, nullptr);
-  if (gi) {
-    dmqg += dz.bottomRows(Lg);
-    interaction_encoder_.backward(c_qg, vstack(dmqg, dlqg), nullptr, nullptr);
-    interaction_prior_.backward(c_pg, vstack(dmpg, dlpg), nullptr, nullptr);
+  f->dmq += dz.topRows(f->Lm);
+  motion_encoder_.backward(f->c_qm, vstack(f->dmq, f->dlq), nullptr, nullptr);
+  motion_prior_.backward(f->c_pm, vstack(f->dmp, f->dlp), nullptr, nullptr);
+  if (f->gi) {
+    f->dmqg += dz.bottomRows(f->Lg);
+    interaction_encoder_.backward(f->c_qg, vstack(f->dmqg, f->dlqg), nullptr, nullptr);
+    interaction_prior_.backward(f->c_pg, vstack(f->dmpg, f->dlpg), nullptr, nullptr);
   }
-  return loss;
 }
 
 // ---- re-canonicalisation ----

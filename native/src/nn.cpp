@@ -55,16 +55,21 @@ Matrix Dense::forward(const Matrix& x) const {
   return y;
 }
 
-void Dense::backward(const Matrix& x, const Matrix& dy, Matrix* dx, bool accumulate) {
+void Dense::accumulate_gradients(const Matrix& x, const Matrix& dy) {
   GRAMMAR_ASSERT(dy.rows() == outputs() && dy.cols() == x.cols());
-  if (accumulate) {
-    weight.grad.noalias() += dy * x.transpose();
-    bias.grad.col(0) += dy.rowwise().sum();
-  }
-  if (dx) {
-    dx->resize(inputs(), x.cols());
-    dx->noalias() = weight.value.transpose() * dy;
-  }
+  weight.grad.noalias() += dy * x.transpose();
+  bias.grad.col(0) += dy.rowwise().sum();
+}
+
+void Dense::input_gradient(const Matrix& dy, Matrix* dx) const {
+  GRAMMAR_ASSERT(dy.rows() == outputs());
+  dx->resize(inputs(), dy.cols());
+  dx->noalias() = weight.value.transpose() * dy;
+}
+
+void Dense::backward(const Matrix& x, const Matrix& dy, Matrix* dx) {
+  accumulate_gradients(x, dy);
+  if (dx) input_gradient(dy, dx);
 }
 
 // ---- LayerNorm ----
@@ -96,13 +101,13 @@ Matrix LayerNorm::forward(const Matrix& x, Cache* cache) const {
   return y;
 }
 
-void LayerNorm::backward(const Cache& cache, const Matrix& dy, Matrix* dx, bool accumulate) {
+void LayerNorm::accumulate_gradients(const Cache& cache, const Matrix& dy) {
+  gain.grad.col(0) += (dy.array() * cache.normalised.array()).rowwise().sum().matrix();
+  bias.grad.col(0) += dy.rowwise().sum();
+}
+
+void LayerNorm::input_gradient(const Cache& cache, const Matrix& dy, Matrix* dx) const {
   const Matrix& xhat = cache.normalised;
-  if (accumulate) {
-    gain.grad.col(0) += (dy.array() * xhat.array()).rowwise().sum().matrix();
-    bias.grad.col(0) += dy.rowwise().sum();
-  }
-  if (!dx) return;
   const Eigen::Index n = dy.rows(), B = dy.cols();
   dx->resize(n, B);
 #pragma omp parallel for schedule(static) if (B >= 256)
@@ -112,6 +117,11 @@ void LayerNorm::backward(const Cache& cache, const Matrix& dy, Matrix* dx, bool 
     const Scalar mean_gx = (g * xhat.col(b).array()).mean();
     dx->col(b) = ((g - mean_g - xhat.col(b).array() * mean_gx) * cache.inverse_std[b]).matrix();
   }
+}
+
+void LayerNorm::backward(const Cache& cache, const Matrix& dy, Matrix* dx) {
+  accumulate_gradients(cache, dy);
+  if (dx) input_gradient(cache, dy, dx);
 }
 
 // ---- SiLU ----
@@ -203,13 +213,25 @@ Matrix Mlp::forward(const Matrix& x, const Matrix* skip, Cache* cache) const {
   return y;
 }
 
-void Mlp::backward(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip, bool accumulate) {
+void Mlp::backward(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip) {
+  propagate(cache, dy, dx, dskip, this);
+}
+
+void Mlp::input_gradient(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip) const {
+  propagate(cache, dy, dx, dskip, nullptr);
+}
+
+void Mlp::propagate(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip, Mlp* gradients) const {
   GRAMMAR_ASSERT(cache.inputs.size() == dense_.size());
   const int depth = static_cast<int>(norm_.size());
   const Eigen::Index B = dy.cols();
   if (dskip) *dskip = Matrix::Zero(config_.skip, B);
+  auto dense = [&](int i, const Matrix& d, Matrix* din) {
+    if (gradients) gradients->dense_[i].accumulate_gradients(cache.inputs[i], d);
+    if (din) dense_[i].input_gradient(d, din);
+  };
   Matrix din;
-  dense_.back().backward(cache.inputs.back(), dy, &din, accumulate);
+  dense(depth, dy, &din);
   for (int i = depth - 1; i >= -1; --i) {
     const Eigen::Index width = din.rows() - config_.skip;
     if (dskip && config_.skip) *dskip += din.bottomRows(config_.skip);
@@ -220,9 +242,10 @@ void Mlp::backward(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dsk
     Matrix dh = din.topRows(width);
     silu_backward(cache.normalised[i], &dh);
     Matrix da;
-    norm_[i].backward(cache.norms[i], dh, &da, accumulate);
+    if (gradients) gradients->norm_[i].accumulate_gradients(cache.norms[i], dh);
+    norm_[i].input_gradient(cache.norms[i], dh, &da);
     const bool need_input = i > 0 || dx || (dskip && config_.skip);
-    dense_[i].backward(cache.inputs[i], da, need_input ? &din : nullptr, accumulate);
+    dense(i, da, need_input ? &din : nullptr);
     if (!need_input) break;
   }
 }

@@ -90,4 +90,10 @@ double PosePrior::cost(const Eigen::VectorXd& x, Eigen::VectorXd* gradient) cons
   return log_norm_[k] + 0.5 * r.squaredNorm();
 }
 
+Offsets mean_skeleton(const PosePrior& prior) {
+  Offsets offsets = prior.bone_directions();
+  for (int j = 1; j < kNumJoints; ++j) offsets.row(j) *= prior.mean_bone_lengths()(j);
+  return offsets;
+}
+
 }  // namespace grammar

@@ -236,15 +236,15 @@ Rig detect_rig(const BvhMotion& motion) {
   throw FileError(motion.source, 0, "unknown rig: found none of the joint sets " + looked_for);
 }
 
-RetargetResult retarget_bvh(const BvhMotion& motion, const RetargetOptions& options) {
-  if (!(options.fps >= 0) || !std::isfinite(options.fps))  // inf crashed the resampling below
-    throw InvalidArgument("retarget: fps must be 0 (the header's rate) or a positive frame rate, got " +
-                          std::to_string(options.fps));
-  RetargetResult result;
-  result.rig = detect_rig(motion);
-  const RigSpec& spec = spec_of(result.rig);
-  if (motion.num_frames() < 1) throw FileError(motion.source, 0, "the file has no frames");
+namespace {
 
+// The rig's 22 points and the source joints' frames per frame, in Z-up (the file's units).
+struct SourcePoints {
+  std::vector<Points> points;
+  std::vector<std::array<Mat3, kNumJoints>> frames;
+};
+
+SourcePoints source_points(const BvhMotion& motion, const RigSpec& spec) {
   struct Resolved { int a, b, frame; double w; };
   std::array<Resolved, kNumJoints> idx;
   for (int j = 0; j < kNumJoints; ++j) {
@@ -252,19 +252,77 @@ RetargetResult retarget_bvh(const BvhMotion& motion, const RetargetOptions& opti
     idx[j] = {require_joint(motion, ps.a), ps.b ? require_joint(motion, ps.b) : -1,
               require_joint(motion, ps.frame), ps.w};
   }
-
   const BvhPoses poses = bvh_forward_kinematics(motion);
   const int total = motion.num_frames();
-  std::vector<Points> raw(total);
-  std::vector<std::array<Mat3, kNumJoints>> source_frames(total);
+  SourcePoints s{std::vector<Points>(total), std::vector<std::array<Mat3, kNumJoints>>(total)};
   for (int t = 0; t < total; ++t) {
     for (int j = 0; j < kNumJoints; ++j) {
       Vec3 q = poses.position(t, idx[j].a);
       if (idx[j].b >= 0) q += idx[j].w * (poses.position(t, idx[j].b) - q);
-      raw[t][j] = kYupToZup * q;
-      source_frames[t][j] = kYupToZup * poses.rotation(t, idx[j].frame);
+      s.points[t][j] = kYupToZup * q;
+      s.frames[t][j] = kYupToZup * poses.rotation(t, idx[j].frame);
     }
   }
+  return s;
+}
+
+// The first frame kept: after the added T-pose, and the snap out of it, which can take a few
+// frames at 120 Hz (0 when nothing is trimmed).
+int first_kept_frame(const RowMatrix& source, double fps, bool trim_tpose) {
+  if (!trim_tpose) return 0;
+  const int total = static_cast<int>(source.rows());
+  int begin = first_motion_frame(source);
+  const Eigen::VectorXi glitch = glitch_frames(source, fps);
+  for (int t = 1; t < std::min<int>(total, static_cast<int>(std::ceil(fps))); ++t)
+    if (glitch(t)) begin = std::max(begin, t);
+  return begin >= total ? 0 : begin;
+}
+
+// Global rotations of frames [begin, begin + T): source frame times a constant alignment per
+// joint, parents first.
+std::vector<std::array<Mat3, kNumJoints>> aligned_globals(const SourcePoints& s, int begin, int T) {
+  std::vector<std::array<Mat3, kNumJoints>> globals(T);
+  for (int j = 0; j < kNumJoints; ++j) {
+    Mat3 sum = Mat3::Zero();
+    double weight = 0;
+    for (int t = 0; t < T; ++t) {
+      Mat3 frame;
+      const double w = geometric_frame(j, s.points[begin + t], frame);
+      if (w > 0) sum += w * s.frames[begin + t][j].transpose() * frame, weight += w;
+    }
+    if (weight < 1e-6) {  // a leaf, or a limb that never bends: local rotation identity on average
+      GRAMMAR_ASSERT(j > 0);
+      sum.setZero();
+      for (int t = 0; t < T; ++t) sum += s.frames[begin + t][j].transpose() * globals[t][kParents[j]];
+    }
+    const Mat3 align = project_to_rotation(sum);
+    for (int t = 0; t < T; ++t) globals[t][j] = s.frames[begin + t][j] * align;
+  }
+  return globals;
+}
+
+// Headers store the frame time rounded (0.0083333 for 120 Hz): snap to the whole rate it meant.
+// The CMU salsa takes' readme claims 60 Hz, but at the header's 120 Hz they already have the
+// fastest hands and feet of all the CMU dances (median 1.1 m/s, ankle rhythm 2.1 Hz); at 60 Hz
+// that would be 4 steps a second per foot, so the header is the rate we trust.
+double clip_rate(const BvhMotion& motion, double requested) {
+  const double header_fps = 1.0 / motion.frame_time;
+  const double rounded = std::round(header_fps);
+  return requested > 0 ? requested : (std::abs(header_fps - rounded) < 1e-3 * header_fps ? rounded : header_fps);
+}
+
+}  // namespace
+
+RetargetResult retarget_bvh(const BvhMotion& motion, const RetargetOptions& options) {
+  if (!(options.fps >= 0) || !std::isfinite(options.fps))  // inf crashed the resampling below
+    throw InvalidArgument("retarget: fps must be 0 (the header's rate) or a positive frame rate, got " +
+                          std::to_string(options.fps));
+  RetargetResult result;
+  result.rig = detect_rig(motion);
+  if (motion.num_frames() < 1) throw FileError(motion.source, 0, "the file has no frames");
+  SourcePoints src = source_points(motion, spec_of(result.rig));
+  std::vector<Points>& raw = src.points;
+  const int total = motion.num_frames();
   result.unit = options.unit > 0 ? options.unit : pick_unit(raw);
   for (Points& p : raw)
     for (Vec3& q : p) q *= result.unit;
@@ -272,47 +330,14 @@ RetargetResult retarget_bvh(const BvhMotion& motion, const RetargetOptions& opti
   RowMatrix source(total, 3 * kNumJoints);
   for (int t = 0; t < total; ++t)
     for (int j = 0; j < kNumJoints; ++j) source.block<1, 3>(t, 3 * j) = raw[t][j].transpose();
-  int begin = 0;
-  if (options.trim_tpose) {
-    // The added T-pose, and the snap out of it, which can take a few frames at 120 Hz.
-    begin = first_motion_frame(source);
-    const double fps = 1.0 / motion.frame_time;
-    const Eigen::VectorXi glitch = glitch_frames(source, fps);
-    for (int t = 1; t < std::min<int>(total, static_cast<int>(std::ceil(fps))); ++t)
-      if (glitch(t)) begin = std::max(begin, t);
-    if (begin >= total) begin = 0;
-  }
+  const int begin = first_kept_frame(source, 1.0 / motion.frame_time, options.trim_tpose);
   result.trimmed_frames = begin;
   const int T = total - begin;
   result.source_joints = source.bottomRows(T);
-
-  // Global rotations: source frame times a constant alignment per joint, parents first.
-  std::vector<std::array<Mat3, kNumJoints>> globals(T);
-  for (int j = 0; j < kNumJoints; ++j) {
-    Mat3 sum = Mat3::Zero();
-    double weight = 0;
-    for (int t = 0; t < T; ++t) {
-      Mat3 frame;
-      const double w = geometric_frame(j, raw[begin + t], frame);
-      if (w > 0) sum += w * source_frames[begin + t][j].transpose() * frame, weight += w;
-    }
-    if (weight < 1e-6) {  // a leaf, or a limb that never bends: local rotation identity on average
-      GRAMMAR_ASSERT(j > 0);
-      sum.setZero();
-      for (int t = 0; t < T; ++t) sum += source_frames[begin + t][j].transpose() * globals[t][kParents[j]];
-    }
-    const Mat3 align = project_to_rotation(sum);
-    for (int t = 0; t < T; ++t) globals[t][j] = source_frames[begin + t][j] * align;
-  }
+  const std::vector<std::array<Mat3, kNumJoints>> globals = aligned_globals(src, begin, T);
 
   MotionClip& clip = result.clip;
-  // Headers store the frame time rounded (0.0083333 for 120 Hz): snap to the whole rate it meant.
-  // The CMU salsa takes' readme claims 60 Hz, but at the header's 120 Hz they already have the
-  // fastest hands and feet of all the CMU dances (median 1.1 m/s, ankle rhythm 2.1 Hz); at 60 Hz
-  // that would be 4 steps a second per foot, so the header is the rate we trust.
-  const double header_fps = 1.0 / motion.frame_time;
-  const double rounded = std::round(header_fps);
-  clip.fps = options.fps > 0 ? options.fps : (std::abs(header_fps - rounded) < 1e-3 * header_fps ? rounded : header_fps);
+  clip.fps = clip_rate(motion, options.fps);
   clip.offsets.setZero();
   for (int j = 1; j < kNumJoints; ++j) {
     Vec3 sum = Vec3::Zero();

@@ -45,7 +45,7 @@ std::string number(double v) {
 
 }  // namespace
 
-RolloutCheck check_rollout(MotionModel* model, const PosePrior& prior) {
+RolloutCheck check_rollout(const MotionModel* model, const PosePrior& prior) {
   if (!model) throw InvalidArgument("check_rollout: no model");
   const fit_internal::ScopedThreads threads(1);  // one short window: more threads only wait
   const MotionClip still = standing_still(prior, kFrames);
@@ -85,7 +85,7 @@ RolloutCheck check_rollout(MotionModel* model, const PosePrior& prior) {
 
 namespace fit_internal {
 
-void check_model(MotionModel* model, const PosePrior& prior) {
+void check_model(const MotionModel* model, const PosePrior& prior) {
   if (!model) return;
   const RolloutCheck check = check_rollout(model, prior);
   if (!check.ok()) throw InvalidArgument("motion model refused: " + check.problem);

@@ -24,8 +24,6 @@ double contact_height(int joint) {
   return c.other_height;
 }
 
-Vec3 camera_centre(const Camera& c) { return -c.R.transpose() * c.t; }
-
 // The initial-state parameters of a window (RolloutObjective::kStateParameters), unpacked.
 struct InitialState {
   using Layout = RolloutObjective;
@@ -65,26 +63,24 @@ struct RolloutObjective::Step {
   MotionModel::PriorTerm prior;
 };
 
-RolloutObjective::RolloutObjective(MotionModel* model, const PosePrior& prior, const std::vector<RowMatrix>& windows,
+RolloutObjective::RolloutObjective(const MotionModel* model, const PosePrior& prior, const std::vector<RowMatrix>& windows,
                                    const FitWeights& weights, bool optimise_bones)
-    : model_(model), prior_(prior), observed_(windows), weights_(weights), optimise_bones_(optimise_bones) {
+    : model_(model), prior_(prior), weights_(weights), optimise_bones_(optimise_bones) {
   if (!model_) throw InvalidArgument("rollout objective: no model");
-  if (windows.empty()) throw InvalidArgument("rollout objective: no windows");
-  frames_ = static_cast<int>(windows[0].rows());
+  data_ = std::make_unique<Joints3DTerm>(windows);
+  frames_ = data_->frames();
   if (frames_ < 2) throw InvalidArgument("rollout objective: windows need at least 2 frames");
-  for (RowMatrix& w : observed_) {
-    if (w.rows() != frames_ || w.cols() != 3 * kNumJoints)
-      throw InvalidArgument("rollout objective: every window must be " + std::to_string(frames_) + " x 66");
-    // A joint with any NaN coordinate is missing (the terms test the first coordinate).
-    for (int t = 0; t < frames_; ++t)
-      for (int j = 0; j < kNumJoints; ++j)
-        if (w.block<1, 3>(t, 3 * j).array().isNaN().any()) w.block<1, 3>(t, 3 * j).setConstant(std::nan(""));
-        else if (!w.block<1, 3>(t, 3 * j).allFinite()) throw InvalidArgument("rollout objective: infinite joint");
-  }
   latent_ = model_->latent_size();
   steps_.resize(frames_);
   // Until initial_parameters gives each window its initialiser's skeleton, the prior's rest pose.
   directions_.assign(windows.size(), prior.bone_directions());
+}
+
+void RolloutObjective::set_data_term(std::unique_ptr<DataTerm> term) {
+  if (!term || term->windows() != windows() || term->frames() != frames_)
+    throw InvalidArgument("rollout objective: the data term must have " + std::to_string(windows()) + " windows of " +
+                          std::to_string(frames_) + " frames");
+  data_ = std::move(term);
 }
 
 RolloutObjective::~RolloutObjective() = default;
@@ -157,7 +153,7 @@ Eigen::VectorXd RolloutObjective::initial_parameters(const std::vector<MotionCli
       for (int k = 0; k < latent_; ++k)
         params[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters + t * latent_ + k] =
             z(k, static_cast<Eigen::Index>(b) * (T - 1) + t);
-  if (optimise_camera_) params(static_cast<Eigen::Index>(B) * P + 2) = camera_centre(camera0_).z();
+  data_->initial_parameters(params.data() + static_cast<Eigen::Index>(B) * P);
   reencode(params.data(), init, 1, T);
   return params;
 }
@@ -259,7 +255,7 @@ void RolloutObjective::first_step(const double* params, std::vector<FitTerms>* p
     s0.world[b] = fk.positions;
     FitTerms& f = (*per)[b];
     for (int j = 0; j < kNumJoints; ++j) {
-      f.data += data_term(b, 0, j, fk.positions.row(j).transpose(), nullptr);
+      f.data += data_->value(b, 0, j, fk.positions.row(j).transpose());
     }
     const Eigen::VectorXd body = Eigen::Map<const Eigen::VectorXd>(p + kPBody, 3 * kNumBodyJoints);
     f.initial_prior = prior_.cost(body);
@@ -313,7 +309,7 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
     FitTerms& f = (*per)[b];
     f.motion_prior += s.prior.nll(b);
     for (int j = 0; j < kNumJoints; ++j) {
-      f.data += data_term(b, t, j, world.row(j).transpose(), nullptr);
+      f.data += data_->value(b, t, j, world.row(j).transpose());
       const Vec3 dec = read3(xh + kXJoints + 3 * j);
       f.joint_consistency += (dec - fk.positions.row(j).transpose()).squaredNorm();
       if (j > 0) {
@@ -337,78 +333,15 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
   }
 }
 
-void RolloutObjective::set_keypoints(const std::vector<RowMatrix>& points, const std::vector<RowMatrix>& weights,
-                                     const Camera& camera, double pixel_sigma, bool optimise_camera) {
-  if (static_cast<int>(points.size()) != windows() || static_cast<int>(weights.size()) != windows())
-    throw InvalidArgument("keypoints: expected " + std::to_string(windows()) + " windows of points and weights");
-  for (int b = 0; b < windows(); ++b)
-    if (points[b].rows() != frames_ || points[b].cols() != 2 * kNumJoints || weights[b].rows() != frames_ ||
-        weights[b].cols() != kNumJoints)
-      throw InvalidArgument("keypoints: window " + std::to_string(b) + " must be " + std::to_string(frames_) +
-                            " x 44 points and " + std::to_string(frames_) + " x 22 weights");
-  if (!(pixel_sigma > 0)) throw InvalidArgument("keypoints: pixel_sigma must be positive");
-  keypoints_ = points;
-  keypoint_weights_ = weights;
-  camera_ = camera0_ = camera;
-  pixel_sigma_ = pixel_sigma;
-  optimise_camera_ = optimise_camera;
-}
-
-Camera RolloutObjective::camera(const double* params) const {
-  if (!optimise_camera_) return camera_;
-  const double* q = params + static_cast<Eigen::Index>(windows()) * parameters_per_window();
-  Camera c = camera0_;
-  c.R = camera0_.R * rot_x(q[0]) * rot_y(q[1]);
-  Vec3 centre = camera_centre(camera0_);
-  centre.z() = q[2];
-  c.t = -c.R * centre;
-  return c;
-}
-
-double RolloutObjective::data_term(int b, int t, int j, const Vec3& p, Vec3* gradient, Vec3* camera_gradient) const {
-  if (keypoints_.empty()) {
-    const Vec3 o = observed_[b].block<1, 3>(t, 3 * j).transpose();
-    if (std::isnan(o(0))) return 0.0;
-    if (gradient) *gradient = 2.0 * (p - o);
-    return (p - o).squaredNorm();
-  }
-  const double w = keypoint_weights_[b](t, j);
-  if (!(w > 0)) return 0.0;
-  const Vec3 c = camera_.R * p + camera_.t;
-  const bool clamped = c(2) < 0.05;  // behind the lens: held at 5 cm, no gradient through depth
-  const double z = clamped ? 0.05 : c(2);
-  const Mat3& K = camera_.K;
-  const Eigen::Vector2d e(K(0, 0) * c(0) / z + K(0, 2) - keypoints_[b](t, 2 * j),
-                          K(1, 1) * c(1) / z + K(1, 2) - keypoints_[b](t, 2 * j + 1));
-  const double s = e.squaredNorm(), s2 = pixel_sigma_ * pixel_sigma_, d = s + s2;
-  if (gradient) {
-    const Eigen::Vector2d de = w * 2.0 * s2 * s2 / (d * d) * e;  // d(w rho)/de, rho' = sigma^4 / d^2
-    const Vec3 dc(de(0) * K(0, 0) / z, de(1) * K(1, 1) / z,
-                  clamped ? 0.0 : -(de(0) * K(0, 0) * c(0) + de(1) * K(1, 1) * c(1)) / (z * z));
-    *gradient = camera_.R.transpose() * dc;
-    if (camera_gradient) *camera_gradient = dc;
-  }
-  return w * s * s2 / d;
-}
-
 void RolloutObjective::forward(const double* params, int T) {
   const auto start = Clock::now();
-  if (optimise_camera_) camera_ = camera(params);
+  if (data_->num_parameters() > 0) data_->set_parameters(data_parameters(params));
   terms_ = FitTerms();
   std::vector<FitTerms> per(windows());
   first_step(params, &per);
   for (int t = 1; t < T; ++t) rollout_step(params, t, &per);
   window_terms_ = per;
-  for (const FitTerms& f : per) {
-    terms_.data += f.data;
-    terms_.motion_prior += f.motion_prior;
-    terms_.initial_prior += f.initial_prior;
-    terms_.joint_consistency += f.joint_consistency;
-    terms_.bone_length += f.bone_length;
-    terms_.contact_velocity += f.contact_velocity;
-    terms_.contact_height += f.contact_height;
-    terms_.prior_consistency += f.prior_consistency;
-  }
+  for (const FitTerms& f : per) terms_ += f;  // total is weighted_total below, not the windows' sum
   terms_.total = weighted_total(terms_);
   timings_.forward += seconds_since(start);
 }
@@ -421,189 +354,194 @@ double RolloutObjective::weighted_total(const FitTerms& t) const {
          (model_->config().interaction ? w.prior_consistency * t.prior_consistency : 0.0);
 }
 
+// Gradients flowing back into step t from the steps after it, per window (column or entry b):
+// its canonical state, its interaction state, its frame's yaw and origin in the world, and its
+// world joints (through the next step's contact velocity); and those that step t sends on to the
+// decoder (dx_hat, dg_hat, dlogits).
+struct RolloutObjective::Adjoint {
+  Matrix dx, dg, dx_hat, dg_hat, dlogits;
+  std::vector<double> dtheta;
+  std::vector<Vec3> dorigin;
+  std::vector<JointPositions> dworld_next;
+  explicit Adjoint(int B)
+      : dx(Matrix::Zero(kMotionStateSize, B)), dg(Matrix::Zero(kInteractionStateSize, B)),
+        dx_hat(kMotionStateSize, B), dg_hat(kInteractionStateSize, B), dlogits(kNumContactJoints, B),
+        dtheta(B, 0.0), dorigin(B, Vec3::Zero()), dworld_next(B, JointPositions::Zero()) {}
+};
+
 void RolloutObjective::backward(const double* params, int T, double* gradient) {
   const auto start = Clock::now();
   const int B = windows(), P = parameters_per_window();
-  const FitWeights& w = weights_;
   const bool gi = model_->config().interaction;
   std::fill(gradient, gradient + num_parameters(), 0.0);
-
-  // Gradients flowing back into step t from later steps: its canonical state, its interaction
-  // state, its frame's yaw and origin in the world, and its world joints (contact velocity).
-  Matrix dx = Matrix::Zero(kMotionStateSize, B), dg = Matrix::Zero(kInteractionStateSize, B);
-  std::vector<double> dtheta(B, 0.0);
-  std::vector<Vec3> dorigin(B, Vec3::Zero());
-  std::vector<JointPositions> dworld_next(B, JointPositions::Zero());
-  Matrix dx_hat(kMotionStateSize, B), dg_hat(kInteractionStateSize, B), dlogits(kNumContactJoints, B);
-  // With an optimised camera: each window's dL/dR (R the camera's rotation) and dL/d(centre).
-  const Vec3 centre = camera_centre(camera_);
-  std::vector<Mat3> dcamera_R(B, Mat3::Zero());
-  std::vector<Vec3> dcamera_centre(B, Vec3::Zero());
-
+  data_->clear_gradient();
+  Adjoint a(B);
   for (int t = T - 1; t >= 0; --t) {
-    Step& s = steps_[t];
-    dx_hat.setZero();
-    dg_hat.setZero();
-    dlogits.setZero();
+    a.dx_hat.setZero();
+    a.dg_hat.setZero();
+    a.dlogits.setZero();
 #pragma omp parallel for schedule(static) if (B >= 8)
-    for (int b = 0; b < B; ++b) {
-      const double* p = params + static_cast<Eigen::Index>(b) * P;
-      double* gp = gradient + static_cast<Eigen::Index>(b) * P;
-      const double* L = p + kStateParameters;
-      double* dL = gp + kStateParameters;
-      const Offsets off = offsets_from(directions_[b], L);
-      double xh[kMotionStateSize], dxh[kMotionStateSize] = {0}, dxin[kMotionStateSize];
-      for (int k = 0; k < kMotionStateSize; ++k) xh[k] = s.x_hat(k, b), dxin[k] = dx(k, b);
-      const FkResult& fk = s.fk[b];
-      const JointPositions& world = s.world[b];
-
-      // dL/d(world joints): data, contact velocity (this step's and the next one's), contact height.
-      JointPositions dworld = dworld_next[b];
-      for (int j = 0; j < kNumJoints; ++j) {
-        Vec3 g, gc;
-        if (data_term(b, t, j, world.row(j).transpose(), &g, &gc) != 0.0) {
-          dworld.row(j) += w.data * g.transpose();
-          if (optimise_camera_) {
-            dcamera_R[b] += w.data * gc * (world.row(j).transpose() - centre).transpose();
-            dcamera_centre[b] -= w.data * g;
-          }
-        }
-      }
-      dworld_next[b].setZero();
-      if (t >= 1) {
-        const JointPositions& before = steps_[t - 1].world[b];
-        for (int c = 0; c < kNumContactJoints; ++c) {
-          const int j = kContactJoints[c];
-          const double pc = s.contact(c, b);
-          const auto d = world.row(j) - before.row(j);
-          dworld.row(j) += 2.0 * w.contact_velocity * pc * d;
-          dworld_next[b].row(j) -= 2.0 * w.contact_velocity * pc * d;  // flows to step t - 1
-          const double h = world(j, 2);
-          const double above = std::max(0.0, h - contact_height(j)), below = std::min(0.0, h);
-          dworld(j, 2) += 2.0 * w.contact_height * pc * (above + below);
-          // Through the contact probability p = sigmoid(logit).
-          const double dp = w.contact_velocity * d.squaredNorm() + w.contact_height * (above * above + below * below);
-          dlogits(c, b) = static_cast<nn::Scalar>(dp * pc * (1.0 - pc));
-        }
-      }
-
-      // World joints = rot_z(theta_prev) FK + origin_prev.
-      const Mat3 Y = rot_z(s.theta_prev[b]), dY = rot_z_derivative(s.theta_prev[b]);
-      JointPositions dfk;
-      double dtheta_prev = 0.0;
-      Vec3 dorigin_prev = Vec3::Zero();
-      for (int j = 0; j < kNumJoints; ++j) {
-        const Vec3 g = dworld.row(j).transpose();
-        dfk.row(j) = (Y.transpose() * g).transpose();
-        dtheta_prev += g.dot(dY * fk.positions.row(j).transpose());
-        dorigin_prev += g;
-      }
-
-      // This step's frame in the world: theta = theta_prev + psi, origin = origin_prev + Y o.
-      const double dpsi = dtheta[b];
-      dtheta_prev += dtheta[b];
-      dorigin_prev += dorigin[b];
-      const Vec3 do_ = Y.transpose() * dorigin[b];
-      dtheta_prev += dorigin[b].dot(dY * s.origin[b]);
-      canonicalize_state_backward(xh, s.psi[b], dxin, dpsi, do_, dxh);
-
-      if (t >= 1) {
-        // Terms on the decoded state itself.
-        for (int j = 0; j < kNumJoints; ++j) {
-          const Vec3 dec = read3(xh + kXJoints + 3 * j);
-          const Vec3 r = dec - fk.positions.row(j).transpose();
-          Eigen::Map<Vec3>(dxh + kXJoints + 3 * j) += 2.0 * w.joint_consistency * r;
-          dfk.row(j) -= 2.0 * w.joint_consistency * r.transpose();
-          if (j > 0) {
-            const int q = kParents[j];
-            const Vec3 bone = dec - read3(xh + kXJoints + 3 * q);
-            const double len = bone.norm();
-            if (len > 1e-12) {
-              const double c = 2.0 * w.bone_length * (len - L[j - 1]);
-              Eigen::Map<Vec3>(dxh + kXJoints + 3 * j) += c * bone / len;
-              Eigen::Map<Vec3>(dxh + kXJoints + 3 * q) -= c * bone / len;
-              if (optimise_bones_) dL[j - 1] -= c;
-            }
-          }
-          if (gi) {
-            const double dd = s.g(2 * j, b) - xh[kXJoints + 3 * j + 2];
-            const double dv = s.g(2 * j + 1, b) - xh[kXJointVel + 3 * j + 2];
-            dg_hat(2 * j, b) += static_cast<nn::Scalar>(2.0 * w.prior_consistency * dd);
-            dg_hat(2 * j + 1, b) += static_cast<nn::Scalar>(2.0 * w.prior_consistency * dv);
-            dxh[kXJoints + 3 * j + 2] -= 2.0 * w.prior_consistency * dd;
-            dxh[kXJointVel + 3 * j + 2] -= 2.0 * w.prior_consistency * dv;
-          }
-        }
-        if (gi)
-          for (int k = 0; k < kInteractionStateSize; ++k) dg_hat(k, b) += dg(k, b);  // g_t is the decoded g
-      } else {
-        // g_0 = [z, vz] of the initial joints and velocities.
-        for (int j = 0; j < kNumJoints; ++j) {
-          dxh[kXJoints + 3 * j + 2] += dg(2 * j, b);
-          dxh[kXJointVel + 3 * j + 2] += dg(2 * j + 1, b);
-        }
-      }
-
-      // FK of the state's rotations.
-      for (int j = 0; j < kNumJoints; ++j) {
-        if (t == 0) dfk.row(j) += Eigen::Map<const Vec3>(dxh + kXJoints + 3 * j).transpose();
-      }
-      Vec3 dtrans;
-      std::array<Mat3, kNumJoints> dlocals;
-      Offsets doff;
-      forward_kinematics_backward_matrices(fk, off, dfk, nullptr, &dtrans, &dlocals, &doff);
-      if (optimise_bones_)
-        for (int j = 1; j < kNumJoints; ++j) dL[j - 1] += doff.row(j).dot(directions_[b].row(j));
-
-      if (t >= 1) {
-        Eigen::Map<Vec3>(dxh + kXTrans) += dtrans;
-        Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(dxh + kXRoot) += dlocals[0];
-        for (int j = 1; j < kNumJoints; ++j)
-          Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(dxh + kXLocals + 9 * (j - 1)) += dlocals[j];
-        for (int k = 0; k < kMotionStateSize; ++k) dx_hat(k, b) = static_cast<nn::Scalar>(dxh[k]);
-        dtheta[b] = dtheta_prev;
-        dorigin[b] = dorigin_prev;
-      } else {
-        // Into the initial-state parameters (the window's world is fixed: theta_prev, origin_prev unused).
-        const InitialState st(p);
-        for (int k = 0; k < 3; ++k) gp[k] += dtrans(k) + dxh[kXTrans + k];
-        Mat3 droot = dlocals[0] + read_matrix(dxh + kXRoot);
-        Eigen::Map<Vec3>(gp + kPRoot) += axis_angle_gradient(st.root, droot);
-        for (int j = 1; j < kNumJoints; ++j) {
-          const Mat3 dR = dlocals[j] + read_matrix(dxh + kXLocals + 9 * (j - 1));
-          Eigen::Map<Vec3>(gp + kPBody + 3 * (j - 1)) += axis_angle_gradient(st.rotations.row(j).transpose(), dR);
-        }
-        for (int k = 0; k < 3; ++k) gp[kPTransVel + k] += dxh[kXTransVel + k], gp[kPRootAngVel + k] += dxh[kXRootAngVel + k];
-        for (int k = 0; k < 3 * kNumJoints; ++k) gp[kPJointVel + k] += dxh[kXJointVel + k];
-        Eigen::VectorXd dbody;
-        prior_.cost(Eigen::Map<const Eigen::VectorXd>(p + kPBody, 3 * kNumBodyJoints), &dbody);
-        for (int k = 0; k < 3 * kNumBodyJoints; ++k) gp[kPBody + k] += w.initial_prior * dbody(k);
-      }
-    }
+    for (int b = 0; b < B; ++b) backward_window(params, t, b, &a, gradient + static_cast<Eigen::Index>(b) * P);
     if (t == 0) break;
 
     // Through the decoder and the prior into z_t and the previous step's inputs.
-    const MotionModel::DecodeGradient dd = model_->decode_backward(s.cache, dx_hat, gi ? dg_hat : Matrix(), dlogits);
-    const nn::Scalar wp = static_cast<nn::Scalar>(w.motion_prior);
-    dx = dd.x_prev + wp * s.prior.x_prev;
-    if (gi) dg = dd.g_prev + wp * s.prior.g_prev;
+    const Step& s = steps_[t];
+    const MotionModel::DecodeGradient dd = model_->decode_backward(s.cache, a.dx_hat, gi ? a.dg_hat : Matrix(), a.dlogits);
+    const nn::Scalar wp = static_cast<nn::Scalar>(weights_.motion_prior);
+    a.dx = dd.x_prev + wp * s.prior.x_prev;
+    if (gi) a.dg = dd.g_prev + wp * s.prior.g_prev;
     const Matrix dz = dd.z + wp * s.prior.z;
     for (int b = 0; b < B; ++b)
       for (int k = 0; k < latent_; ++k)
         gradient[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters + (t - 1) * latent_ + k] =
             dz(k, b);
   }
-  if (optimise_camera_) {
-    Mat3 dR = Mat3::Zero();
-    Vec3 dc = Vec3::Zero();
-    for (int b = 0; b < B; ++b) dR += dcamera_R[b], dc += dcamera_centre[b];
-    const Eigen::Index at = static_cast<Eigen::Index>(B) * P;
-    const double a = params[at], c = params[at + 1];
-    gradient[at] = (dR.array() * (camera0_.R * rot_x_derivative(a) * rot_y(c)).array()).sum();
-    gradient[at + 1] = (dR.array() * (camera0_.R * rot_x(a) * rot_y_derivative(c)).array()).sum();
-    gradient[at + 2] = dc.z();
-  }
+  if (data_->num_parameters() > 0)
+    data_->parameter_gradient(data_parameters(params), gradient + static_cast<Eigen::Index>(B) * P);
   timings_.backward += seconds_since(start);
+}
+
+void RolloutObjective::backward_window(const double* params, int t, int b, Adjoint* a, double* gp) {
+  const Step& s = steps_[t];
+  const double* p = params + static_cast<Eigen::Index>(b) * parameters_per_window();
+  const double* L = p + kStateParameters;
+  double* dL = gp + kStateParameters;
+  double xh[kMotionStateSize], dxh[kMotionStateSize] = {0}, dxin[kMotionStateSize];
+  for (int k = 0; k < kMotionStateSize; ++k) xh[k] = s.x_hat(k, b), dxin[k] = a->dx(k, b);
+  const FkResult& fk = s.fk[b];
+  const JointPositions dworld = world_gradient(t, b, a);
+
+  // World joints = rot_z(theta_prev) FK + origin_prev.
+  const Mat3 Y = rot_z(s.theta_prev[b]), dY = rot_z_derivative(s.theta_prev[b]);
+  JointPositions dfk;
+  double dtheta_prev = 0.0;
+  Vec3 dorigin_prev = Vec3::Zero();
+  for (int j = 0; j < kNumJoints; ++j) {
+    const Vec3 g = dworld.row(j).transpose();
+    dfk.row(j) = (Y.transpose() * g).transpose();
+    dtheta_prev += g.dot(dY * fk.positions.row(j).transpose());
+    dorigin_prev += g;
+  }
+
+  // This step's frame in the world: theta = theta_prev + psi, origin = origin_prev + Y o.
+  const double dpsi = a->dtheta[b];
+  dtheta_prev += a->dtheta[b];
+  dorigin_prev += a->dorigin[b];
+  const Vec3 do_ = Y.transpose() * a->dorigin[b];
+  dtheta_prev += a->dorigin[b].dot(dY * s.origin[b]);
+  canonicalize_state_backward(xh, s.psi[b], dxin, dpsi, do_, dxh);
+
+  if (t >= 1) {
+    decoded_state_backward(t, b, xh, L, dxh, &dfk, dL, a);
+  } else {
+    // g_0 = [z, vz] of the initial joints and velocities.
+    for (int j = 0; j < kNumJoints; ++j) {
+      dxh[kXJoints + 3 * j + 2] += a->dg(2 * j, b);
+      dxh[kXJointVel + 3 * j + 2] += a->dg(2 * j + 1, b);
+    }
+  }
+
+  // FK of the state's rotations.
+  for (int j = 0; j < kNumJoints; ++j) {
+    if (t == 0) dfk.row(j) += Eigen::Map<const Vec3>(dxh + kXJoints + 3 * j).transpose();
+  }
+  Vec3 dtrans;
+  std::array<Mat3, kNumJoints> dlocals;
+  Offsets doff;
+  forward_kinematics_backward_matrices(fk, offsets_from(directions_[b], L), dfk, nullptr, &dtrans, &dlocals, &doff);
+  if (optimise_bones_)
+    for (int j = 1; j < kNumJoints; ++j) dL[j - 1] += doff.row(j).dot(directions_[b].row(j));
+
+  if (t == 0) return initial_state_backward(p, dxh, dtrans, dlocals, gp);
+  Eigen::Map<Vec3>(dxh + kXTrans) += dtrans;
+  Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(dxh + kXRoot) += dlocals[0];
+  for (int j = 1; j < kNumJoints; ++j)
+    Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(dxh + kXLocals + 9 * (j - 1)) += dlocals[j];
+  for (int k = 0; k < kMotionStateSize; ++k) a->dx_hat(k, b) = static_cast<nn::Scalar>(dxh[k]);
+  a->dtheta[b] = dtheta_prev;
+  a->dorigin[b] = dorigin_prev;
+}
+
+JointPositions RolloutObjective::world_gradient(int t, int b, Adjoint* a) {
+  // dL/d(world joints): data, contact velocity (this step's and the next one's), contact height.
+  const Step& s = steps_[t];
+  const FitWeights& w = weights_;
+  const JointPositions& world = s.world[b];
+  JointPositions dworld = a->dworld_next[b];
+  for (int j = 0; j < kNumJoints; ++j) {
+    Vec3 g;
+    if (data_->gradient(b, t, j, world.row(j).transpose(), w.data, &g) != 0.0) dworld.row(j) += w.data * g.transpose();
+  }
+  a->dworld_next[b].setZero();
+  if (t == 0) return dworld;
+  const JointPositions& before = steps_[t - 1].world[b];
+  for (int c = 0; c < kNumContactJoints; ++c) {
+    const int j = kContactJoints[c];
+    const double pc = s.contact(c, b);
+    const auto d = world.row(j) - before.row(j);
+    dworld.row(j) += 2.0 * w.contact_velocity * pc * d;
+    a->dworld_next[b].row(j) -= 2.0 * w.contact_velocity * pc * d;  // flows to step t - 1
+    const double h = world(j, 2);
+    const double above = std::max(0.0, h - contact_height(j)), below = std::min(0.0, h);
+    dworld(j, 2) += 2.0 * w.contact_height * pc * (above + below);
+    // Through the contact probability p = sigmoid(logit).
+    const double dp = w.contact_velocity * d.squaredNorm() + w.contact_height * (above * above + below * below);
+    a->dlogits(c, b) = static_cast<nn::Scalar>(dp * pc * (1.0 - pc));
+  }
+  return dworld;
+}
+
+void RolloutObjective::decoded_state_backward(int t, int b, const double* xh, const double* L, double* dxh,
+                                              JointPositions* dfk, double* dL, Adjoint* a) const {
+  // The terms on the decoded state itself: joint and prior consistency, bone lengths.
+  const Step& s = steps_[t];
+  const FitWeights& w = weights_;
+  const bool gi = model_->config().interaction;
+  for (int j = 0; j < kNumJoints; ++j) {
+    const Vec3 dec = read3(xh + kXJoints + 3 * j);
+    const Vec3 r = dec - s.fk[b].positions.row(j).transpose();
+    Eigen::Map<Vec3>(dxh + kXJoints + 3 * j) += 2.0 * w.joint_consistency * r;
+    dfk->row(j) -= 2.0 * w.joint_consistency * r.transpose();
+    if (j > 0) {
+      const int q = kParents[j];
+      const Vec3 bone = dec - read3(xh + kXJoints + 3 * q);
+      const double len = bone.norm();
+      if (len > 1e-12) {
+        const double c = 2.0 * w.bone_length * (len - L[j - 1]);
+        Eigen::Map<Vec3>(dxh + kXJoints + 3 * j) += c * bone / len;
+        Eigen::Map<Vec3>(dxh + kXJoints + 3 * q) -= c * bone / len;
+        if (optimise_bones_) dL[j - 1] -= c;
+      }
+    }
+    if (gi) {
+      const double dd = s.g(2 * j, b) - xh[kXJoints + 3 * j + 2];
+      const double dv = s.g(2 * j + 1, b) - xh[kXJointVel + 3 * j + 2];
+      a->dg_hat(2 * j, b) += static_cast<nn::Scalar>(2.0 * w.prior_consistency * dd);
+      a->dg_hat(2 * j + 1, b) += static_cast<nn::Scalar>(2.0 * w.prior_consistency * dv);
+      dxh[kXJoints + 3 * j + 2] -= 2.0 * w.prior_consistency * dd;
+      dxh[kXJointVel + 3 * j + 2] -= 2.0 * w.prior_consistency * dv;
+    }
+  }
+  if (gi)
+    for (int k = 0; k < kInteractionStateSize; ++k) a->dg_hat(k, b) += a->dg(k, b);  // g_t is the decoded g
+}
+
+void RolloutObjective::initial_state_backward(const double* p, const double* dxh, const Vec3& dtrans,
+                                              const std::array<Mat3, kNumJoints>& dlocals, double* gp) const {
+  // Into the initial-state parameters (the window's world is fixed: theta_prev, origin_prev unused).
+  const InitialState st(p);
+  for (int k = 0; k < 3; ++k) gp[k] += dtrans(k) + dxh[kXTrans + k];
+  Mat3 droot = dlocals[0] + read_matrix(dxh + kXRoot);
+  Eigen::Map<Vec3>(gp + kPRoot) += axis_angle_gradient(st.root, droot);
+  for (int j = 1; j < kNumJoints; ++j) {
+    const Mat3 dR = dlocals[j] + read_matrix(dxh + kXLocals + 9 * (j - 1));
+    Eigen::Map<Vec3>(gp + kPBody + 3 * (j - 1)) += axis_angle_gradient(st.rotations.row(j).transpose(), dR);
+  }
+  for (int k = 0; k < 3; ++k) gp[kPTransVel + k] += dxh[kXTransVel + k], gp[kPRootAngVel + k] += dxh[kXRootAngVel + k];
+  for (int k = 0; k < 3 * kNumJoints; ++k) gp[kPJointVel + k] += dxh[kXJointVel + k];
+  Eigen::VectorXd dbody;
+  prior_.cost(Eigen::Map<const Eigen::VectorXd>(p + kPBody, 3 * kNumBodyJoints), &dbody);
+  for (int k = 0; k < 3 * kNumBodyJoints; ++k) gp[kPBody + k] += weights_.initial_prior * dbody(k);
 }
 
 double RolloutObjective::evaluate(const double* parameters, double* gradient, int frames) {

@@ -78,7 +78,7 @@ std::unique_ptr<RolloutObjective> make_objective(MotionModel* model, const PoseP
                                                  const FitWeights& w, bool keypoints) {
   auto objective = std::make_unique<RolloutObjective>(model, prior, pr.windows, w);
   // The camera's tilt and height are parameters too (the last three).
-  if (keypoints) objective->set_keypoints(pr.points, pr.point_weights, pr.camera, 100.0, true);
+  if (keypoints) objective->set_data_term(std::make_unique<Keypoints2DTerm>(pr.points, pr.point_weights, pr.camera, 100.0, true));
   return objective;
 }
 
@@ -105,7 +105,7 @@ void check_objective_gradient(bool interaction, bool keypoints = false) {
   if (keypoints) w.data = 1e-3;  // DESIGN.md's weight for squared pixels
   std::unique_ptr<RolloutObjective> objective = make_objective(&model, prior, pr, w, keypoints);
   if (keypoints) {
-    ASSERT_EQ(objective->camera_parameters(), 3);
+    ASSERT_EQ(objective->data_term().num_parameters(), 3);
   }
   Eigen::VectorXd params = objective->initial_parameters(pr.inits);
   std::mt19937 rng(13);

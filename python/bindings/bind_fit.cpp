@@ -22,16 +22,6 @@ RowMatrix joints_argument(const Array& a, const char* what) {
   return to_rows(a);
 }
 
-constexpr std::pair<const char*, double FitTerms::*> kTermFields[] = {
-    {"data", &FitTerms::data},
-    {"motion_prior", &FitTerms::motion_prior},
-    {"initial_prior", &FitTerms::initial_prior},
-    {"joint_consistency", &FitTerms::joint_consistency},
-    {"bone_length", &FitTerms::bone_length},
-    {"contact_velocity", &FitTerms::contact_velocity},
-    {"contact_height", &FitTerms::contact_height},
-    {"prior_consistency", &FitTerms::prior_consistency},
-    {"total", &FitTerms::total}};
 }  // namespace
 
 FitWeights py_convert::weights_from(const py::dict& d, const FitWeights& base) {
@@ -100,6 +90,7 @@ FitOptions py_convert::fit_options_from(const py::dict& d, const FitOptions& bas
         else if (key == "cleanup") o.cleanup = cleanup_from(option_dict(value, "fit option", key));
         else if (key == "clean_contacts") o.clean_contacts = option_bool(value, "fit option", key);
         else if (key == "normalise_size") o.normalise_size = option_bool(value, "fit option", key);
+        else if (key == "single_window_bones") o.single_window_bones = option_bool(value, "fit option", key);
         else return false;
         return true;
       });
@@ -109,7 +100,7 @@ namespace {
 
 py::dict terms_dict(const FitTerms& t) {
   py::dict d;
-  for (const auto& [name, field] : kTermFields) d[name] = t.*field;
+  for (const auto& [name, field] : kFitTermFields) d[name] = t.*field;
   return d;
 }
 
@@ -128,6 +119,15 @@ py::dict py_convert::report_dict(const FitReport& f) {
   d["stage"] = f.stage;
   d["iteration"] = f.iteration;
   d["cost"] = f.cost;
+  return d;
+}
+
+py::dict py_convert::init_result_dict(const InitResult& r) {
+  py::dict d;
+  d["clip"] = r.clip;
+  d["iterations"] = r.iterations;
+  d["final_cost"] = r.final_cost;
+  d["cancelled"] = r.cancelled;
   return d;
 }
 
@@ -197,14 +197,10 @@ void wrap_fit(py::module_& m) {
       py::gil_scoped_release release;
       r = fit_initial(obs, fps, prior, o);
     }
-    py::dict d;
-    d["clip"] = r.clip;
-    d["iterations"] = r.iterations;
-    d["final_cost"] = r.final_cost;
-    return d;
+    return init_result_dict(r);
   }, py::arg("joints"), py::arg("fps"), py::arg("prior"), py::arg("options") = py::dict(),
      "The initialiser alone: the skeleton fitted to T x 22 x 3 joints (NaN where missing).\n"
-     "Returns dict(clip=MotionClip, iterations, final_cost).");
+     "Returns dict(clip=MotionClip, iterations, final_cost, cancelled (always False: no callback)).");
 
   m.def("clean_contacts", [](const MotionClip& clip, const Eigen::MatrixXd& contacts, const py::dict& options) {
     const ContactCleanupOptions o = cleanup_from(options);

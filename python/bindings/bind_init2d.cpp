@@ -8,6 +8,7 @@
 #include "convert.h"
 #include "grammar/camera.h"
 #include "grammar/init2d.h"
+#include "fit_options.h"
 #include "init2d_options.h"
 
 namespace py = pybind11;
@@ -69,12 +70,7 @@ void wrap_init2d(py::module_& m) {
           });
         }
         progress.finish();
-        py::dict d;
-        d["clip"] = r.clip;
-        d["iterations"] = r.iterations;
-        d["final_cost"] = r.final_cost;
-        d["cancelled"] = r.cancelled;
-        return d;
+        return init_result_dict(r);
       },
       py::arg("points"), py::arg("confidence"), py::arg("weights"), py::arg("K"), py::arg("fps"), py::arg("prior"),
       py::arg("options") = py::dict(), py::arg("callback") = py::none(),

@@ -43,11 +43,6 @@ py::dict prediction(const Prediction& p) {
 }
 
 // The fields as (Python name, member) tables, so that dicts and structs convert in one loop.
-constexpr std::pair<const char*, double LossTerms::*> kLossFields[] = {
-    {"reconstruction_x", &LossTerms::reconstruction_x}, {"reconstruction_g", &LossTerms::reconstruction_g},
-    {"kl_motion", &LossTerms::kl_motion},               {"kl_interaction", &LossTerms::kl_interaction},
-    {"consistency", &LossTerms::consistency},           {"contact", &LossTerms::contact},
-    {"joint_consistency", &LossTerms::joint_consistency}, {"total", &LossTerms::total}};
 constexpr std::pair<const char*, int ModelConfig::*> kConfigFields[] = {
     {"hidden", &ModelConfig::hidden},
     {"depth", &ModelConfig::depth},
@@ -59,7 +54,7 @@ constexpr std::pair<const char*, int ModelConfig::*> kConfigFields[] = {
 
 py::dict losses(const LossTerms& l) {
   py::dict d;
-  for (const auto& [name, field] : kLossFields) d[name] = l.*field;
+  for (const auto& [name, field] : kLossTermFields) d[name] = l.*field;
   return d;
 }
 

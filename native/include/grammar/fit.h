@@ -15,11 +15,13 @@
 
 #include <functional>
 #include <limits>
+#include <memory>
 #include <string>
 #include <utility>
 #include <vector>
 
 #include "grammar/camera.h"
+#include "grammar/data_term.h"
 #include "grammar/init.h"
 #include "grammar/model.h"
 
@@ -78,6 +80,10 @@ struct FitOptions {
   // initialiser's legs are as long as the mean skeleton's (leg_length of mean_skeleton), and the
   // result is scaled back (FitResult::body_scale). false fits at the input's size.
   bool normalise_size = true;
+  // A track that is one window long also fits its bone lengths (FitWeights::bone_length keeps
+  // them near the decoded joints'). With several windows the bones stay the initialiser's, so that
+  // the windows' skeletons agree where they are cross-faded.
+  bool single_window_bones = true;
   // The fitted motion is finally cleaned where it touches the ground (clean_contacts in init.h):
   // feet at their contact height and still while in contact.
   bool clean_contacts = true;
@@ -164,19 +170,38 @@ struct RolloutCheck {
   std::string problem;      // empty when the rollout is sane, else what is wrong, in words
   bool ok() const { return problem.empty(); }
 };
-RolloutCheck check_rollout(MotionModel* model, const PosePrior& prior);
+RolloutCheck check_rollout(const MotionModel* model, const PosePrior& prior);
 
 // The loss terms of one evaluation, summed over windows, before weighting.
 struct FitTerms {
   double data = 0, motion_prior = 0, initial_prior = 0, joint_consistency = 0, bone_length = 0;
   double contact_velocity = 0, contact_height = 0, prior_consistency = 0, total = 0;
+  FitTerms& operator+=(const FitTerms& o);
 };
+
+// FitTerms' fields by name (the weighted terms are FitWeights' names, and "total").
+inline constexpr std::pair<const char*, double FitTerms::*> kFitTermFields[] = {
+    {"data", &FitTerms::data},
+    {"motion_prior", &FitTerms::motion_prior},
+    {"initial_prior", &FitTerms::initial_prior},
+    {"joint_consistency", &FitTerms::joint_consistency},
+    {"bone_length", &FitTerms::bone_length},
+    {"contact_velocity", &FitTerms::contact_velocity},
+    {"contact_height", &FitTerms::contact_height},
+    {"prior_consistency", &FitTerms::prior_consistency},
+    {"total", &FitTerms::total}};
+
+inline FitTerms& FitTerms::operator+=(const FitTerms& o) {
+  for (const auto& [name, field] : kFitTermFields) this->*field += o.*field;
+  return *this;
+}
 
 // The objective of a batch of windows of equal length: parameters, value and gradient.
 // Parameters of window b, contiguous: initial state (trans 3, root axis-angle 3, body axis-angle
 // 63, trans velocity 3, root angular velocity 3, joint velocities 66), bone lengths 21 (along the
 // window's bone directions: its initialiser's skeleton), then the
-// latents of steps 1 .. T-1 (latent_size() each).
+// latents of steps 1 .. T-1 (latent_size() each). After all windows' come the data term's own
+// parameters (data_term.h: a Keypoints2DTerm's camera, 3; none for 3D joints).
 class RolloutObjective {
  public:
   // Where the initial state's parts start among a window's parameters (the layout above).
@@ -185,20 +210,28 @@ class RolloutObjective {
   static constexpr int kStateParameters = kPJointVel + 3 * kNumJoints;  // 141
   static constexpr int kBoneParameters = kNumBodyJoints;
 
-  // windows: observed joints, T x 66 each (NaN where missing), ground at z = 0. The model and
-  // prior must outlive the objective. optimise_bones false holds the bone lengths (zero gradient).
-  RolloutObjective(MotionModel* model, const PosePrior& prior, const std::vector<RowMatrix>& windows,
+  // windows: observed joints, T x 66 each (NaN where missing), ground at z = 0: the data term is
+  // a Joints3DTerm of them until set_data_term replaces it. The model and prior must outlive the
+  // objective. optimise_bones false holds the bone lengths (zero gradient).
+  RolloutObjective(const MotionModel* model, const PosePrior& prior, const std::vector<RowMatrix>& windows,
                    const FitWeights& weights, bool optimise_bones = true);
   ~RolloutObjective();
   RolloutObjective(const RolloutObjective&) = delete;
   RolloutObjective& operator=(const RolloutObjective&) = delete;
 
-  int windows() const { return static_cast<int>(observed_.size()); }
+  // Another data term (e.g. Keypoints2DTerm), for as many windows of as many frames. Its own
+  // parameters follow the windows' (data_parameters). Throws InvalidArgument for other sizes.
+  void set_data_term(std::unique_ptr<DataTerm> term);
+  const DataTerm& data_term() const { return *data_; }
+
+  int windows() const { return data_->windows(); }
   int frames() const { return frames_; }
   int parameters_per_window() const { return kStateParameters + kBoneParameters + (frames_ - 1) * latent_; }
-  // With an optimised camera (set_keypoints), its 3 parameters follow the windows'.
-  int camera_parameters() const { return optimise_camera_ ? 3 : 0; }
-  int num_parameters() const { return windows() * parameters_per_window() + camera_parameters(); }
+  int num_parameters() const { return windows() * parameters_per_window() + data_->num_parameters(); }
+  // Where the data term's own parameters start in a parameter vector (after the windows').
+  const double* data_parameters(const double* parameters) const {
+    return parameters + static_cast<Eigen::Index>(windows()) * parameters_per_window();
+  }
 
   // Starting parameters from initialiser motions of the windows (same frames as the
   // observations): their initial states, bone lengths (along their skeletons' bone directions,
@@ -219,22 +252,6 @@ class RolloutObjective {
   std::vector<double> window_costs(const double* parameters);
   const FitTimings& timings() const { return timings_; }
 
-  // Makes 2D keypoints the data term in place of the 3D joints: per window T x 44 pixels and
-  // T x 22 weights (confidence x joint weight; 0 where none), seen by `camera` (world to camera,
-  // the world being the objective's, ground z = 0), each joint's squared pixel error under
-  // Geman-McClure of scale pixel_sigma: w sigma^2 e^2 / (e^2 + sigma^2). Throws InvalidArgument
-  // for sizes that do not match the windows.
-  //
-  // optimise_camera makes the camera's pose relative to the ground (so the ground plane as the
-  // camera sees it) 3 more parameters, shared by all windows: with R0 and centre (cx, cy, h0) the
-  // given camera's rotation and position in the world, the camera is R = R0 Rx(a) Ry(b) (tilted
-  // about the world's horizontal axes) at (cx, cy, h), parameters (a, b, h) from (0, 0, h0). Its
-  // yaw and horizontal position stay: the motion is free to move with them.
-  void set_keypoints(const std::vector<RowMatrix>& points, const std::vector<RowMatrix>& weights,
-                     const Camera& camera, double pixel_sigma, bool optimise_camera = false);
-  // The camera at these parameters (the given one unless it is optimised).
-  Camera camera(const double* parameters) const;
-
   // The rolled-out motion of every window (trans, rotations, FK joints in the window's world) and
   // the contact probabilities (T x 9; frame 0 copies frame 1's).
   void motions(const double* parameters, std::vector<MotionClip>* clips, std::vector<RowMatrix>* contacts);
@@ -245,18 +262,19 @@ class RolloutObjective {
   void first_step(const double* parameters, std::vector<FitTerms>* per_window);
   void rollout_step(const double* parameters, int t, std::vector<FitTerms>* per_window);
   double weighted_total(const FitTerms& terms) const;
+  // Reverse mode over the first `frames` steps, window by window within each step.
+  struct Adjoint;
   void backward(const double* parameters, int frames, double* gradient);
-  // The data term of joint j at step t of window b at world position p, and its gradient.
-  // camera_gradient, for 2D data, receives the gradient with respect to the point in the camera.
-  double data_term(int b, int t, int j, const Vec3& p, Vec3* gradient, Vec3* camera_gradient = nullptr) const;
+  void backward_window(const double* parameters, int t, int b, Adjoint* adjoint, double* window_gradient);
+  JointPositions world_gradient(int t, int b, Adjoint* adjoint);
+  void decoded_state_backward(int t, int b, const double* x_hat, const double* lengths, double* dx_hat,
+                              JointPositions* dfk, double* dlengths, Adjoint* adjoint) const;
+  void initial_state_backward(const double* window_parameters, const double* dx_hat, const Vec3& dtrans,
+                              const std::array<Mat3, kNumJoints>& dlocals, double* window_gradient) const;
 
-  MotionModel* model_;
+  const MotionModel* model_;
   const PosePrior& prior_;
-  std::vector<RowMatrix> observed_;
-  std::vector<RowMatrix> keypoints_, keypoint_weights_;  // empty: 3D data
-  Camera camera_, camera0_;  // the camera at the current and at the starting parameters
-  bool optimise_camera_ = false;
-  double pixel_sigma_ = 100.0;
+  std::unique_ptr<DataTerm> data_;
   FitWeights weights_;
   bool optimise_bones_;
   int frames_ = 0, latent_ = 0;
@@ -271,7 +289,7 @@ class RolloutObjective {
 // ground plane: the initialiser, then the rollout optimisation window by window. model null
 // returns the initialiser's motion (`--prior none`). Throws InvalidArgument for bad input, and
 // for a model that fails check_rollout.
-FitResult fit_joints3d(MotionModel* model, const PosePrior& prior, const RowMatrix& observed,
+FitResult fit_joints3d(const MotionModel* model, const PosePrior& prior, const RowMatrix& observed,
                        const Plane& ground = Plane(0, 0, 1, 0), const FitOptions& options = {},
                        const FitCallback& callback = nullptr);
 

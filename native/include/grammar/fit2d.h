@@ -54,7 +54,7 @@ Plane estimate_ground_2d(const MotionClip& clip);
 // points: T x 44 pixels (NaN where none), confidence: T x 22, weights: 22 per joint (0 for
 // none), at 30 Hz; K the intrinsics. model null returns the initialiser's motion on the first
 // ground estimate. Throws InvalidArgument for bad input (see fit_initial_2d).
-Fit2DResult fit_keypoints2d(MotionModel* model, const PosePrior& prior, const RowMatrix& points,
+Fit2DResult fit_keypoints2d(const MotionModel* model, const PosePrior& prior, const RowMatrix& points,
                             const RowMatrix& confidence, const Eigen::VectorXd& weights, const Mat3& K,
                             const Fit2DOptions& options = {}, const FitCallback& callback = nullptr);
 

@@ -29,10 +29,6 @@ struct Init2DOptions {
   int chunk_frames = 300;                // longer tracks are solved in chunks of this many frames
 };
 
-// The training data's mean skeleton (the prior's rest directions and mean bone lengths). It
-// stands 1.48 m tall by skeleton_height: the motion model knows bodies of about this size best.
-Offsets mean_skeleton(const PosePrior& prior);
-
 // points: T x 44 (22 joints x (u, v) pixels, NaN where none); confidence: T x 22 in [0, 1];
 // weights: 22 (per joint, 0 for none). The result's clip is in the camera's frame, on the
 // scaled mean skeleton. Throws InvalidArgument for wrong shapes, a bad K or no usable frame.

@@ -13,6 +13,7 @@
 #include <array>
 #include <cstdint>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "grammar/nn.h"
@@ -88,6 +89,13 @@ struct LossTerms {
   LossTerms scaled(double s) const;
 };
 
+// LossTerms' fields by name: the one list that sums, scaling and the bindings go through.
+inline constexpr std::pair<const char*, double LossTerms::*> kLossTermFields[] = {
+    {"reconstruction_x", &LossTerms::reconstruction_x}, {"reconstruction_g", &LossTerms::reconstruction_g},
+    {"kl_motion", &LossTerms::kl_motion},               {"kl_interaction", &LossTerms::kl_interaction},
+    {"consistency", &LossTerms::consistency},           {"contact", &LossTerms::contact},
+    {"joint_consistency", &LossTerms::joint_consistency}, {"total", &LossTerms::total}};
+
 // The decoder's output in physical units.
 struct Prediction {
   nn::Matrix x;               // 339 x B in the frame of the input step
@@ -128,7 +136,7 @@ class MotionModel {
     nn::Matrix z, x_prev, g_prev;
   };
   DecodeGradient decode_backward(const DecodeCache& cache, const nn::Matrix& dx, const nn::Matrix& dg,
-                                 const nn::Matrix& dlogits);
+                                 const nn::Matrix& dlogits) const;
 
   // The fitter's dual prior: -log N(z | prior(x_prev, g_prev)) per sample (both branches summed),
   // with its gradients with respect to z, x_prev and g_prev. Parameter gradients are not touched.
@@ -136,7 +144,7 @@ class MotionModel {
     nn::Vector nll;               // B
     nn::Matrix z, x_prev, g_prev;  // gradients
   };
-  PriorTerm prior_nll(const nn::Matrix& z, const nn::Matrix& x_prev, const nn::Matrix& g_prev);
+  PriorTerm prior_nll(const nn::Matrix& z, const nn::Matrix& x_prev, const nn::Matrix& g_prev) const;
 
   // Forward and backward of the training loss on a batch with z drawn from the posteriors with
   // noise from noise_seed; gradients are added to parameters(). predicted, if given, receives
@@ -156,9 +164,15 @@ class MotionModel {
   static MotionModel from_weight_file(const WeightFile& file, const std::string& source);
 
  private:
+  // The training loss in parts (model.cpp): its forward half keeps what its backward half needs.
   struct Forward;
   LossTerms run(const Transitions& batch, const LossWeights& weights, const nn::Matrix* noise, bool backward,
                 Prediction* predicted);
+  void check_batch(const Transitions& batch) const;
+  void encode_and_decode(const Transitions& batch, const nn::Matrix* noise, Forward* f) const;
+  void output_losses(const Transitions& batch, const LossWeights& weights, Forward* f, LossTerms* loss) const;
+  double joint_consistency_loss(const Transitions& batch, const LossWeights& weights, Forward* f) const;
+  void backpropagate(bool sampled, Forward* f);
   nn::Matrix physical_residuals(const nn::Matrix& normalised) const;  // r * dx_std + dx_mean
 
   ModelConfig config_;

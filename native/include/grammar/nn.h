@@ -67,8 +67,11 @@ class Dense {
   // He (Kaiming) normal weights scaled by `gain`, zero bias.
   void init(std::mt19937& rng, Scalar gain = 1);
   Matrix forward(const Matrix& x) const;
-  // Accumulates dW, db (unless accumulate is false); writes dL/dx when dx is not null.
-  void backward(const Matrix& x, const Matrix& dy, Matrix* dx, bool accumulate = true);
+  // Accumulates dW, db; writes dL/dx when dx is not null.
+  void backward(const Matrix& x, const Matrix& dy, Matrix* dx);
+  // dL/dx alone (the fitter's pass); the parameters' gradients are not touched.
+  void input_gradient(const Matrix& dy, Matrix* dx) const;
+  void accumulate_gradients(const Matrix& x, const Matrix& dy);
   int inputs() const { return static_cast<int>(weight.value.cols()); }
   int outputs() const { return static_cast<int>(weight.value.rows()); }
   ParameterList parameters() { return {&weight, &bias}; }
@@ -86,7 +89,10 @@ class LayerNorm {
     Vector inverse_std;   // one per sample
   };
   Matrix forward(const Matrix& x, Cache* cache) const;
-  void backward(const Cache& cache, const Matrix& dy, Matrix* dx, bool accumulate = true);
+  // Accumulates the gain's and bias's gradients; writes dL/dx when dx is not null.
+  void backward(const Cache& cache, const Matrix& dy, Matrix* dx);
+  void input_gradient(const Cache& cache, const Matrix& dy, Matrix* dx) const;
+  void accumulate_gradients(const Cache& cache, const Matrix& dy);
   ParameterList parameters() { return {&gain, &bias}; }
 
   Parameter gain, bias;
@@ -124,14 +130,18 @@ class Mlp {
   };
   // skip may be null when config.skip == 0. cache may be null for inference.
   Matrix forward(const Matrix& x, const Matrix* skip, Cache* cache) const;
-  // Accumulates parameter gradients (unless accumulate is false: only input gradients, as the
-  // fitter needs); writes dL/dx and dL/ds where not null.
-  void backward(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip, bool accumulate = true);
+  // Accumulates parameter gradients; writes dL/dx and dL/ds where not null.
+  void backward(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip);
+  // dL/dx and dL/ds alone (the fitter's pass); the parameters' gradients are not touched.
+  void input_gradient(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip) const;
 
   const MlpConfig& config() const { return config_; }
   ParameterList parameters();
 
  private:
+  // The backward pass of both: parameter gradients accumulate into *gradients unless it is null.
+  void propagate(const Cache& cache, const Matrix& dy, Matrix* dx, Matrix* dskip, Mlp* gradients) const;
+
   MlpConfig config_;
   std::vector<Dense> dense_;   // depth + 1
   std::vector<LayerNorm> norm_;  // depth

@@ -61,4 +61,8 @@ class PosePrior {
   void set_rest_pose(const Offsets& offsets);
 };
 
+// The training data's mean skeleton (the prior's rest directions and mean bone lengths). It
+// stands 1.48 m tall by skeleton_height: the motion model knows bodies of about this size best.
+Offsets mean_skeleton(const PosePrior& prior);
+
 }  // namespace grammar

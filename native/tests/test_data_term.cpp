@@ -1,0 +1,125 @@
+// The rollout's data terms (data_term.h) and the robust loss they share (robust_loss.h): each
+// gradient beside its value, checked by central differences, and the refusals.
+#include <cmath>
+#include <limits>
+
+#include <gtest/gtest.h>
+
+#include "grammar/data_term.h"
+#include "grammar/errors.h"
+#include "grammar/robust_loss.h"
+
+namespace grammar {
+namespace {
+
+TEST(GemanMcClure, DerivativesMatchCentralDifferencesAndOutliersAreBounded) {
+  const double sigma2 = 100.0 * 100.0, w = 0.7, h = 1e-3;
+  for (const double s : {0.0, 25.0, 1e4, 3e6}) {
+    double rho[3], plus[3], minus[3];
+    geman_mcclure(s, sigma2, w, rho);
+    geman_mcclure(s + h, sigma2, w, plus);
+    geman_mcclure(std::max(0.0, s - h), sigma2, w, minus);
+    const double step = s + h - std::max(0.0, s - h);
+    EXPECT_NEAR(rho[1], (plus[0] - minus[0]) / step, 1e-6 * std::max(1.0, rho[1])) << "s = " << s;
+    EXPECT_NEAR(rho[2], (plus[1] - minus[1]) / step, 1e-6 * std::max(1e-6, std::abs(rho[2]))) << "s = " << s;
+    EXPECT_LE(rho[0], w * sigma2);
+  }
+  double rho[3];
+  geman_mcclure(1.0, sigma2, w, rho);
+  EXPECT_NEAR(rho[0], w * 1.0, 1e-3);  // about w s for small errors
+}
+
+// Two windows of three frames seen by a camera 3 m away, looking along +y.
+struct TwoWindows {
+  std::vector<RowMatrix> points, weights;
+  Camera camera;
+  TwoWindows() {
+    camera = Camera::from_image_size(1280, 720);
+    camera.R << 1, 0, 0, 0, 0, -1, 0, 1, 0;  // world z up -> camera -y
+    camera.t = -camera.R * Vec3(0.0, -3.0, 1.2);
+    for (int b = 0; b < 2; ++b) {
+      RowMatrix uv = RowMatrix::Constant(3, 2 * kNumJoints, 600.0 + 20 * b);
+      RowMatrix w = RowMatrix::Ones(3, kNumJoints);
+      w(1, 4) = 0.0;
+      points.push_back(uv);
+      weights.push_back(w);
+    }
+  }
+};
+
+// Central differences of value() in p and, through set_parameters, in the term's own parameters.
+void expect_gradients_match(Keypoints2DTerm* term, const double* q0) {
+  const double h = 1e-6, scale = 1.7;
+  term->set_parameters(q0);
+  term->clear_gradient();
+  const Vec3 p(0.1, 0.3, 1.0);
+  Vec3 dp;
+  const double v = term->gradient(1, 2, 7, p, scale, &dp);
+  EXPECT_DOUBLE_EQ(v, term->value(1, 2, 7, p));
+  EXPECT_GT(v, 0.0);
+  for (int k = 0; k < 3; ++k) {
+    Vec3 a = p, b = p;
+    a(k) += h, b(k) -= h;
+    EXPECT_NEAR(dp(k), (term->value(1, 2, 7, a) - term->value(1, 2, 7, b)) / (2 * h), 1e-4 * std::max(1.0, std::abs(dp(k))));
+  }
+  double dq[3];
+  term->parameter_gradient(q0, dq);
+  for (int k = 0; k < term->num_parameters(); ++k) {
+    double qa[3] = {q0[0], q0[1], q0[2]}, qb[3] = {q0[0], q0[1], q0[2]};
+    qa[k] += h, qb[k] -= h;
+    term->set_parameters(qa);
+    const double va = term->value(1, 2, 7, p);
+    term->set_parameters(qb);
+    const double vb = term->value(1, 2, 7, p);
+    EXPECT_NEAR(dq[k], scale * (va - vb) / (2 * h), 1e-4 * std::max(1.0, std::abs(dq[k]))) << "camera parameter " << k;
+  }
+}
+
+TEST(Keypoints2DTerm, GradientsInThePointAndTheCameraMatchCentralDifferences) {
+  TwoWindows d;
+  Keypoints2DTerm term(d.points, d.weights, d.camera, 100.0, true);
+  ASSERT_EQ(term.num_parameters(), 3);
+  double q[3];
+  term.initial_parameters(q);
+  EXPECT_DOUBLE_EQ(q[2], 1.2);  // the camera's height
+  expect_gradients_match(&term, q);
+  const double tilted[3] = {0.05, -0.03, 1.4};
+  expect_gradients_match(&term, tilted);
+}
+
+TEST(Keypoints2DTerm, ZeroWeightAndHeldCameraAddNothing) {
+  TwoWindows d;
+  Keypoints2DTerm term(d.points, d.weights, d.camera, 100.0, false);
+  EXPECT_EQ(term.num_parameters(), 0);
+  EXPECT_EQ(term.value(0, 1, 4, Vec3(0.1, 0.3, 1.0)), 0.0);  // weight 0
+  const double q[3] = {0.3, 0.3, 5.0};
+  EXPECT_TRUE(term.camera(q).R.isApprox(d.camera.R));  // not optimised: the given camera
+}
+
+TEST(Keypoints2DTerm, RefusesMismatchedSizes) {
+  TwoWindows d;
+  std::vector<RowMatrix> one_weight(1, d.weights[0]);
+  EXPECT_THROW(Keypoints2DTerm(d.points, one_weight, d.camera, 100.0), InvalidArgument);
+  std::vector<RowMatrix> short_points = d.points;
+  short_points[1] = short_points[1].topRows(2);
+  EXPECT_THROW(Keypoints2DTerm(short_points, d.weights, d.camera, 100.0), InvalidArgument);
+  EXPECT_THROW(Keypoints2DTerm(d.points, d.weights, d.camera, 0.0), InvalidArgument);
+}
+
+TEST(Joints3DTerm, SquaredDistanceWithItsGradientAndMissingJoints) {
+  RowMatrix w = RowMatrix::Zero(2, 3 * kNumJoints);
+  w(1, 3 * 5) = std::numeric_limits<double>::quiet_NaN();
+  Joints3DTerm term({w});
+  Vec3 dp;
+  const Vec3 p(0.1, -0.2, 0.3);
+  EXPECT_DOUBLE_EQ(term.gradient(0, 0, 5, p, 1.0, &dp), p.squaredNorm());
+  EXPECT_TRUE(dp.isApprox(2.0 * p));
+  EXPECT_EQ(term.value(0, 1, 5, p), 0.0);  // missing
+  RowMatrix bad = w;
+  bad(0, 0) = std::numeric_limits<double>::infinity();
+  EXPECT_THROW(Joints3DTerm({bad}), InvalidArgument);
+  EXPECT_THROW(Joints3DTerm({w, w.topRows(1)}), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace grammar
