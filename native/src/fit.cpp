@@ -345,11 +345,37 @@ void settle_windows(const Batch& batch, const std::vector<WindowReport>& reports
   }
 }
 
+// The batch's 2D data term, handed to the objective (null for 3D data). The camera is fitted with
+// the first batch and held for the others.
+const Keypoints2DTerm* set_keypoint_term(const WindowData& data, const Batch& batch, RolloutObjective* objective) {
+  if (data.points.size() == 0) return nullptr;
+  auto term = std::make_unique<Keypoints2DTerm>(batch.points, batch.weights, data.camera, data.pixel_sigma,
+                                                data.optimise_camera && batch.index == 0);
+  const Keypoints2DTerm* view = term.get();
+  objective->set_data_term(std::move(term));
+  return view;
+}
+
+// Each window's solver summary: the batch's, with the window's own costs before and after.
+void record_summaries(const FitSummary& solved, const std::vector<double>& initial_costs,
+                      const std::vector<double>& final_costs, std::vector<WindowReport>* reports) {
+  for (size_t i = 0; i < reports->size(); ++i) {
+    (*reports)[i].summary = solved;
+    (*reports)[i].summary.initial_cost = initial_costs[i];
+    (*reports)[i].summary.final_cost = final_costs[i];
+  }
+}
+
+void add_objective_timings(const FitTimings& objective, FitTimings* total) {
+  total->forward += objective.forward;
+  total->backward += objective.backward;
+  total->evaluations += objective.evaluations;
+}
+
 }  // namespace
 
 void fit_windows(const MotionModel* model, const PosePrior& prior, WindowData* data, MotionClip* init,
                  const FitOptions& options, const FitCallback& callback, FitResult* result) {
-  const bool keypoints = data->points.size() > 0;
   const int T = init->num_frames();
   auto finish = [&](const MotionClip& fitted, const RowMatrix& contacts) {
     result->clip = fitted;
@@ -384,15 +410,8 @@ void fit_windows(const MotionModel* model, const PosePrior& prior, WindowData* d
     // slows everything down whenever another process wants the core).
     const ScopedThreads threads(batch.size() < 8 ? 1 : Eigen::nbThreads());
     RolloutObjective objective(model, prior, batch.joints, options.weights, single && options.single_window_bones);
-    // The camera is fitted with the first batch and held for the others.
-    const bool optimise_camera = keypoints && data->optimise_camera && batch.index == 0;
-    const Keypoints2DTerm* keypoint_term = nullptr;
-    if (keypoints) {
-      auto term = std::make_unique<Keypoints2DTerm>(batch.points, batch.weights, data->camera, data->pixel_sigma,
-                                                    optimise_camera);
-      keypoint_term = term.get();
-      objective.set_data_term(std::move(term));
-    }
+    const Keypoints2DTerm* keypoint_term = set_keypoint_term(*data, batch, &objective);
+    const bool optimise_camera = keypoint_term && keypoint_term->num_parameters() > 0;
     Eigen::VectorXd params = objective.initial_parameters(batch.starts);
     const std::vector<double> initial_costs = objective.window_costs(params.data());
     bool cancelled = false;
@@ -412,17 +431,11 @@ void fit_windows(const MotionModel* model, const PosePrior& prior, WindowData* d
         judge_windows(batch, clips, contacts, *init, *data, fitted_camera, starts, W, options.fallback_ratio);
     const Eigen::Isometry3d to_kept = optimise_camera ? accept_camera(fitted_camera, reports, data, init)
                                                       : Eigen::Isometry3d::Identity();
-    for (int i = 0; i < batch.size(); ++i) {
-      reports[i].summary = solved;
-      reports[i].summary.initial_cost = initial_costs[i];
-      reports[i].summary.final_cost = final_costs[i];
-    }
+    record_summaries(solved, initial_costs, final_costs, &reports);
     settle_windows(batch, reports, *init, starts, W, to_kept, &clips, &contacts, result);
     for (auto& c : clips) window_clips.push_back(std::move(c));
     for (auto& c : contacts) window_contacts.push_back(std::move(c));
-    result->timings.forward += objective.timings().forward;
-    result->timings.backward += objective.timings().backward;
-    result->timings.evaluations += objective.timings().evaluations;
+    add_objective_timings(objective.timings(), &result->timings);
   }
   MotionClip clip;
   RowMatrix contacts;

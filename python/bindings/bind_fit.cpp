@@ -13,6 +13,7 @@
 namespace py = pybind11;
 using namespace grammar;
 using namespace grammar::py_convert;
+using namespace pybind11::literals;
 
 namespace {
 
@@ -98,37 +99,20 @@ FitOptions py_convert::fit_options_from(const py::dict& d, const FitOptions& bas
 
 namespace {
 
-py::dict terms_dict(const FitTerms& t) {
-  py::dict d;
-  for (const auto& [name, field] : kFitTermFields) d[name] = t.*field;
-  return d;
-}
+py::dict terms_dict(const FitTerms& t) { return fields_dict(t, kFitTermFields); }
 
 }  // namespace
 
-py::dict py_convert::weights_dict(const FitWeights& w) {
-  py::dict d;
-  for (const auto& [name, field] : kFitWeightFields) d[name] = w.*field;
-  return d;
-}
+py::dict py_convert::weights_dict(const FitWeights& w) { return fields_dict(w, kFitWeightFields); }
 
 py::dict py_convert::report_dict(const FitReport& f) {
-  py::dict d;
-  d["batch"] = f.batch;
-  d["batches"] = f.batches;
-  d["stage"] = f.stage;
-  d["iteration"] = f.iteration;
-  d["cost"] = f.cost;
-  return d;
+  return py::dict("batch"_a = f.batch, "batches"_a = f.batches, "stage"_a = f.stage, "iteration"_a = f.iteration,
+                  "cost"_a = f.cost);
 }
 
 py::dict py_convert::init_result_dict(const InitResult& r) {
-  py::dict d;
-  d["clip"] = r.clip;
-  d["iterations"] = r.iterations;
-  d["final_cost"] = r.final_cost;
-  d["cancelled"] = r.cancelled;
-  return d;
+  return py::dict("clip"_a = r.clip, "iterations"_a = r.iterations, "final_cost"_a = r.final_cost,
+                  "cancelled"_a = r.cancelled);
 }
 
 py::dict py_convert::fit_result_dict(const FitResult& r) {
@@ -162,15 +146,8 @@ py::dict py_convert::fit_result_dict(const FitResult& r) {
 }
 
 py::dict py_convert::timings_dict(const FitTimings& t) {
-  py::dict d;
-  d["initialiser"] = t.initialiser;
-  d["forward"] = t.forward;
-  d["backward"] = t.backward;
-  d["solver"] = t.solver;
-  d["cleanup"] = t.cleanup;
-  d["total"] = t.total;
-  d["evaluations"] = t.evaluations;
-  return d;
+  return py::dict("initialiser"_a = t.initialiser, "forward"_a = t.forward, "backward"_a = t.backward,
+                  "solver"_a = t.solver, "cleanup"_a = t.cleanup, "total"_a = t.total, "evaluations"_a = t.evaluations);
 }
 
 void wrap_fit(py::module_& m) {
@@ -218,14 +195,10 @@ void wrap_fit(py::module_& m) {
     const Plane plane(ground.data()[0], ground.data()[1], ground.data()[2], ground.data()[3]);
     const FitOptions o = fit_options_from(options);
     PythonProgress progress(callback);
-    FitResult r;
-    {
-      py::gil_scoped_release release;
-      r = fit_joints3d(model, prior, obs, plane, o,
-                       [&](const FitReport& report) { return progress(report, report_dict); });
-    }
-    progress.finish();
-    return fit_result_dict(r);
+    return fit_result_dict(progress.run([&] {
+      return fit_joints3d(model, prior, obs, plane, o,
+                          [&](const FitReport& report) { return progress(report, report_dict); });
+    }));
   }, py::arg("model").none(true), py::arg("prior"), py::arg("joints"), py::arg("ground"),
      py::arg("options") = py::dict(), py::arg("callback") = py::none(),
      "The whole fit at 30 Hz (grammar.fit_joints3d is the friendly front end). model None: the\n"

@@ -51,13 +51,10 @@ void wrap_fit2d(py::module_& m) {
         keypoints_arguments(points, confidence, "fit_keypoints2d", &p, &c);
         const Fit2DOptions o = fit2d_options_from(options);
         PythonProgress progress(callback);
-        Fit2DResult r;
-        {
-          py::gil_scoped_release release;
-          r = fit_keypoints2d(model, prior, p, c, weights, K, o,
-                              [&](const FitReport& report) { return progress(report, report_dict); });
-        }
-        progress.finish();
+        const Fit2DResult r = progress.run([&] {
+          return fit_keypoints2d(model, prior, p, c, weights, K, o,
+                                 [&](const FitReport& report) { return progress(report, report_dict); });
+        });
         py::dict d = fit_result_dict(r.fit);
         d["camera_K"] = r.camera.K;
         d["camera_R"] = r.camera.R;

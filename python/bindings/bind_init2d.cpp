@@ -14,6 +14,7 @@
 namespace py = pybind11;
 using namespace grammar;
 using namespace grammar::py_convert;
+using namespace pybind11::literals;
 
 Init2DOptions py_convert::init2d_from(const py::dict& d) {
   using O = Init2DOptions;
@@ -54,22 +55,14 @@ void wrap_init2d(py::module_& m) {
         keypoints_arguments(points, confidence, "fit_initial_2d", &p, &c);
         const Init2DOptions o = init2d_from(options);
         PythonProgress progress(callback);
-        InitResult r;
-        {
-          py::gil_scoped_release release;
-          r = fit_initial_2d(p, c, weights, K, fps, prior, o, [&](int solve, int solves) {
+        const InitResult r = progress.run([&] {
+          return fit_initial_2d(p, c, weights, K, fps, prior, o, [&](int solve, int solves) {
             return progress(std::make_pair(solve, solves), [](const std::pair<int, int>& s) {
-              py::dict d;
-              d["stage"] = 0;
-              d["batch"] = s.first;
-              d["batches"] = s.second;
-              d["iteration"] = 0;
-              d["cost"] = 0.0;
-              return d;
+              return py::dict("stage"_a = 0, "batch"_a = s.first, "batches"_a = s.second, "iteration"_a = 0,
+                              "cost"_a = 0.0);
             });
           });
-        }
-        progress.finish();
+        });
         return init_result_dict(r);
       },
       py::arg("points"), py::arg("confidence"), py::arg("weights"), py::arg("K"), py::arg("fps"), py::arg("prior"),

@@ -12,6 +12,7 @@
 namespace py = pybind11;
 using namespace grammar;
 using namespace grammar::py_convert;
+using namespace pybind11::literals;
 
 namespace {
 
@@ -52,11 +53,7 @@ constexpr std::pair<const char*, int ModelConfig::*> kConfigFields[] = {
     {"latent_motion", &ModelConfig::latent_motion},
     {"latent_interaction", &ModelConfig::latent_interaction}};
 
-py::dict losses(const LossTerms& l) {
-  py::dict d;
-  for (const auto& [name, field] : kLossTermFields) d[name] = l.*field;
-  return d;
-}
+py::dict losses(const LossTerms& l) { return fields_dict(l, kLossTermFields); }
 
 ModelConfig config_from(const py::dict& d) {
   ModelConfig c;
@@ -123,18 +120,11 @@ TrainOptions options_from(const py::dict& d) {
 }
 
 py::dict epoch_report(const EpochReport& r) {
-  py::dict d;
-  d["epoch"] = r.epoch;
-  d["seconds"] = r.seconds;
-  d["sampling_probability"] = r.sampling_probability;
-  d["kl_weight"] = r.kl_weight;
-  d["learning_rate"] = r.learning_rate;
-  d["gradient_norm"] = r.gradient_norm;
-  d["train"] = losses(r.train);
-  d["validation"] = losses(r.validation);
-  d["validation_rollout"] = losses(r.validation_rollout);
-  d["best"] = r.best;
-  return d;
+  return py::dict("epoch"_a = r.epoch, "seconds"_a = r.seconds, "sampling_probability"_a = r.sampling_probability,
+                  "kl_weight"_a = r.kl_weight, "learning_rate"_a = r.learning_rate,
+                  "gradient_norm"_a = r.gradient_norm, "train"_a = losses(r.train),
+                  "validation"_a = losses(r.validation), "validation_rollout"_a = losses(r.validation_rollout),
+                  "best"_a = r.best);
 }
 
 // The trainer keeps references to its sets; the Python object keeps them alive.
@@ -287,15 +277,9 @@ void wrap_model(py::module_& m) {
           py::gil_scoped_release release;
           reports = t.trainer->run([&](const TrainProgress& p) {
             return progress(p, [](const TrainProgress& p) {
-              py::dict d;
-              d["epoch"] = p.epoch;
-              d["epochs"] = p.epochs;
-              d["step"] = p.step;
-              d["steps"] = p.steps;
-              d["elapsed"] = p.elapsed;
-              d["eta"] = p.eta;
-              d["report"] = p.report ? py::object(epoch_report(*p.report)) : py::object(py::none());
-              return d;
+              return py::dict("epoch"_a = p.epoch, "epochs"_a = p.epochs, "step"_a = p.step, "steps"_a = p.steps,
+                              "elapsed"_a = p.elapsed, "eta"_a = p.eta,
+                              "report"_a = p.report ? py::object(epoch_report(*p.report)) : py::object(py::none()));
             });
           });
         }

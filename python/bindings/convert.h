@@ -43,6 +43,14 @@ inline void expect_finite(const Array& a, const char* what) {
 }
 
 // A T x (J*D) row-major matrix from a T x J x D array.
+// A dict of a struct's fields through its (name, member) table (kFitWeightFields and the like).
+template <class S, class M, size_t N>
+py::dict fields_dict(const S& s, const std::pair<const char*, M S::*> (&table)[N]) {
+  py::dict d;
+  for (const auto& [name, field] : table) d[name] = s.*field;
+  return d;
+}
+
 inline RowMatrix to_rows(const Array& a) {
   const py::ssize_t T = a.shape(0);
   const py::ssize_t width = T ? a.size() / T : 0;
@@ -78,6 +86,17 @@ class PythonProgress {
       error_ = std::current_exception();
       return false;
     }
+  }
+  // Runs fit() with the GIL released (it reports through this object), then finish().
+  template <class Fit>
+  auto run(Fit&& fit) {
+    decltype(fit()) result;
+    {
+      py::gil_scoped_release release;
+      result = fit();
+    }
+    finish();
+    return result;
   }
   void finish() const {
     if (error_) std::rethrow_exception(error_);
