@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs everything the project needs on a fresh Debian 12 machine, idempotently:
 # native libraries and Blender 3.4 (with numpy and pytest for its Python) from Debian, Python tools
-# from PyPI (pinned in requirements.txt), and build/bpy-venv with PyPI's bpy (requirements-bpy.txt).
+# from PyPI (pinned in requirements.txt), build/bpy-venv with PyPI's bpy (requirements-bpy.txt), and the
+# video detector's environment (scripts/install_detector.sh).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 
@@ -28,3 +29,7 @@ if ! "$venv/bin/python" -c "import bpy" 2>/dev/null; then
   "$PY" -m venv "$venv"
   "$venv/bin/python" -m pip install -q --disable-pip-version-check -r "$here/requirements-bpy.txt"
 fi
+
+# The video detector (grammar detect, fit --video): MediaPipe in an environment of its own (numpy < 2),
+# and the test videos.
+bash "$here/scripts/install_detector.sh"

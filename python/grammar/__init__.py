@@ -79,6 +79,7 @@ from .api import (QUALITY, FitResult, estimate_ground, fit_joints3d, fit_keypoin
 from .io.errors import KeypointFormatError, TrackFormatError  # noqa: F401
 from .io.tracks import Track, read_track  # noqa: F401
 from .io.keypoints import Keypoints2D, read_keypoints  # noqa: F401
+from .detector import DetectionCancelled, DetectorUnavailable, detect  # noqa: F401
 
 __version__ = "0.1.0"
 CONTACT_JOINT_NAMES = tuple(JOINT_NAMES[j] for j in CONTACT_JOINTS)

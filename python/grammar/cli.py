@@ -115,13 +115,50 @@ def _numbers(text: str | None, count: int, what: str):
     return values
 
 
+def _detect_progress(quiet: bool, what: str):
+    """A progress line on stderr at most twice a second (frame i of n)."""
+    import time
+    state = {"last": 0.0}
+
+    def report(r: dict) -> bool:
+        now = time.time()
+        if not quiet and (now - state["last"] > 0.5 or r.get("frame") == r.get("frames")):
+            state["last"] = now
+            n = r.get("frames")
+            shown = f"{100 * r['frame'] / n:3.0f}% frame {r['frame']} of {n}" if n else f"frame {r['frame']}"
+            print(f"{what}: {shown}", file=sys.stderr, flush=True)
+        return True
+    return report
+
+
+def _detect_person(text: str):
+    if text == "auto":
+        return "auto"
+    if not text.isdigit():
+        raise ValueError(f"--person must be auto or a whole number, 0 or more, got {text!r}")
+    return int(text)
+
+
+def _cmd_detect(args) -> int:
+    from .atomic import check_output_path
+    from .detector import detect
+    check_output_path(args.out, ".json")
+    kp = detect(args.video, out=args.out, person=_detect_person(args.person), every=args.every, start=args.start,
+                end=args.end, progress=_detect_progress(args.quiet, "detect"))
+    found = int((kp.confidence > 0).any(axis=1).sum())
+    print(f"wrote {args.out}: {kp.num_frames} frames at {kp.fps:g} fps, {kp.image_size[0]} x {kp.image_size[1]}, "
+          f"a person in {found} of them")
+    return 0
+
+
 def _cmd_fit(args) -> int:
     import time
     from . import api, limits
     from .io import tracks
     from .atomic import check_output_path
-    if (args.joints3d is None) == (args.keypoints2d is None):
-        raise ValueError("give one track: --joints3d (3D joints) or --keypoints2d (2D keypoints, with --format)")
+    if sum(x is not None for x in (args.joints3d, args.keypoints2d, args.video)) != 1:
+        raise ValueError("give one track: --joints3d (3D joints), --keypoints2d (2D keypoints, with --format) "
+                         "or --video (a video file: keypoints are detected first)")
     check_output_path(args.out, ".npz")  # before the fit, not after it
     if args.fps is not None:
         limits.check_fps(args.fps, "--fps")
@@ -140,6 +177,14 @@ def _cmd_fit(args) -> int:
         if not args.quiet:
             print(text, file=sys.stderr, flush=True)
 
+    if args.video is not None:
+        from .detector import detect
+        if args.format or args.image_size or args.camera is not None:
+            raise ValueError("--format, --image-size and --camera are for --keypoints2d; --video knows its own")
+        kp = detect(args.video, person="auto" if args.person is None else args.person,
+                    progress=_detect_progress(args.quiet, "detect"))
+        if args.fps is not None:
+            kp.fps = args.fps
     if args.keypoints2d is not None:
         from .io.keypoints import check_image_size, read_keypoints
         if args.format is None:
@@ -149,7 +194,8 @@ def _cmd_fit(args) -> int:
                             person=args.person, camera=args.camera, image_size=size)
         if args.fps is not None:
             kp.fps = args.fps
-        say(f"fit: {kp.num_frames} frames of {args.format} keypoints at {kp.fps:g} fps, prior {args.prior}, "
+    if args.keypoints2d is not None or args.video is not None:
+        say(f"fit: {kp.num_frames} frames of {kp.layout} keypoints at {kp.fps:g} fps, prior {args.prior}, "
             f"quality {args.quality}")
         result = api.fit_keypoints2d(kp, intrinsics=_numbers(args.intrinsics, 4, "--intrinsics"),
                                      height=args.height, prior=args.prior, progress=progress, quality=args.quality,
@@ -224,6 +270,8 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--joints3d", help=".npz or .csv with joints (T x 22 x 3, metres, z up; NaN = missing)")
     f.add_argument("--keypoints2d", help="2D keypoints from a static camera (a folder of OpenPose JSON, a COCO or "
                                          "MMPose JSON file, MediaPipe JSON or caliscope CSV); the ground is found")
+    f.add_argument("--video", help="a video file from a static camera: MediaPipe finds the keypoints first "
+                                   "(grammar detect), then the fit runs as for --keypoints2d")
     f.add_argument("--format", choices=("openpose", "openpose25b", "openpose18", "coco17", "mediapipe"),
                    help="layout of --keypoints2d")
     f.add_argument("--intrinsics", help="camera fx,fy,cx,cy in pixels (default: from --image-size)")
@@ -244,6 +292,17 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--out", required=True, help=".npz to write (DESIGN.md's result fields)")
     f.add_argument("--quiet", action="store_true", help="no progress on stderr")
     f.set_defaults(func=_cmd_fit)
+    dt = sub.add_parser("detect", help="2D keypoints from a video file, offline (MediaPipe Pose, one person)")
+    dt.add_argument("video", help="a video file OpenCV reads (mp4, mov, avi, webm); a rotation flag is applied")
+    dt.add_argument("--out", required=True, help=".json to write: MediaPipe's 33 landmarks per frame, in pixels "
+                                                 "(grammar fit --keypoints2d FILE --format mediapipe reads it)")
+    dt.add_argument("--person", default="auto",
+                    help="auto (the largest person first seen, then followed), or K: the K-th largest (0 the largest)")
+    dt.add_argument("--every", type=int, default=1, help="every N-th frame (the keypoints' rate is the video's / N)")
+    dt.add_argument("--start", type=int, default=0, help="first frame")
+    dt.add_argument("--end", type=int, default=None, help="frame to stop before (default: the end)")
+    dt.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    dt.set_defaults(func=_cmd_detect)
     e = sub.add_parser("eval", help="evaluations").add_subparsers(dest="eval_command", required=True)
     e.add_parser("noisy", help="the noisy-joints benchmark on the test split (paper Tables 1-2); "
                                "`grammar eval noisy --help` for its options", add_help=False)

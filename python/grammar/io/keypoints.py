@@ -14,7 +14,8 @@ MediaPipe Pose's 33 landmarks. Files:
 - `mediapipe`: caliscope's CSV (sync_index, port, frame_index, frame_time, point_id, img_loc_x,
   img_loc_y; pick the camera with `camera=`), or a JSON list of frames, each a list of 33
   {"x", "y", "visibility"} landmarks (normalised to the image unless they exceed 1) or
-  {"landmarks": [...]}.
+  {"landmarks": [...]}, or `grammar detect`'s file ({"format": "grammar-detect", "version": 1,
+  "fps", "image_size", "frames": [...]}, pixels; its fps and image size are used).
 
 Each SMPL joint takes the detector joint (or the mean of two) that sits where it does, with a
 weight saying how well it corresponds (`weights`): 1 for shoulders, elbows, wrists, knees and
@@ -165,7 +166,10 @@ def read_keypoints(path: str, format: str, fps: float = 30.0, person: int | None
             except ValueError as e:
                 raise KeypointFormatError(f"{path}: {e}") from None
     else:
-        frames = _mediapipe_json(path, K, size)
+        frames, detected = _mediapipe_json(path, K, size)
+        if detected:  # grammar detect's file: its video's rate (over --every) and upright size
+            fps = limits.check_fps(detected["fps"], f"{path}'s fps")
+            size = size or check_image_size(detected["image_size"], f"{path}'s image_size")
     if not frames:
         raise KeypointFormatError(f"{path}: no frames")
     raw = _follow(frames, K, person, path)
@@ -289,8 +293,16 @@ def _coco_json(path: str, K: int) -> list:
     return frames
 
 
-def _mediapipe_json(path: str, K: int, image_size) -> list:
+def _mediapipe_json(path: str, K: int, image_size) -> tuple:
+    """(frames, the detection file's header or None)."""
     data = _load_json(path)
+    detected = None
+    if isinstance(data, dict) and data.get("format") == "grammar-detect":
+        if data.get("version") != 1 or not isinstance(data.get("frames"), list):
+            raise KeypointFormatError(f"{path}: a grammar-detect file of version {data.get('version')!r}; "
+                                      "this reader knows version 1 with a list of frames")
+        detected = dict(fps=data.get("fps"), image_size=data.get("image_size"))
+        data = data["frames"]
     if not isinstance(data, list):
         raise KeypointFormatError(f"{path}: expected a list of frames")
     frames = []
@@ -308,13 +320,13 @@ def _mediapipe_json(path: str, K: int, image_size) -> list:
             raise KeypointFormatError(f"{path}, frame {k}: landmarks need 'x' and 'y' numbers") from None
         if len(a) != K:
             raise KeypointFormatError(f"{path}, frame {k}: expected {K} landmarks, got {len(a)}")
-        if np.nanmax(np.abs(a[:, :2])) <= 1.5:  # normalised coordinates
+        if detected is None and np.nanmax(np.abs(a[:, :2])) <= 1.5:  # normalised coordinates
             if image_size is None:
                 raise KeypointFormatError(f"{path}: the landmarks are normalised to the image; give image_size (W, H)")
             a[:, 0] *= image_size[0]
             a[:, 1] *= image_size[1]
         frames.append([_person_array(path, k, a, K)])
-    return frames
+    return frames, detected
 
 
 def _caliscope_csv(path: str, camera: int | None):

@@ -1,0 +1,260 @@
+"""The 2D detector's process: MediaPipe Pose (the legacy solution, model complexity 1, whose models
+ship inside the mediapipe 0.10.21 wheel) over a video's frames, following one person.
+
+It runs in an interpreter that has mediapipe, OpenCV and numpy < 2 (grammar.detect finds one, see
+its text), so it imports nothing of grammar's: `python detect_worker.py VIDEO OUT [options]`.
+Progress goes to stdout as JSON lines ({"frame": i, "frames": n}); the result is written to OUT
+(grammar's detection JSON, which grammar.read_keypoints reads as format "mediapipe"). Exit codes:
+0 done, 2 bad arguments, 3 an unreadable video (the message names the file), 4 no person found.
+
+Following one person. MediaPipe's legacy Pose sees one person per image, so the worker finds
+people by detecting repeatedly with those already found painted out, and follows its person in a
+square crop around the last frame's body (twice its height), re-centred when the body drifts
+from the crop's middle. When the person is lost, it searches the whole frame and takes the
+candidate nearest to where the person should be by now (the last place moved on at the last
+speed), within one body height, a reach that grows by one height a second (30 frames) while the
+person stays lost: it would rather report nobody than jump to someone else nearby. `--person auto` starts with the
+largest person of the first frame with anyone in it; `--person K`, with the K-th largest (0 the
+largest) of the first frame where K + 1 people are found.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+LANDMARKS = 33
+FORMAT_VERSION = 1
+LOST_BEFORE_SEARCH = 1   # frames without the person before the whole frame is searched again
+CROP_PIXELS = 384        # the tracker's crop is shrunk to this (its longer side) before detection
+SEARCH_PIXELS = 0        # a whole-frame search sees the whole frame (shrinking it lost the demo's man)
+LOST_REACH_FRAMES = 30   # the search's reach grows by a body height every this many frames lost
+SEARCH_PEOPLE = 3        # people a whole-frame search looks for
+VISIBLE = 0.5            # a landmark counts towards the body's box when its visibility is above this
+
+
+def parse(argv):
+    p = argparse.ArgumentParser(prog="detect_worker", description=__doc__.split("\n\n")[0])
+    p.add_argument("video")
+    p.add_argument("out")
+    p.add_argument("--person", default="auto")
+    p.add_argument("--every", type=int, default=1)
+    p.add_argument("--start", type=int, default=0)
+    p.add_argument("--end", type=int, default=None)
+    a = p.parse_args(argv)
+    if a.person != "auto" and not (a.person.isdigit()):
+        p.error(f"--person must be auto or a whole number, got {a.person!r}")
+    if a.every < 1 or a.start < 0 or (a.end is not None and a.end <= a.start):
+        p.error("--every must be >= 1, --start >= 0 and --end > --start")
+    return a
+
+
+def fail(code: int, message: str):
+    print(message, file=sys.stderr)
+    sys.exit(code)
+
+
+def open_video(path: str):
+    import cv2
+    if not os.path.isfile(path):
+        fail(3, f"{path}: no such video file")
+    capture = cv2.VideoCapture(path)
+    if not capture.isOpened():
+        fail(3, f"{path}: not a video OpenCV can read")
+    capture.set(cv2.CAP_PROP_ORIENTATION_AUTO, 1)  # phone videos: upright frames
+    ok, frame = capture.read()
+    if not ok or frame is None:
+        fail(3, f"{path}: no frame could be decoded (a corrupt or empty video)")
+    fps = capture.get(cv2.CAP_PROP_FPS)
+    info = dict(fps=fps if fps and math.isfinite(fps) and fps > 0 else 30.0,
+                frames=int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0),
+                rotation=int(capture.get(cv2.CAP_PROP_ORIENTATION_META) or 0) % 360,
+                width=int(frame.shape[1]), height=int(frame.shape[0]))
+    return capture, frame, info
+
+
+class Detector:
+    """MediaPipe Pose on a region of a frame: landmarks in the frame's pixels, or None."""
+
+    def __init__(self, tracking: bool):
+        from mediapipe.python.solutions import pose
+        self.pose = pose.Pose(static_image_mode=not tracking, model_complexity=1, smooth_landmarks=tracking,
+                              min_detection_confidence=0.5, min_tracking_confidence=0.5)
+
+    def run(self, bgr, box=None, longest: int = 0):
+        """Landmarks of the person in bgr[box] (the whole frame when box is None), the region
+        shrunk first to at most `longest` pixels on its longer side (0: as it is): the models see
+        256 x 256 and 224 x 224 anyway, and a smaller image is quicker to hand over."""
+        import cv2
+        import numpy as np
+        x0, y0 = 0, 0
+        image = bgr
+        if box is not None:
+            x0, y0, x1, y1 = box
+            image = bgr[y0:y1, x0:x1]
+        h, w = image.shape[:2]
+        if longest and max(h, w) > longest:
+            scale = longest / max(h, w)
+            image = cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+        result = self.pose.process(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+        if result.pose_landmarks is None:
+            return None
+        return np.array([[x0 + m.x * w, y0 + m.y * h, m.visibility] for m in result.pose_landmarks.landmark])
+
+    def close(self):
+        self.pose.close()
+
+
+def body(landmarks):
+    """(centre x, centre y, height) of the visible landmarks' box, or None."""
+    seen = landmarks[landmarks[:, 2] > VISIBLE]
+    if len(seen) < 4:
+        return None
+    lo, hi = seen[:, :2].min(axis=0), seen[:, :2].max(axis=0)
+    return (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), max(hi[0] - lo[0], hi[1] - lo[1], 1.0))
+
+
+def find_people(finder: Detector, bgr, count: int) -> list:
+    """Up to `count` people, each found with those before it painted out, largest first."""
+    image = bgr.copy()
+    found = []
+    for _ in range(count):
+        landmarks = finder.run(image, longest=SEARCH_PIXELS)
+        b = body(landmarks) if landmarks is not None else None
+        if b is None:
+            break
+        found.append((landmarks, b))
+        cx, cy, size = b
+        x0, y0 = int(max(0, cx - 0.6 * size)), int(max(0, cy - 0.6 * size))
+        image[y0:int(cy + 0.6 * size), x0:int(cx + 0.6 * size)] = 127
+    return sorted(found, key=lambda f: -f[1][2])
+
+
+def crop_box(centre, size, width, height):
+    side = 2.0 * size
+    x0, y0 = int(max(0, centre[0] - side / 2)), int(max(0, centre[1] - side / 2))
+    return (x0, y0, int(min(width, centre[0] + side / 2)), int(min(height, centre[1] + side / 2)))
+
+
+class Follower:
+    """One person through the frames (the module's text)."""
+
+    def __init__(self, person, width, height):
+        self.person, self.width, self.height = person, width, height
+        self.finder, self.tracker = Detector(tracking=False), Detector(tracking=True)
+        self.last = None      # (cx, cy, size) where the person was last seen
+        self.velocity = (0.0, 0.0)  # pixels per frame, smoothed
+        self.crop = None      # the tracker's crop
+        self.lost = 0
+
+    def _start(self, bgr):
+        wanted = 1 if self.person == "auto" else int(self.person) + 1
+        people = find_people(self.finder, bgr, max(wanted, 1))
+        if len(people) < wanted:
+            return None
+        return people[wanted - 1]
+
+    def _expected(self):
+        """Where the person should be now: the last place moved on at the last speed."""
+        cx, cy, _ = self.last
+        n = self.lost + 1
+        return cx + n * self.velocity[0], cy + n * self.velocity[1]
+
+    def _search(self, bgr):
+        """The candidate nearest to where the person is expected, within one body height, a reach
+        that grows by a height for every LOST_REACH_FRAMES frames lost."""
+        ex, ey = self._expected()
+        reach = self.last[2] * (1.0 + self.lost / LOST_REACH_FRAMES)
+        best = None
+        for landmarks, b in find_people(self.finder, bgr, SEARCH_PEOPLE):
+            d = math.hypot(b[0] - ex, b[1] - ey)
+            if d <= reach and (best is None or d < best[0]):
+                best = (d, landmarks, b)
+        return None if best is None else best[1:]
+
+    def step(self, bgr):
+        """This frame's 33 x 3 landmarks of the person, or None."""
+        found = None
+        if self.crop is not None:
+            landmarks = self.tracker.run(bgr, self.crop, CROP_PIXELS)
+            b = body(landmarks) if landmarks is not None else None
+            ex, ey = self._expected()
+            if b is not None and math.hypot(b[0] - ex, b[1] - ey) < self.last[2]:
+                found = (landmarks, b)
+        if found is None and (self.last is None or self.lost + 1 >= LOST_BEFORE_SEARCH):
+            found = self._start(bgr) if self.last is None else self._search(bgr)
+            if found is not None:  # a fresh start for the tracker, in a crop around the person
+                self.tracker.close()
+                self.tracker = Detector(tracking=True)
+                self.crop = None
+        if found is None:
+            self.lost += 1
+            return None
+        landmarks, b = found
+        if self.last is not None:
+            n = self.lost + 1
+            step = ((b[0] - self.last[0]) / n, (b[1] - self.last[1]) / n)
+            self.velocity = tuple(0.5 * v + 0.5 * d for v, d in zip(self.velocity, step))
+        self.lost = 0
+        # A crouch or a flip shrinks the box for a moment, not the person: the size decays slowly.
+        size = b[2] if self.last is None else max(b[2], 0.9 * self.last[2])
+        self.last = (b[0], b[1], size)
+        if self.crop is None or self._drifted(self.last):
+            self.crop = crop_box(self.last[:2], self.last[2], self.width, self.height)
+        return landmarks
+
+    def _drifted(self, b):
+        x0, y0, x1, y1 = self.crop
+        side = max(x1 - x0, y1 - y0)
+        return math.hypot(b[0] - 0.5 * (x0 + x1), b[1] - 0.5 * (y0 + y1)) > 0.15 * side or b[2] > 0.6 * side
+
+    def close(self):
+        self.finder.close()
+        self.tracker.close()
+
+
+def frame_record(landmarks):
+    if landmarks is None:
+        return {"landmarks": []}
+    return {"landmarks": [{"x": round(float(x), 2), "y": round(float(y), 2), "visibility": round(float(v), 4)}
+                          for x, y, v in landmarks]}
+
+
+def main(argv=None) -> int:
+    a = parse(argv)
+    import cv2
+    capture, frame, info = open_video(a.video)
+    total = info["frames"]
+    end = a.end if a.end is not None else (total if total > 0 else None)
+    follower = Follower(a.person, info["width"], info["height"])
+    frames, indices, index = [], [], 0
+    wanted = len(range(a.start, end, a.every)) if end is not None else None
+    while frame is not None and (end is None or index < end):
+        if index >= a.start and (index - a.start) % a.every == 0:
+            frames.append(frame_record(follower.step(frame)))
+            indices.append(index)
+            print(json.dumps({"frame": len(frames), "frames": wanted}), flush=True)
+        index += 1
+        ok, frame = capture.read()
+        if not ok:
+            frame = None
+    follower.close()
+    if not indices:
+        fail(2, f"{a.video}: no frames in [{a.start}, {end}) (the video has {index})")
+    if not any(f["landmarks"] for f in frames):
+        fail(4, f"{a.video}: no person found in {len(frames)} frames")
+    record = {"format": "grammar-detect", "version": FORMAT_VERSION, "layout": "mediapipe", "units": "pixels",
+              "video": os.path.abspath(a.video), "image_size": [info["width"], info["height"]],
+              "fps": info["fps"] / a.every, "video_fps": info["fps"], "rotation": info["rotation"],
+              "person": a.person, "every": a.every, "frame_indices": indices, "frames": frames}
+    tmp = a.out + ".part"
+    with open(tmp, "w") as f:
+        json.dump(record, f)
+    os.replace(tmp, a.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

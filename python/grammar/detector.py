@@ -1,0 +1,157 @@
+"""2D keypoints from a video file, offline: MediaPipe Pose in a process of its own.
+
+    >>> kp = grammar.detect("take.mp4", out="take_keypoints.json")   # a Keypoints2D
+    >>> result = grammar.fit_keypoints2d(kp)
+
+MediaPipe 0.10.21 is the last release whose wheel ships the legacy Pose solution with its models
+(so nothing downloads at run time), and it needs numpy < 2, which this package's environment does
+not have. So the detector runs in an interpreter of its own (`detect_worker.py`, which imports
+nothing of grammar's), found in this order:
+1. the environment variable GRAMMAR_DETECT_PYTHON;
+2. this interpreter, when it can import mediapipe (inside Blender, whose numpy is 1.x, with the
+   add-on's bundled wheels);
+3. `$XDG_DATA_HOME/grammar/detect-venv` (default ~/.local/share/grammar/detect-venv), which
+   `scripts/install_detector.sh` creates (the README's set-up commands run it).
+
+The output is grammar's detection JSON: the video's size, frame rate and rotation flag (frames come
+out upright), the frames read, and per frame MediaPipe's 33 landmarks in pixels, or none where
+nobody was found (zero confidence after read_keypoints, not an error). How one person is followed
+when several are in the video: detect_worker's text.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+from typing import Callable
+
+from .io.errors import KeypointFormatError
+from .io.keypoints import Keypoints2D, read_keypoints
+
+WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "detect_worker.py")
+INSTALL_HINT = "scripts/install_detector.sh (mediapipe 0.10.21 with numpy < 2, offline afterwards)"
+
+
+class DetectorUnavailable(OSError):
+    """No interpreter with MediaPipe was found: the message says where it looked and what to install."""
+
+
+class DetectionCancelled(Exception):
+    """detect() was cancelled; nothing was written."""
+
+
+def default_venv() -> str:
+    base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local", "share")
+    return os.path.join(base, "grammar", "detect-venv")
+
+
+def _has_mediapipe(python: str) -> bool:
+    probe = "import mediapipe.python.solutions.pose, cv2, numpy; assert int(numpy.__version__.split('.')[0]) < 2"
+    try:
+        return subprocess.run([python, "-c", probe], capture_output=True, timeout=120).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+def detector_python() -> str:
+    """The interpreter the detector runs in (the module's text), or DetectorUnavailable."""
+    looked = []
+    env = os.environ.get("GRAMMAR_DETECT_PYTHON")
+    if env:
+        if _has_mediapipe(env):
+            return env
+        raise DetectorUnavailable(f"GRAMMAR_DETECT_PYTHON={env} cannot import mediapipe 0.10.21 with numpy < 2")
+    candidates = [sys.executable, os.path.join(default_venv(), "bin", "python")]
+    for python in candidates:
+        looked.append(python)
+        if os.path.exists(python) and _has_mediapipe(python):
+            return python
+    raise DetectorUnavailable("no interpreter with mediapipe was found (looked at GRAMMAR_DETECT_PYTHON, "
+                              + ", ".join(looked) + f"); install it with {INSTALL_HINT}")
+
+
+def detect(video, out: str | None = None, person="auto", every: int = 1, start: int = 0, end: int | None = None,
+           progress: Callable[[dict], object] | None = None, cancel=None) -> Keypoints2D:
+    """MediaPipe's 33 landmarks for the frames [start, end) of `video`, every `every`-th, of one
+    person ("auto", or the K-th largest: the module's text), as a Keypoints2D (format "mediapipe",
+    fps the video's / every, image_size the upright frame's). out: where the JSON goes (written
+    whole or not at all; default a temporary file, removed). progress(dict(frame, frames)) after
+    each frame (frames None when the video does not say); cancel (anything with is_set()) stops
+    it: DetectionCancelled. A video that cannot be read: KeypointFormatError naming the file; no
+    person in any frame: KeypointFormatError too."""
+    video = os.fspath(video)
+    person = _check_person(person)
+    for name, value, low in (("every", every, 1), ("start", start, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be a whole number, {low} or more, got {value!r}")
+    if end is not None and (isinstance(end, bool) or not isinstance(end, int) or end <= start):
+        raise ValueError(f"end must be a whole number above start ({start}), got {end!r}")
+    if not os.path.isfile(video):
+        raise KeypointFormatError(f"{video}: no such video file")
+    python = detector_python()
+    keep = out is not None
+    if not keep:
+        fd, out = tempfile.mkstemp(suffix=".json", prefix="grammar_detect_")
+        os.close(fd)
+    try:
+        _run_worker(python, video, out, person, every, start, end, progress, cancel)
+        return read_keypoints(out, "mediapipe")
+    finally:
+        if not keep and os.path.exists(out):
+            os.remove(out)
+
+
+def _check_person(person):
+    if person == "auto":
+        return "auto"
+    if isinstance(person, bool) or not isinstance(person, int) or person < 0:
+        raise ValueError(f"person must be 'auto' or a whole number, 0 or more, got {person!r}")
+    return str(person)
+
+
+def _run_worker(python, video, out, person, every, start, end, progress, cancel):
+    args = [python, WORKER, video, out, "--person", person, "--every", str(every), "--start", str(start)]
+    if end is not None:
+        args += ["--end", str(end)]
+    env = dict(os.environ, GLOG_minloglevel="2", TF_CPP_MIN_LOG_LEVEL="2")
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    errors = []
+    reader = threading.Thread(target=lambda: errors.extend(proc.stderr), daemon=True)
+    reader.start()
+    cancelled = False
+    for line in proc.stdout:
+        if cancel is not None and cancel.is_set():
+            cancelled = True
+            proc.terminate()
+            break
+        if progress is not None:
+            try:
+                report = json.loads(line)
+            except ValueError:
+                continue
+            if progress(report) is False:
+                cancelled = True
+                proc.terminate()
+                break
+    proc.wait()
+    reader.join(timeout=5)
+    if cancelled:
+        for path in (out, out + ".part"):
+            if os.path.exists(path):
+                os.remove(path)
+        raise DetectionCancelled(f"{video}: detection cancelled")
+    if proc.returncode != 0:
+        message = _worker_message(errors) or f"the detector exited with {proc.returncode}"
+        if proc.returncode in (3, 4):
+            raise KeypointFormatError(message)
+        raise ChildProcessError(f"{video}: {message}")
+
+
+def _worker_message(lines) -> str:
+    """The worker's own last error line, without MediaPipe's and TensorFlow Lite's log lines."""
+    noise = ("W0000", "I0000", "E0000", "INFO:", "WARNING: All log", "Traceback")
+    keep = [l.strip() for l in lines if l.strip() and not l.startswith(noise)]
+    return keep[-1] if keep else ""
