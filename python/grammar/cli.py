@@ -297,7 +297,8 @@ def parser() -> argparse.ArgumentParser:
     dt.add_argument("--out", required=True, help=".json to write: MediaPipe's 33 landmarks per frame, in pixels "
                                                  "(grammar fit --keypoints2d FILE --format mediapipe reads it)")
     dt.add_argument("--person", default="auto",
-                    help="auto (the largest person first seen, then followed), or K: the K-th largest (0 the largest)")
+                    help="auto (the largest person first seen, then followed), or K: the K-th from the left (0 the "
+                         "leftmost) in the first frame with K + 1 people")
     dt.add_argument("--every", type=int, default=1, help="every N-th frame (the keypoints' rate is the video's / N)")
     dt.add_argument("--start", type=int, default=0, help="first frame")
     dt.add_argument("--end", type=int, default=None, help="frame to stop before (default: the end)")

@@ -14,8 +14,8 @@ from the crop's middle. When the person is lost, it searches the whole frame and
 candidate nearest to where the person should be by now (the last place moved on at the last
 speed), within one body height, a reach that grows by one height a second (30 frames) while the
 person stays lost: it would rather report nobody than jump to someone else nearby. `--person auto` starts with the
-largest person of the first frame with anyone in it; `--person K`, with the K-th largest (0 the
-largest) of the first frame where K + 1 people are found.
+largest person of the first frame with anyone in it; `--person K`, with the K-th from the left
+(0 the leftmost) in the first frame where K + 1 people are found.
 """
 from __future__ import annotations
 
@@ -150,11 +150,14 @@ class Follower:
         self.lost = 0
 
     def _start(self, bgr):
-        wanted = 1 if self.person == "auto" else int(self.person) + 1
-        people = find_people(self.finder, bgr, max(wanted, 1))
-        if len(people) < wanted:
+        if self.person == "auto":
+            people = find_people(self.finder, bgr, 1)
+            return people[0] if people else None
+        k = int(self.person)
+        people = find_people(self.finder, bgr, k + 1)
+        if len(people) < k + 1:
             return None
-        return people[wanted - 1]
+        return sorted(people, key=lambda f: f[1][0])[k]  # the K-th from the left
 
     def _expected(self):
         """Where the person should be now: the last place moved on at the last speed."""

@@ -76,7 +76,7 @@ def detector_python() -> str:
 def detect(video, out: str | None = None, person="auto", every: int = 1, start: int = 0, end: int | None = None,
            progress: Callable[[dict], object] | None = None, cancel=None) -> Keypoints2D:
     """MediaPipe's 33 landmarks for the frames [start, end) of `video`, every `every`-th, of one
-    person ("auto", or the K-th largest: the module's text), as a Keypoints2D (format "mediapipe",
+    person ("auto": the largest first seen; K: the K-th from the left where K + 1 are seen), as a Keypoints2D (format "mediapipe",
     fps the video's / every, image_size the upright frame's). out: where the JSON goes (written
     whole or not at all; default a temporary file, removed). progress(dict(frame, frames)) after
     each frame (frames None when the video does not say); cancel (anything with is_set()) stops

@@ -108,6 +108,18 @@ def test_demo_follows_the_man_through_his_jump(detector, tmp_path):
     np.testing.assert_array_equal(again.confidence, kp.confidence)
 
 
+def test_person_one_is_the_woman_walking_by(detector):
+    # --person 1: the second from the left where two people are first seen (the man on the box is
+    # the first); she walks right to left along the grass until she leaves the picture.
+    kp = grammar.detect(DEMO, person=1, every=2)
+    c = centres(kp)
+    tracked = np.flatnonzero(~np.isnan(c[:, 0]))
+    assert len(tracked) >= 55
+    x, y = c[tracked, 0], c[tracked, 1]
+    assert (np.diff(x) < 5).mean() > 0.95 and x[0] - x[-1] > 0.6 * 1768  # leftwards, most of the way
+    assert y.min() > 0.6 * 994  # on the grass, not on the box
+
+
 def test_rotation_flag_gives_upright_frames(detector, tmp_path):
     upright, turned = tmp_path / "upright.mp4", tmp_path / "turned.mp4"
     write_video(detector, upright, DEMO, 12)
