@@ -121,22 +121,26 @@ def _run_worker(python, video, out, person, every, start, end, progress, cancel)
     errors = []
     reader = threading.Thread(target=lambda: errors.extend(proc.stderr), daemon=True)
     reader.start()
-    cancelled = False
-    for line in proc.stdout:
-        if cancel is not None and cancel.is_set():
-            cancelled = True
-            proc.terminate()
-            break
-        if progress is not None:
-            try:
-                report = json.loads(line)
-            except ValueError:
-                continue
-            if progress(report) is False:
+    cancelled, read_all = False, False
+    try:
+        for line in proc.stdout:
+            if cancel is not None and cancel.is_set():
                 cancelled = True
-                proc.terminate()
                 break
-    proc.wait()
+            if progress is not None:
+                try:
+                    report = json.loads(line)
+                except ValueError:
+                    continue
+                if progress(report) is False:
+                    cancelled = True
+                    break
+        else:
+            read_all = True
+    finally:  # cancelled, or the callback raised (Ctrl-C included): the worker stops too
+        if not read_all:
+            proc.terminate()
+        proc.wait()
     reader.join(timeout=5)
     if cancelled:
         for path in (out, out + ".part"):
