@@ -10,6 +10,7 @@ The issue asks for at least 20 frames/s on this 2-core machine.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -68,11 +69,13 @@ def main() -> int:
         subprocess.run([python, "-c", RESIZE, DEMO, video, str(a.frames)], check=True, capture_output=True)
         ours, base = [], []
         for _ in range(a.repeats):
-            ours.append(a.frames / timed([python, detector.WORKER, video, os.path.join(tmp, "out.json")]))
+            seconds = timed([python, detector.WORKER, video, os.path.join(tmp, "out.json")])
+            with open(os.path.join(tmp, "out.json")) as f:
+                ours.append(len(json.load(f)["frames"]) / seconds)
             r = subprocess.run([python, "-c", BASELINE, video], check=True, capture_output=True, text=True)
             base.append(float(r.stdout.strip().splitlines()[-1]))
     best_ours, best_base = max(ours), max(base)
-    print(f"grammar detect, 1280 x 720, {a.frames} frames: {best_ours:.1f} frames/s (best of {a.repeats}, "
+    print(f"grammar detect, 1280 x 720, up to {a.frames} frames: {best_ours:.1f} frames/s (best of {a.repeats}, "
           f"the process's whole wall time: start-up, models, decoding, JSON)")
     print(f"baseline, MediaPipe Pose on whole frames: {best_base:.1f} frames/s (frames loop only)")
     print(f"ratio: {best_ours / best_base:.2f}; load average while measured: {os.getloadavg()[0]:.1f} "

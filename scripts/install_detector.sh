@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs the video detector's environment (requirements-detect.txt) where grammar.detect looks
-# for it: $XDG_DATA_HOME/grammar/detect-venv (default ~/.local/share/grammar/detect-venv), or the
-# folder given as $1. Idempotent; afterwards detection runs offline. Also fetches the test videos
+# for it: $XDG_DATA_HOME/grammar/detect-venv (default ~/.local/share/grammar/detect-venv). Another
+# folder given as $1 is found only through GRAMMAR_DETECT_PYTHON=$1/bin/python. Idempotent;
+# afterwards detection runs offline. Also fetches the test videos
 # into build/videos (the sports2d demo, BSD-3, from its wheel).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

@@ -42,7 +42,6 @@ inline void expect_finite(const Array& a, const char* what) {
     if (!std::isfinite(p[i])) throw InvalidArgument(std::string(what) + " holds NaN or infinite values");
 }
 
-// A T x (J*D) row-major matrix from a T x J x D array.
 // A dict of a struct's fields through its (name, member) table (kFitWeightFields and the like).
 template <class S, class M, size_t N>
 py::dict fields_dict(const S& s, const std::pair<const char*, M S::*> (&table)[N]) {
@@ -51,6 +50,7 @@ py::dict fields_dict(const S& s, const std::pair<const char*, M S::*> (&table)[N
   return d;
 }
 
+// A T x (J*D) row-major matrix from a T x J x D array.
 inline RowMatrix to_rows(const Array& a) {
   const py::ssize_t T = a.shape(0);
   const py::ssize_t width = T ? a.size() / T : 0;

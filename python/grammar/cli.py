@@ -202,7 +202,8 @@ def _cmd_fit(args) -> int:
                                      seed=args.seed)
     else:
         if args.format or args.intrinsics or args.image_size or args.height or args.person is not None:
-            raise ValueError("--format, --intrinsics, --image-size, --height and --person are for --keypoints2d")
+            raise ValueError("--format, --intrinsics, --image-size, --height and --person are for --keypoints2d "
+                             "or --video")
         track = tracks.read_track(args.joints3d)
         ground = _parse_ground(args.ground)
         say(f"fit: {track.num_frames} frames at {track.fps:g} fps, prior {args.prior}, quality {args.quality}")
@@ -279,7 +280,8 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--fps", type=float, default=None, help="the track's frame rate (default: the file's, else 30)")
     f.add_argument("--height", type=float, default=None,
                    help="the person's height in metres: sets the scale (default: the training data's mean body)")
-    f.add_argument("--person", type=int, default=None, help="with several people per frame: this one's index")
+    f.add_argument("--person", type=int, default=None, help="with several people per frame: --keypoints2d, this one's index in the file; "
+                        "--video, the K-th from the left (grammar detect --person)")
     f.add_argument("--camera", type=int, default=None, help="caliscope CSV: the camera (port) to read")
     f.add_argument("--ground", default="0,0,1,0",
                    help="3D joints: the ground plane nx,ny,nz,d with n.p + d = 0 (default z = 0), or 'estimate' "

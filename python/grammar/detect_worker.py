@@ -4,7 +4,9 @@ ship inside the mediapipe 0.10.21 wheel) over a video's frames, following one pe
 It runs in an interpreter that has mediapipe, OpenCV and numpy < 2 (grammar.detect finds one, see
 its text), so it imports nothing of grammar's: `python detect_worker.py VIDEO OUT [options]`.
 Progress goes to stdout as JSON lines ({"frame": i, "frames": n}); the result is written to OUT
-(grammar's detection JSON, which grammar.read_keypoints reads as format "mediapipe"). Exit codes:
+(grammar's detection JSON, which grammar.read_keypoints reads as format "mediapipe"), a temporary
+file that grammar.detect moves into place. Frames are read to the end of the stream (the
+container's frame count is often an estimate and serves only the progress). Exit codes:
 0 done, 2 bad arguments, 3 an unreadable video (the message names the file), 4 no person found.
 
 Following one person. MediaPipe's legacy Pose sees one person per image, so the worker finds
@@ -150,8 +152,8 @@ class Follower:
         self.lost = 0
 
     def _start(self, bgr):
-        if self.person == "auto":
-            people = find_people(self.finder, bgr, 1)
+        if self.person == "auto":  # the largest of those found
+            people = find_people(self.finder, bgr, SEARCH_PEOPLE)
             return people[0] if people else None
         k = int(self.person)
         people = find_people(self.finder, bgr, k + 1)
@@ -229,11 +231,12 @@ def main(argv=None) -> int:
     a = parse(argv)
     import cv2
     capture, frame, info = open_video(a.video)
-    total = info["frames"]
-    end = a.end if a.end is not None else (total if total > 0 else None)
+    total = info["frames"]  # the container's count: often an estimate, so only for progress
+    end = a.end
     follower = Follower(a.person, info["width"], info["height"])
     frames, indices, index = [], [], 0
-    wanted = len(range(a.start, end, a.every)) if end is not None else None
+    stop = end if end is not None else (total if total > 0 else None)
+    wanted = len(range(a.start, stop, a.every)) if stop is not None else None
     while frame is not None and (end is None or index < end):
         if index >= a.start and (index - a.start) % a.every == 0:
             frames.append(frame_record(follower.step(frame)))
@@ -245,17 +248,16 @@ def main(argv=None) -> int:
             frame = None
     follower.close()
     if not indices:
-        fail(2, f"{a.video}: no frames in [{a.start}, {end}) (the video has {index})")
+        fail(2, f"{a.video}: no frames in [{a.start}, {end if end is not None else 'the end'}) "
+                f"(the video has {index})")
     if not any(f["landmarks"] for f in frames):
         fail(4, f"{a.video}: no person found in {len(frames)} frames")
     record = {"format": "grammar-detect", "version": FORMAT_VERSION, "layout": "mediapipe", "units": "pixels",
               "video": os.path.abspath(a.video), "image_size": [info["width"], info["height"]],
               "fps": info["fps"] / a.every, "video_fps": info["fps"], "rotation": info["rotation"],
               "person": a.person, "every": a.every, "frame_indices": indices, "frames": frames}
-    tmp = a.out + ".part"
-    with open(tmp, "w") as f:
+    with open(a.out, "w") as f:  # a temporary file of grammar.detect's, moved into place by it
         json.dump(record, f)
-    os.replace(tmp, a.out)
     return 0
 
 

@@ -77,11 +77,12 @@ def detect(video, out: str | None = None, person="auto", every: int = 1, start: 
            progress: Callable[[dict], object] | None = None, cancel=None) -> Keypoints2D:
     """MediaPipe's 33 landmarks for the frames [start, end) of `video`, every `every`-th, of one
     person ("auto": the largest first seen; K: the K-th from the left where K + 1 are seen), as a Keypoints2D (format "mediapipe",
-    fps the video's / every, image_size the upright frame's). out: where the JSON goes (written
-    whole or not at all; default a temporary file, removed). progress(dict(frame, frames)) after
+    fps the video's / every, image_size the upright frame's, path the video). out: where the JSON
+    goes (its folder made if need be; replaced only by a whole result; default: not kept). progress(dict(frame, frames)) after
     each frame (frames None when the video does not say); cancel (anything with is_set()) stops
-    it: DetectionCancelled. A video that cannot be read: KeypointFormatError naming the file; no
-    person in any frame: KeypointFormatError too."""
+    it: DetectionCancelled, and `out` is left as it was. A video that cannot be read:
+    KeypointFormatError naming the file; no person in any frame: KeypointFormatError too; start
+    past the video's end: ValueError."""
     video = os.fspath(video)
     person = _check_person(person)
     for name, value, low in (("every", every, 1), ("start", start, 0)):
@@ -92,16 +93,22 @@ def detect(video, out: str | None = None, person="auto", every: int = 1, start: 
     if not os.path.isfile(video):
         raise KeypointFormatError(f"{video}: no such video file")
     python = detector_python()
-    keep = out is not None
-    if not keep:
-        fd, out = tempfile.mkstemp(suffix=".json", prefix="grammar_detect_")
-        os.close(fd)
+    folder = os.path.dirname(os.path.abspath(out)) if out is not None else None
+    if folder:
+        os.makedirs(folder, exist_ok=True)
+    # The worker writes a temporary file of its own; only a whole result replaces `out`.
+    fd, part = tempfile.mkstemp(suffix=".json.part", prefix="grammar_detect_", dir=folder)
+    os.close(fd)
     try:
-        _run_worker(python, video, out, person, every, start, end, progress, cancel)
-        return read_keypoints(out, "mediapipe")
+        _run_worker(python, video, part, person, every, start, end, progress, cancel)
+        kp = read_keypoints(part, "mediapipe")
+        kp.path = video
+        if out is not None:
+            os.replace(part, out)
+        return kp
     finally:
-        if not keep and os.path.exists(out):
-            os.remove(out)
+        if os.path.exists(part):
+            os.remove(part)
 
 
 def _check_person(person):
@@ -143,12 +150,11 @@ def _run_worker(python, video, out, person, every, start, end, progress, cancel)
         proc.wait()
     reader.join(timeout=5)
     if cancelled:
-        for path in (out, out + ".part"):
-            if os.path.exists(path):
-                os.remove(path)
         raise DetectionCancelled(f"{video}: detection cancelled")
     if proc.returncode != 0:
         message = _worker_message(errors) or f"the detector exited with {proc.returncode}"
+        if proc.returncode == 2:  # arguments the video cannot satisfy, e.g. start past its end
+            raise ValueError(message)
         if proc.returncode in (3, 4):
             raise KeypointFormatError(message)
         raise ChildProcessError(f"{video}: {message}")

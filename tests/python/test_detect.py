@@ -152,10 +152,13 @@ def test_corrupt_and_missing_files_name_the_file(detector, tmp_path):
         grammar.detect(tmp_path / "nothing.mp4")
     with pytest.raises(ValueError, match="every"):
         grammar.detect(DEMO, every=0)
+    with pytest.raises(ValueError, match=r"no frames in \[500, the end\) \(the video has 230\)"):
+        grammar.detect(DEMO, start=500)
 
 
-def test_cancel_stops_and_writes_nothing(detector, tmp_path):
+def test_cancel_stops_and_leaves_the_old_file(detector, tmp_path):
     out = tmp_path / "cancelled.json"
+    out.write_text("an earlier result")
     stop = threading.Event()
     seen = []
 
@@ -167,11 +170,13 @@ def test_cancel_stops_and_writes_nothing(detector, tmp_path):
     with pytest.raises(grammar.DetectionCancelled):
         grammar.detect(DEMO, out=str(out), progress=progress, cancel=stop)
     assert 5 <= max(seen) < 230 and seen[0] == 1
-    assert not out.exists() and not (tmp_path / "cancelled.json.part").exists()
+    assert out.read_text() == "an earlier result"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cancelled.json"]  # no temporary file left
 
 
 def test_cli_detect_and_exit_codes(detector, tmp_path):
     out = tmp_path / "cli.json"
+    out = tmp_path / "made" / "cli.json"  # a folder that does not exist yet
     r = subprocess.run(["python3", "-m", "grammar.cli", "detect", str(DEMO), "--out", str(out), "--start", "100",
                         "--end", "110", "--quiet"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr

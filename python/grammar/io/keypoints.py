@@ -15,7 +15,8 @@ MediaPipe Pose's 33 landmarks. Files:
   img_loc_y; pick the camera with `camera=`), or a JSON list of frames, each a list of 33
   {"x", "y", "visibility"} landmarks (normalised to the image unless they exceed 1) or
   {"landmarks": [...]}, or `grammar detect`'s file ({"format": "grammar-detect", "version": 1,
-  "fps", "image_size", "frames": [...]}, pixels; its fps and image size are used).
+  "fps", "image_size", "frames": [...]}, pixels; its fps and image size are used, whatever
+  `fps` and `image_size` say, as a CSV's frame_time is).
 
 Each SMPL joint takes the detector joint (or the mean of two) that sits where it does, with a
 weight saying how well it corresponds (`weights`): 1 for shoulders, elbows, wrists, knees and
@@ -167,9 +168,12 @@ def read_keypoints(path: str, format: str, fps: float = 30.0, person: int | None
                 raise KeypointFormatError(f"{path}: {e}") from None
     else:
         frames, detected = _mediapipe_json(path, K, size)
-        if detected:  # grammar detect's file: its video's rate (over --every) and upright size
-            fps = limits.check_fps(detected["fps"], f"{path}'s fps")
-            size = size or check_image_size(detected["image_size"], f"{path}'s image_size")
+        if detected:  # grammar detect's file: its video's rate (over --every) and upright size win
+            try:
+                fps = limits.check_fps(detected["fps"], "its fps")
+                size = check_image_size(detected["image_size"], "its image_size")
+            except ValueError as e:
+                raise KeypointFormatError(f"{path}: {e}") from None
     if not frames:
         raise KeypointFormatError(f"{path}: no frames")
     raw = _follow(frames, K, person, path)
