@@ -94,6 +94,13 @@ TEST(Keypoints2DTerm, ZeroWeightAndHeldCameraAddNothing) {
   EXPECT_EQ(term.value(0, 1, 4, Vec3(0.1, 0.3, 1.0)), 0.0);  // weight 0
   const double q[3] = {0.3, 0.3, 5.0};
   EXPECT_TRUE(term.camera(q).R.isApprox(d.camera.R));  // not optimised: the given camera
+  Vec3 dp = Vec3::Constant(7.0);
+  EXPECT_EQ(term.gradient(0, 1, 4, Vec3(0.1, 0.3, 1.0), 1.0, &dp), 0.0);  // weight 0: no term at all
+  EXPECT_GT(term.gradient(0, 1, 5, Vec3(0.1, 0.3, 1.0), 1.0, &dp), 0.0);
+  double dq[3] = {-1.0, -1.0, -1.0};
+  term.parameter_gradient(q, dq);  // a held camera has no parameters: nothing is written
+  EXPECT_EQ(dq[0], -1.0);
+  EXPECT_EQ(dq[2], -1.0);
 }
 
 TEST(Keypoints2DTerm, RefusesMismatchedSizes) {
