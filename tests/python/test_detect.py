@@ -111,7 +111,7 @@ def test_demo_follows_the_man_through_his_jump(detector, tmp_path):
 def test_person_one_is_the_woman_walking_by(detector):
     # --person 1: the second from the left where two people are first seen (the man on the box is
     # the first); she walks right to left along the grass until she leaves the picture.
-    kp = grammar.detect(DEMO, person=1, every=2)
+    kp = grammar.detect(DEMO, person=1, every=2, start=60, end=210)  # her walk, at half the cost
     c = centres(kp)
     tracked = np.flatnonzero(~np.isnan(c[:, 0]))
     assert len(tracked) >= 55
