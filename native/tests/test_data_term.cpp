@@ -48,6 +48,8 @@ struct TwoWindows {
 };
 
 // Central differences of value() in p and, through set_parameters, in the term's own parameters.
+// With h = 1e-6 on values near 1e4, rounding contributes about 1e-16 * 1e4 / 1e-6 = 1e-6 and the
+// truncation h^2 less, so 1e-4 relative holds on any IEEE double CPU, with or without FMA.
 void expect_gradients_match(Keypoints2DTerm* term, const double* q0) {
   const double h = 1e-6, scale = 1.7;
   term->set_parameters(q0);
