@@ -2,7 +2,9 @@
 ship inside the mediapipe 0.10.21 wheel) over a video's frames, following one person.
 
 It runs in an interpreter that has mediapipe, OpenCV and numpy < 2 (grammar.detect finds one, see
-its text), so it imports nothing of grammar's: `python detect_worker.py VIDEO OUT [options]`.
+its text), so it imports nothing of grammar's: `python detect_worker.py VIDEO OUT [options]`;
+`--info` writes the video's size, frame rate, frame count and rotation flag to OUT (JSON) instead,
+and `--still K` its frame K, upright, as a PNG (neither needs mediapipe).
 Progress goes to stdout as JSON lines ({"frame": i, "frames": n}); the result is written to OUT
 (grammar's detection JSON, which grammar.read_keypoints reads as format "mediapipe"), a temporary
 file that grammar.detect moves into place. Frames are read to the end of the stream (the
@@ -45,11 +47,15 @@ def parse(argv):
     p.add_argument("--every", type=int, default=1)
     p.add_argument("--start", type=int, default=0)
     p.add_argument("--end", type=int, default=None)
+    p.add_argument("--info", action="store_true")
+    p.add_argument("--still", type=int, default=None)
     a = p.parse_args(argv)
     if a.person != "auto" and not (a.person.isdigit()):
         p.error(f"--person must be auto or a whole number, got {a.person!r}")
     if a.every < 1 or a.start < 0 or (a.end is not None and a.end <= a.start):
         p.error("--every must be >= 1, --start >= 0 and --end > --start")
+    if a.still is not None and a.still < 0:
+        p.error("--still must be >= 0")
     return a
 
 
@@ -227,10 +233,30 @@ def frame_record(landmarks):
                           for x, y, v in landmarks]}
 
 
+def write_info(info: dict, out: str) -> int:
+    with open(out, "w") as f:
+        json.dump(info, f)
+    return 0
+
+
+def write_still(capture, frame, index: int, path: str, out: str) -> int:
+    import cv2
+    for i in range(index):
+        ok, frame = capture.read()
+        if not ok:
+            fail(2, f"{path}: no frame {index} (the video has {i + 1})")
+    if not cv2.imwrite(out, frame, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+        fail(1, f"{out}: could not write the frame")
+    return 0
+
+
 def main(argv=None) -> int:
     a = parse(argv)
-    import cv2
     capture, frame, info = open_video(a.video)
+    if a.info:
+        return write_info(info, a.out)
+    if a.still is not None:
+        return write_still(capture, frame, a.still, a.video, a.out)
     total = info["frames"]  # the container's count: often an estimate, so only for progress
     end = a.end
     follower = Follower(a.person, info["width"], info["height"])

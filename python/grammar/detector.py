@@ -20,6 +20,9 @@ when several are in the video: detect_worker's text.
 """
 from __future__ import annotations
 
+import contextlib
+import functools
+import importlib.util
 import json
 import os
 import subprocess
@@ -48,29 +51,88 @@ def default_venv() -> str:
     return os.path.join(base, "grammar", "detect-venv")
 
 
-def _has_mediapipe(python: str) -> bool:
+def _has_mediapipe(python: str, env: dict) -> bool:
     probe = "import mediapipe.python.solutions.pose, cv2, numpy; assert int(numpy.__version__.split('.')[0]) < 2"
     try:
-        return subprocess.run([python, "-c", probe], capture_output=True, timeout=120).returncode == 0
+        return subprocess.run([python, "-c", probe], capture_output=True, timeout=120, env=env).returncode == 0
     except (OSError, subprocess.TimeoutExpired):
         return False
 
 
+def _child_env(python: str) -> dict:
+    """The environment the detector runs in: quiet logs, and for this interpreter its own sys.path
+    (Blender adds an extension's bundled wheels to sys.path, not to the interpreter's site)."""
+    env = dict(os.environ, GLOG_minloglevel="2", TF_CPP_MIN_LOG_LEVEL="2")
+    if python == sys.executable:
+        env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+    return env
+
+
 def detector_python() -> str:
-    """The interpreter the detector runs in (the module's text), or DetectorUnavailable."""
+    """The interpreter the detector runs in (the module's text), or DetectorUnavailable. The
+    answer is remembered for the process (probing imports mediapipe, about 2 s)."""
+    return _find_detector_python(os.environ.get("GRAMMAR_DETECT_PYTHON", ""), default_venv())
+
+
+@functools.lru_cache(maxsize=8)
+def _find_detector_python(env_python: str, venv: str) -> str:
+    if env_python:
+        if _has_mediapipe(env_python, _child_env(env_python)):
+            return env_python
+        raise DetectorUnavailable(f"GRAMMAR_DETECT_PYTHON={env_python} cannot import mediapipe 0.10.21 with numpy < 2")
     looked = []
-    env = os.environ.get("GRAMMAR_DETECT_PYTHON")
-    if env:
-        if _has_mediapipe(env):
-            return env
-        raise DetectorUnavailable(f"GRAMMAR_DETECT_PYTHON={env} cannot import mediapipe 0.10.21 with numpy < 2")
-    candidates = [sys.executable, os.path.join(default_venv(), "bin", "python")]
-    for python in candidates:
-        looked.append(python)
-        if os.path.exists(python) and _has_mediapipe(python):
-            return python
+    # This interpreter only when mediapipe is on its path (found without importing it).
+    if importlib.util.find_spec("mediapipe") is not None:
+        looked.append(sys.executable)
+        if _has_mediapipe(sys.executable, _child_env(sys.executable)):
+            return sys.executable
+    python = os.path.join(venv, "bin", "python")
+    looked.append(python)
+    if os.path.exists(python) and _has_mediapipe(python, _child_env(python)):
+        return python
     raise DetectorUnavailable("no interpreter with mediapipe was found (looked at GRAMMAR_DETECT_PYTHON, "
                               + ", ".join(looked) + f"); install it with {INSTALL_HINT}")
+
+
+def video_info(video) -> dict:
+    """The video's upright width and height, frame rate, frame count (the container's, often an
+    estimate) and rotation flag, read by the detector's OpenCV. KeypointFormatError for a file it
+    cannot read, naming it; DetectorUnavailable without the detector."""
+    with _scratch(".json") as out:
+        _run_quick(video, out, "--info")
+        with open(out) as f:
+            return json.load(f)
+
+
+def video_frame(video, index: int, out: str) -> str:
+    """Writes frame `index` (0 is the first) of the video, upright, to `out` (PNG); returns out."""
+    if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+        raise ValueError(f"index must be a whole number, 0 or more, got {index!r}")
+    with _scratch(".png") as part:
+        _run_quick(video, part, "--still", str(index))
+        os.replace(part, out)
+    return out
+
+
+@contextlib.contextmanager
+def _scratch(suffix: str):
+    fd, path = tempfile.mkstemp(suffix=suffix, prefix="grammar_video_")
+    os.close(fd)
+    try:
+        yield path
+    finally:
+        if os.path.exists(path):
+            os.remove(path)
+
+
+def _run_quick(video, out: str, *mode: str) -> None:
+    video = os.fspath(video)
+    if not os.path.isfile(video):
+        raise KeypointFormatError(f"{video}: no such video file")
+    python = detector_python()
+    r = subprocess.run([python, WORKER, video, out, *mode], capture_output=True, text=True, env=_child_env(python),
+                       timeout=600)
+    _raise_for(r.returncode, r.stderr.splitlines(), video)
 
 
 def detect(video, out: str | None = None, person="auto", every: int = 1, start: int = 0, end: int | None = None,
@@ -123,8 +185,7 @@ def _run_worker(python, video, out, person, every, start, end, progress, cancel)
     args = [python, WORKER, video, out, "--person", person, "--every", str(every), "--start", str(start)]
     if end is not None:
         args += ["--end", str(end)]
-    env = dict(os.environ, GLOG_minloglevel="2", TF_CPP_MIN_LOG_LEVEL="2")
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_child_env(python))
     errors = []
     reader = threading.Thread(target=lambda: errors.extend(proc.stderr), daemon=True)
     reader.start()
@@ -151,13 +212,19 @@ def _run_worker(python, video, out, person, every, start, end, progress, cancel)
     reader.join(timeout=5)
     if cancelled:
         raise DetectionCancelled(f"{video}: detection cancelled")
-    if proc.returncode != 0:
-        message = _worker_message(errors) or f"the detector exited with {proc.returncode}"
-        if proc.returncode == 2:  # arguments the video cannot satisfy, e.g. start past its end
-            raise ValueError(message)
-        if proc.returncode in (3, 4):
-            raise KeypointFormatError(message)
-        raise ChildProcessError(f"{video}: {message}")
+    _raise_for(proc.returncode, errors, video)
+
+
+def _raise_for(returncode: int, errors, video: str) -> None:
+    """The worker's exit code as an exception (the worker's text has the codes)."""
+    if returncode == 0:
+        return
+    message = _worker_message(errors) or f"the detector exited with {returncode}"
+    if returncode == 2:  # arguments the video cannot satisfy, e.g. start past its end
+        raise ValueError(message)
+    if returncode in (3, 4):
+        raise KeypointFormatError(message)
+    raise ChildProcessError(f"{video}: {message}")
 
 
 def _worker_message(lines) -> str:
