@@ -74,12 +74,12 @@ from ._native import (  # noqa: E402, F401
     write_weight_file,
 )
 from .mocap import CaptureClip, convert_bvh  # noqa: F401
-from .api import (QUALITY, FitResult, estimate_ground, fit_joints3d, fit_keypoints2d,  # noqa: F401
+from .api import (QUALITY, FitResult, estimate_ground, fit_joints3d, fit_keypoints2d, fit_video,  # noqa: F401
                   intrinsics_matrix, load_prior, models_dir)
 from .io.errors import KeypointFormatError, TrackFormatError  # noqa: F401
 from .io.tracks import Track, read_track  # noqa: F401
 from .io.keypoints import Keypoints2D, read_keypoints  # noqa: F401
-from .detector import DetectionCancelled, DetectorUnavailable, detect  # noqa: F401
+from .detector import DetectionCancelled, DetectorUnavailable, detect, video_frame, video_info  # noqa: F401
 
 __version__ = "0.1.0"
 CONTACT_JOINT_NAMES = tuple(JOINT_NAMES[j] for j in CONTACT_JOINTS)

@@ -138,8 +138,14 @@ def fit_options(quality: str = "standard", options: dict | None = None) -> dict:
     return merged
 
 
+DETECT_SHARE = 0.4  # of a fit_video's progress bar: detection runs at about the 2D fit's pace per frame
+
+
 def describe_progress(report: dict) -> str:
-    """A progress report of fit_joints3d in words, e.g. "initialiser, part 1 of 3"."""
+    """A progress report of fit_joints3d (or fit_video) in words, e.g. "initialiser, part 1 of 3"."""
+    if report["stage"] == "detect":
+        of = f" of {report['frames']}" if report.get("frames") else ""
+        return f"detecting the person, frame {report['frame']}{of}"
     if report["stage"] == 0:
         part = f", part {report['batch'] + 1} of {report['batches']}" if report["batches"] > 1 else ""
         return f"initialiser{part}"
@@ -150,8 +156,15 @@ def describe_progress(report: dict) -> str:
 
 def progress_fraction(report: dict, options: dict | None = None) -> float:
     """About how much of a fit is done (0 to 1) at a progress report, for a progress bar: the
-    initialiser counts as its first 30%, the rollout batches share the rest."""
-    o = options or {}
+    initialiser counts as its first 30%, the rollout batches share the rest; in a fit_video,
+    detection comes first, with DETECT_SHARE of the bar."""
+    if report["stage"] == "detect":
+        return DETECT_SHARE * min(1.0, report["frame"] / report["frames"]) if report.get("frames") else 0.0
+    fraction = _fit_fraction(report, options or {})
+    return DETECT_SHARE + (1 - DETECT_SHARE) * fraction if report.get("video") else fraction
+
+
+def _fit_fraction(report: dict, o: dict) -> float:
     if report["stage"] == 0:
         return 0.3 * report["batch"] / max(1, report["batches"])
     iterations = max(1, o.get("iterations", 300))
@@ -349,3 +362,29 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
                    camera_K=np.asarray(r["camera_K"]), camera_R=np.asarray(r["camera_R"]),
                    camera_t=np.asarray(r["camera_t"]).reshape(3), ground_camera=np.asarray(r["ground_camera"]),
                    initial_ground_camera=np.asarray(r["initial_ground_camera"]))
+
+
+def fit_video(video, person="auto", start: int = 0, end: int | None = None, every: int = 1,
+              keypoints_out: str | None = None, fps: float | None = None, intrinsics=None,
+              height: float | None = None, prior: str = "grammar", options: dict | None = None,
+              progress: Callable[[dict], object] | None = None, cancel=None, quality: str = "standard",
+              seed: int | None = 0) -> FitResult:
+    """Detects one person in a video from a static camera (grammar.detect: person, start, end,
+    every; the keypoints also written to keypoints_out when given) and fits them
+    (fit_keypoints2d: fps, default the video's / every; intrinsics, default from the frame size;
+    height, prior, options, quality, seed). progress gets detect's reports as {"stage": "detect",
+    "frame", "frames"}, then the fit's with "video": True (progress_fraction puts both on one
+    bar). cancel stops either: during detection DetectionCancelled is raised (nothing written),
+    during the fit the result comes back with cancelled set, as fit_keypoints2d's."""
+    from .detector import detect
+
+    def detected(report: dict):
+        return progress(dict(report, stage="detect")) if progress is not None else True
+
+    def fitting(report: dict):
+        return progress(dict(report, video=True)) if progress is not None else True
+
+    kp = detect(video, out=keypoints_out, person=person, every=every, start=start, end=end, progress=detected,
+                cancel=cancel)
+    return fit_keypoints2d(kp, fps=fps, intrinsics=intrinsics, height=height, prior=prior, options=options,
+                           progress=fitting, cancel=cancel, quality=quality, seed=seed)

@@ -177,15 +177,15 @@ def _cmd_fit(args) -> int:
         if not args.quiet:
             print(text, file=sys.stderr, flush=True)
 
+    intrinsics = _numbers(args.intrinsics, 4, "--intrinsics")
     if args.video is not None:
-        from .detector import detect
         if args.format or args.image_size or args.camera is not None:
             raise ValueError("--format, --image-size and --camera are for --keypoints2d; --video knows its own")
-        kp = detect(args.video, person="auto" if args.person is None else args.person,
-                    progress=_detect_progress(args.quiet, "detect"))
-        if args.fps is not None:
-            kp.fps = args.fps
-    if args.keypoints2d is not None:
+        say(f"fit: {args.video}, detecting the person first, prior {args.prior}, quality {args.quality}")
+        result = api.fit_video(args.video, person="auto" if args.person is None else args.person, fps=args.fps,
+                               intrinsics=intrinsics, height=args.height, prior=args.prior, progress=progress,
+                               quality=args.quality, seed=args.seed)
+    elif args.keypoints2d is not None:
         from .io.keypoints import check_image_size, read_keypoints
         if args.format is None:
             raise ValueError("--keypoints2d needs --format (openpose, openpose25b, openpose18, coco17 or mediapipe)")
@@ -194,12 +194,10 @@ def _cmd_fit(args) -> int:
                             person=args.person, camera=args.camera, image_size=size)
         if args.fps is not None:
             kp.fps = args.fps
-    if args.keypoints2d is not None or args.video is not None:
         say(f"fit: {kp.num_frames} frames of {kp.layout} keypoints at {kp.fps:g} fps, prior {args.prior}, "
             f"quality {args.quality}")
-        result = api.fit_keypoints2d(kp, intrinsics=_numbers(args.intrinsics, 4, "--intrinsics"),
-                                     height=args.height, prior=args.prior, progress=progress, quality=args.quality,
-                                     seed=args.seed)
+        result = api.fit_keypoints2d(kp, intrinsics=intrinsics, height=args.height, prior=args.prior,
+                                     progress=progress, quality=args.quality, seed=args.seed)
     else:
         if args.format or args.intrinsics or args.image_size or args.height or args.person is not None:
             raise ValueError("--format, --intrinsics, --image-size, --height and --person are for --keypoints2d "
