@@ -6,6 +6,7 @@ scripts and `blender -b` (where modal operators do not run).
     grammar_blender.import_result("walk_fit.npz")          # a `grammar fit` result, as it is
     grammar_blender.reconstruct("video/json/", format="openpose", image_size=(1920, 1080),
                                 video="video.mp4")          # 2D keypoints: ground and camera found
+    grammar_blender.reconstruct("take.mp4", format="video")  # the person detected first (MediaPipe)
 """
 from __future__ import annotations
 
@@ -21,7 +22,8 @@ import grammar
 from . import scene as scene_writer
 
 PRIORS = ("grammar", "humor", "none")
-FORMATS = ("joints3d",) + tuple(grammar.io.keypoints.FORMATS)
+KEYPOINT_FORMATS = tuple(grammar.io.keypoints.FORMATS)
+FORMATS = ("joints3d",) + KEYPOINT_FORMATS + ("video",)
 GROUNDS = ("known", "estimate")
 QUALITIES = tuple(grammar.QUALITY)
 
@@ -42,8 +44,24 @@ def read_keypoints(filepath: str, format: str, image_size=None) -> grammar.Keypo
     """A 2D keypoint track (grammar.read_keypoints). Raises ValueError."""
     if not filepath:
         raise ValueError("no track given: choose a keypoint file or folder first")
-    return grammar.read_keypoints(bpy.path.abspath(filepath), check_choice("format", format, FORMATS[1:]),
+    return grammar.read_keypoints(bpy.path.abspath(filepath), check_choice("format", format, KEYPOINT_FORMATS),
                                   image_size=image_size)
+
+
+def read_video(filepath: str) -> dict:
+    """The video's width, height, fps, frames and rotation (grammar.video_info). Raises ValueError
+    for a file that cannot be read, grammar.DetectorUnavailable (an OSError) saying what to
+    install when the detector is missing."""
+    if not filepath:
+        raise ValueError("no video given: choose a video file first")
+    return grammar.video_info(bpy.path.abspath(filepath))
+
+
+def person_argument(person: int):
+    """The panel's person (0: the largest, K: the K-th from the left) as grammar.detect's."""
+    if isinstance(person, bool) or not isinstance(person, int) or person < 0:
+        raise ValueError(f"person must be 0 (the largest) or K (the K-th from the left), got {person!r}")
+    return "auto" if person == 0 else person - 1
 
 
 def camera_arguments(settings) -> dict:
@@ -134,7 +152,7 @@ def prior_report(collection) -> tuple[str, bool]:
 def reconstruct(filepath: str, *, prior: str = "grammar", ground: str = "known", quality: str = "standard",
                 frame_start: int = 1, frame_end: int = 0, name: str = "", context=None,
                 progress=None, cancel=None, format: str = "joints3d", image_size=None, focal_length: float = 0.0,
-                height: float = 0.0, video: str = "") -> bpy.types.Collection | None:
+                height: float = 0.0, video: str = "", person: int = 0) -> bpy.types.Collection | None:
     """Fits the track at filepath and writes the result into the scene; a result file is written
     as it is. prior: grammar, humor or none; quality: draft, standard or high; frames
     frame_start..frame_end of the track (1-based, 0: to the end) land on the same scene frames.
@@ -142,15 +160,18 @@ def reconstruct(filepath: str, *, prior: str = "grammar", ground: str = "known",
     (openpose, openpose25b, openpose18, coco17, mediapipe), for which the ground and the camera
     are found: image_size (W, H) and focal_length (pixels; 0: the default for the size) give the
     camera, height (m; 0: an average body) the scale, and video (optional) is shown behind the new
-    camera. progress and cancel as for grammar.fit_joints3d. Returns the new collection, or None
-    when cancelled (the scene is then untouched). Raises ValueError."""
+    camera. format video: filepath is a video file from a static camera, in which the person
+    (person: 0 the largest, K the K-th from the left) is detected first (grammar.fit_video); the
+    video is shown behind the camera, and its frames are the scene's. progress and cancel as for
+    grammar.fit_joints3d (and fit_video). Returns the new collection, or None when cancelled (the
+    scene is then untouched). Raises ValueError, or grammar.DetectorUnavailable (an OSError)."""
     fit = prepare(filepath, prior=prior, ground=ground, quality=quality, frame_start=frame_start,
                   frame_end=frame_end, format=format, image_size=image_size, focal_length=focal_length,
-                  height=height)
+                  height=height, person=person)
     result = fit.run(progress=progress, cancel=cancel)
     if result is None:
         return None
-    return write(result, name or default_name(filepath), fit.frame_start, context, video=video)
+    return write(result, name or default_name(filepath), fit.frame_start, context, video=fit.video or video)
 
 
 @dataclasses.dataclass
@@ -161,17 +182,22 @@ class PreparedFit:
     function: object  # (progress, cancel) -> FitResult, or None for a result file as it is
     result: object = None
     options: dict = dataclasses.field(default_factory=dict)
+    video: str = ""  # the video the fit came from, shown behind its camera
 
     def run(self, progress=None, cancel=None):
         """The FitResult, or None when cancelled."""
         if self.function is None:
             return self.result
-        r = self.function(progress=progress, cancel=cancel)
+        try:
+            r = self.function(progress=progress, cancel=cancel)
+        except grammar.DetectionCancelled:
+            return None
         return None if r.cancelled else r
 
 
 def prepare(filepath: str, *, prior: str, ground: str, quality: str, frame_start: int = 1, frame_end: int = 0,
-            format: str = "joints3d", image_size=None, focal_length: float = 0.0, height: float = 0.0) -> PreparedFit:
+            format: str = "joints3d", image_size=None, focal_length: float = 0.0, height: float = 0.0,
+            person: int = 0) -> PreparedFit:
     """Reads and checks the track and the settings of a reconstruction (reconstruct's arguments)."""
     prior = check_choice("prior", prior, PRIORS)
     quality = check_choice("quality", quality, QUALITIES)
@@ -185,6 +211,9 @@ def prepare(filepath: str, *, prior: str, ground: str, quality: str, frame_start
         fn = functools.partial(grammar.fit_joints3d, track.joints[start - 1:end], track.fps, ground=g, prior=prior,
                                quality=quality)
         return PreparedFit(start, end - start + 1, fn, options=options)
+    if format == "video":
+        return prepare_video(filepath, prior=prior, quality=quality, frame_start=frame_start, frame_end=frame_end,
+                             focal_length=focal_length, height=height, person=person)
     kp = read_keypoints(filepath, format, image_size)
     end = kp.num_frames if frame_end <= 0 else frame_end
     if not 1 <= frame_start <= end <= kp.num_frames:
@@ -199,6 +228,23 @@ def prepare(filepath: str, *, prior: str, ground: str, quality: str, frame_start
     fn = functools.partial(grammar.fit_keypoints2d, cut, intrinsics=intrinsics, image_size=size,
                            height=height if height and height > 0 else None, prior=prior, quality=quality)
     return PreparedFit(frame_start, end - frame_start + 1, fn, options=options)
+
+
+def prepare_video(filepath: str, *, prior: str, quality: str, frame_start: int, frame_end: int,
+                  focal_length: float, height: float, person: int) -> PreparedFit:
+    """A fit of a video file (prepare's arguments; its frames are the track's)."""
+    info = read_video(filepath)
+    frames = info["frames"]
+    end = frames if frame_end <= 0 else frame_end
+    if frames > 0 and not 1 <= frame_start <= end <= frames:
+        raise ValueError(f"frame range {frame_start}-{end} is outside the video's frames 1-{frames}")
+    path = bpy.path.abspath(filepath)
+    fn = functools.partial(grammar.fit_video, path, person=person_argument(person), start=frame_start - 1,
+                           end=frame_end if frame_end > 0 else None,
+                           intrinsics=intrinsics_of((info["width"], info["height"]), focal_length),
+                           height=height if height and height > 0 else None, prior=prior, quality=quality)
+    return PreparedFit(frame_start, max(0, end - frame_start + 1), fn, options=grammar.api.fit_options(quality),
+                       video=path)
 
 
 def write_track(track: grammar.Track, name: str = "", context=None) -> bpy.types.Collection:

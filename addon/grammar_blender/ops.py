@@ -14,6 +14,7 @@ from . import api, props
 from .job import FitJob
 
 _job: FitJob | None = None  # the reconstruction under way; one at a time
+VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v")
 
 
 def job_running() -> bool:
@@ -74,6 +75,7 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
                     quality=(self.quality if given("quality") else s.quality).lower(),
                     format=(self.input_format if given("input_format") else s.input_format).lower(),
                     image_size=size, focal_length=s.focal_length, height=s.person_height, video=s.video_path,
+                    person=s.person,
                     frame_start=start, frame_end=end, name=self.name)
 
     def execute(self, context):
@@ -93,7 +95,8 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
         try:
             fit = api.prepare(o["filepath"], prior=o["prior"], ground=o["ground"], quality=o["quality"],
                               frame_start=o["frame_start"], frame_end=o["frame_end"], format=o["format"],
-                              image_size=o["image_size"], focal_length=o["focal_length"], height=o["height"])
+                              image_size=o["image_size"], focal_length=o["focal_length"], height=o["height"],
+                              person=o["person"])
             if fit.function is None:  # a result file: nothing to fit
                 return self.execute(context)
             _job = FitJob(fit).start()
@@ -101,7 +104,7 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
         start = fit.frame_start
-        self._video = o["video"]
+        self._video = fit.video or o["video"]
         self._name = o["name"] or api.default_name(o["filepath"])
         self._start = start
         wm = context.window_manager
@@ -173,16 +176,31 @@ class GRAMMAR_OT_cancel(bpy.types.Operator):
 
 
 class GRAMMAR_OT_import_track(bpy.types.Operator, ImportHelper):
-    """Import a 3D joint track (.npz, .csv) to reconstruct, a GraMMaR result (.npz) as an animated skeleton, or 2D keypoints in the panel's format"""
+    """Import a 3D joint track (.npz, .csv) to reconstruct, a GraMMaR result (.npz) as an animated skeleton, or 2D keypoints or a video in the panel's format"""
     bl_idname = "grammar.import_track"
     bl_label = "Import GraMMaR Track"
     bl_options = {"UNDO"}
 
     filename_ext = ".npz"
-    filter_glob: StringProperty(default="*.npz;*.csv;*.json", options={"HIDDEN"})
+    filter_glob: StringProperty(default="*.npz;*.csv;*.json;" + ";".join(f"*{e}" for e in VIDEO_EXTENSIONS),
+                                options={"HIDDEN"})
+
+    def take_video(self, s):
+        """A video for the panel (Format: Video): checked, the detector with it."""
+        try:
+            info = api.read_video(self.filepath)
+        except (ValueError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        s.input_path = self.filepath
+        s.frame_start, s.frame_end = 1, max(1, info["frames"])
+        self.report({"INFO"}, f"GraMMaR: a video of {info['frames']} frames; press Reconstruct")
+        return {"FINISHED"}
 
     def execute(self, context):
         s = context.scene.grammar
+        if s.input_format == "VIDEO":
+            return self.take_video(s)
         if s.input_format != "JOINTS3D":  # 2D keypoints: the panel takes the file (OpenPose: its folder)
             import os
             path = os.path.dirname(self.filepath) if s.input_format.startswith("OPENPOSE") else self.filepath

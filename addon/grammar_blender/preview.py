@@ -1,6 +1,6 @@
 """A preview picture of a reconstruction: the person from the front (or, for a fit of 2D
-keypoints, through its camera) and from the side, on the ground, rendered with Workbench (fast,
-no GPU needed) side by side into one PNG."""
+keypoints, through its camera, over the video's frame when the fit has its video) and from the
+side, on the ground, rendered with Workbench (fast, no GPU needed) side by side into one PNG."""
 from __future__ import annotations
 
 import os
@@ -27,7 +27,8 @@ def render_preview(collection: bpy.types.Collection, filepath: str, frame: int |
     """Renders the collection's armature and body at `frame` (default: the middle of its action)
     from the front, or through the collection's camera when it has one, and from the side, and
     writes both, side by side, to filepath (PNG; size is the side view's, the camera view keeps
-    its aspect at that height). The scene's camera, engine and resolution are put back
+    its aspect at that height). The camera view lies over the frame of the video the fit came
+    from (the collection's "grammar_video": a movie, through grammar.video_frame, or an image). The scene's camera, engine and resolution are put back
     afterwards. Returns filepath."""
     context = context or bpy.context
     scene = context.scene
@@ -37,7 +38,7 @@ def render_preview(collection: bpy.types.Collection, filepath: str, frame: int |
         frame = start + (scene.frame_end - start) // 2
     saved = (scene.camera, scene.render.engine, scene.render.resolution_x, scene.render.resolution_y,
              scene.render.resolution_percentage, scene.render.filepath, scene.frame_current,
-             scene.render.image_settings.file_format)
+             scene.render.image_settings.file_format, scene.render.film_transparent)
     scene.frame_set(frame)
     pelvis, forward, left = _views(armature)
     world = None
@@ -74,13 +75,22 @@ def render_preview(collection: bpy.types.Collection, filepath: str, frame: int |
                     eye = target + 3.6 * view + np.array([0.0, 0.0, 0.6])
                     cam.location = Vector(eye)
                     cam.rotation_euler = (Vector(target) - Vector(eye)).to_track_quat("-Z", "Y").to_euler()
+                backdrop = _video_still(collection, frame, tmp) if kind == "camera" else None
+                scene.render.film_transparent = backdrop is not None
+                # Over the video the real floor shows; the fitted one would hide it.
+                grounds = [o for o in collection.objects if o.name.endswith("_ground")] if backdrop else []
+                for o in grounds:
+                    o.hide_render = True
                 scene.render.filepath = os.path.join(tmp, f"view{k}.png")
-                bpy.ops.render.render(write_still=True)
-                image = bpy.data.images.load(scene.render.filepath)
-                pixels = np.empty(image.size[0] * image.size[1] * 4, dtype=np.float32)
-                image.pixels.foreach_get(pixels)
-                tiles.append(pixels.reshape(image.size[1], image.size[0], 4))
-                bpy.data.images.remove(image)
+                try:
+                    bpy.ops.render.render(write_still=True)
+                finally:
+                    for o in grounds:
+                        o.hide_render = False
+                tile = _pixels(scene.render.filepath)
+                if backdrop is not None:
+                    tile = _over(tile, _pixels(backdrop, size=(tile.shape[1], tile.shape[0])))
+                tiles.append(tile)
         finally:
             bpy.data.objects.remove(cam)
             bpy.data.cameras.remove(cam_data)
@@ -89,7 +99,7 @@ def render_preview(collection: bpy.types.Collection, filepath: str, frame: int |
                 bpy.data.worlds.remove(world)
             (scene.camera, scene.render.engine, scene.render.resolution_x, scene.render.resolution_y,
              scene.render.resolution_percentage, scene.render.filepath, frame_now,
-             scene.render.image_settings.file_format) = saved
+             scene.render.image_settings.file_format, scene.render.film_transparent) = saved
             scene.frame_set(frame_now)
     both = np.concatenate(tiles, axis=1)
     out = bpy.data.images.new("grammar_preview", both.shape[1], both.shape[0], alpha=True)
@@ -99,3 +109,36 @@ def render_preview(collection: bpy.types.Collection, filepath: str, frame: int |
     out.save()
     bpy.data.images.remove(out)
     return filepath
+
+
+def _video_still(collection, frame: int, folder: str) -> str | None:
+    """A PNG of the video frame behind scene frame `frame` (video frame k is scene frame k), or
+    None when the fit has no video."""
+    video = collection.get("grammar_video", "")
+    if not video or not os.path.isfile(video):
+        return None
+    if video.lower().endswith((".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp")):
+        return video
+    import grammar
+    return grammar.video_frame(video, max(0, frame - 1), os.path.join(folder, "video_frame.png"))
+
+
+def _pixels(path: str, size: tuple[int, int] | None = None) -> np.ndarray:
+    """An image file's RGBA pixels (rows bottom up, as Blender keeps them), scaled to size (W, H)."""
+    image = bpy.data.images.load(path)
+    try:
+        if size is not None and tuple(image.size) != tuple(size):
+            image.scale(*size)
+        pixels = np.empty(image.size[0] * image.size[1] * 4, dtype=np.float32)
+        image.pixels.foreach_get(pixels)
+        return pixels.reshape(image.size[1], image.size[0], 4)
+    finally:
+        bpy.data.images.remove(image)
+
+
+def _over(front: np.ndarray, back: np.ndarray) -> np.ndarray:
+    """front over back (straight alpha), opaque."""
+    a = front[..., 3:4]
+    out = front * a + back * (1.0 - a)
+    out[..., 3] = 1.0
+    return out

@@ -20,6 +20,8 @@ FORMAT_ITEMS = [
     ("OPENPOSE18", "OpenPose COCO-18", "2D keypoints: a folder of OpenPose's per-frame JSON files"),
     ("COCO17", "COCO-17", "2D keypoints: one JSON file as MMPose, ViTPose or Detectron2 write it"),
     ("MEDIAPIPE", "MediaPipe Pose", "2D keypoints: MediaPipe's 33 landmarks (JSON, or caliscope's CSV)"),
+    ("VIDEO", "Video", "A video file from a static camera: the person is detected offline (MediaPipe Pose), "
+                       "then fitted; the video shows behind the camera"),
 ]
 QUALITY_ITEMS = [
     ("DRAFT", "Draft", "About 3x faster than Standard, a little less accurate"),
@@ -37,10 +39,13 @@ def _input_changed(self, context):
         if self.input_format == "JOINTS3D":
             track, _, _ = api.read_track(self.input_path)
             kind, frames, fps = ("result" if track.is_result else "3D joints"), track.num_frames, track.fps
+        elif self.input_format == "VIDEO":  # also tells whether the detector is there
+            v = api.read_video(self.input_path)
+            kind, frames, fps = f"video {v['width']} x {v['height']}", v["frames"], v["fps"]
         else:
             kp = api.read_keypoints(self.input_path, self.input_format.lower(), **api.camera_arguments(self))
             kind, frames, fps = f"2D keypoints ({kp.layout})", kp.num_frames, kp.fps
-    except ValueError as e:
+    except (ValueError, OSError) as e:
         self.input_info = f"Error: {e}"
         return
     self.input_info = f"{kind}, {frames} frames at {fps:g} fps"
@@ -49,7 +54,8 @@ def _input_changed(self, context):
 
 class GRAMMAR_PG_settings(bpy.types.PropertyGroup):
     input_path: StringProperty(name="Track", subtype="FILE_PATH", update=_input_changed,
-                               description="3D joint track (.npz, .csv) or a result of `grammar fit`")
+                               description="3D joint track (.npz, .csv), a result of `grammar fit`, 2D keypoints "
+                                           "or a video, as Format says")
     input_format: EnumProperty(name="Format", items=FORMAT_ITEMS, default="JOINTS3D", update=_input_changed,
                                description="What the track holds: 3D joints, or a detector's 2D keypoints "
                                            "(then the ground and the camera are found too)")
@@ -59,6 +65,8 @@ class GRAMMAR_PG_settings(bpy.types.PropertyGroup):
                                 description="The camera's focal length in pixels (0: the image's larger side)")
     person_height: FloatProperty(name="Person Height", default=0.0, min=0.0, max=2.6, subtype="DISTANCE",
                                  description="The person's height, which sets the scale (0: an average body)")
+    person: IntProperty(name="Person", default=0, min=0,
+                        description="Whom to follow in a video: 0 the largest, K the K-th from the left")
     video_path: StringProperty(name="Video", subtype="FILE_PATH",
                                description="The video (or an image) to show behind the camera (optional)")
     input_info: StringProperty(name="Track info", default="")

@@ -81,7 +81,8 @@ def write_result(result, scene: bpy.types.Scene, name: str, frame_start: int = 1
     _body(armature, result, collection, name)
     _ground(result, collection, name)
     if getattr(result, "camera_R", None) is not None:
-        _camera(result, scene, collection, name, frame_start, video)
+        _camera(result, scene, collection, name, video)
+        collection["grammar_video"] = video
     collection["grammar_prior"] = result.prior
     collection["grammar_ground"] = [float(v) for v in result.ground]
     collection["grammar_fps"] = float(result.fps)
@@ -342,7 +343,7 @@ def image_size_of(K: np.ndarray) -> tuple[int, int]:
     return max(1, int(round(2 * K[0, 2]))), max(1, int(round(2 * K[1, 2])))
 
 
-def _camera(result, scene, collection, name: str, frame_start: int, video: str) -> bpy.types.Object:
+def _camera(result, scene, collection, name: str, video: str) -> bpy.types.Object:
     K, R, t = (np.asarray(a, dtype=np.float64) for a in (result.camera_K, result.camera_R, result.camera_t))
     W, H = image_size_of(K)
     data = bpy.data.cameras.new(f"{name}_camera")
@@ -360,18 +361,19 @@ def _camera(result, scene, collection, name: str, frame_start: int, video: str) 
     scene.render.resolution_x, scene.render.resolution_y = W, H
     scene.render.resolution_percentage = 100
     if video:
-        _background(data, video, frame_start)
+        _background(data, video)
     return obj
 
 
-def _background(data, path: str, frame_start: int) -> None:
-    """The video (a movie clip) or image at path behind the camera's view."""
+def _background(data, path: str) -> None:
+    """The video (a movie clip) or image at path behind the camera's view. The track's frame k
+    came from the video's frame k, so the clip starts at scene frame 1 whatever part was fitted."""
     movie = not path.lower().endswith((".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp"))
     data.show_background_images = True
     bg = data.background_images.new()
     if movie:
         clip = bpy.data.movieclips.load(path)
-        clip.frame_start = frame_start
+        clip.frame_start = 1
         bg.source = "MOVIE_CLIP"
         bg.clip = clip
     else:

@@ -28,6 +28,10 @@ class GRAMMAR_PT_reconstruct(bpy.types.Panel):
         layout.prop(s, "input_format")
         if s.input_format == "JOINTS3D":
             layout.prop(s, "ground")
+        elif s.input_format == "VIDEO":  # the video knows its size; it shows behind the camera
+            layout.prop(s, "person")
+            layout.prop(s, "focal_length")
+            layout.prop(s, "person_height")
         else:  # 2D keypoints: the ground is found; the camera needs the video's size
             sub = layout.column(align=True)
             sub.prop(s, "image_width")
