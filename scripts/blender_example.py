@@ -1,14 +1,18 @@
 """The main job's Blender part, run headless by scripts/run_example.sh:
 
     blender -b --factory-startup --python-exit-code 1 --python scripts/blender_example.py -- TRACK OUT_DIR \
-        [format=openpose width=1920 height=1080 focal=1400]
+        [format=openpose width=1920 height=1080 focal=1400 | format=video]
 
 Installs the built add-on, reconstructs TRACK with the Reconstruct operator (as the button does,
 synchronously here), then writes OUT_DIR/<name>.blend and OUT_DIR/<name>_preview.png (front, or
-for 2D keypoints the camera's view, and side views on the ground). The key=value settings are the
-panel's for 2D keypoint tracks."""
+for 2D keypoints or a video the camera's view, over the video's frame where there is one, and
+side views on the ground), and says how long it all took. The key=value settings are the panel's
+for 2D keypoint tracks; format=video takes a video file, the person detected first."""
 import os
 import sys
+import time
+
+started = time.perf_counter()
 
 import bpy
 
@@ -32,4 +36,4 @@ os.makedirs(out, exist_ok=True)
 preview = addon.render_preview(collection, os.path.join(out, f"{name}_preview.png"))
 blend = os.path.abspath(os.path.join(out, f"{name}.blend"))
 bpy.ops.wm.save_as_mainfile(filepath=blend)
-print(f"wrote {blend} and {preview}")
+print(f"wrote {blend} and {preview}: {time.perf_counter() - started:.1f} s in Blender {bpy.app.version_string}")

@@ -2,7 +2,8 @@
 # The main job on the shipped example: install, build, then turn the example BVH capture into a
 # clean SMPL-22 motion (examples/output/walk_smpl22.npz) and a picture of it (front and side, floor),
 # then sample 5 s of motion from the shipped GraMMaR model starting from that walk, and fit clean
-# motion to the walk's joints with noise added.
+# motion to the walk's joints with noise added; then the same in Blender, for the walk, the 2D
+# example track and a video file.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/install_deps.sh
@@ -32,6 +33,10 @@ grammar fit --keypoints2d examples/cmu_01_01_openpose --format openpose --intrin
 BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
   --python scripts/blender_example.py -- examples/cmu_01_01_openpose examples/output \
   format=openpose width=1920 height=1080 focal=1400
+# A video file (the sports2d demo, fetched by the set-up into build/videos), from video to scene in
+# headless Blender: the person detected, fitted, and the scene with the video behind the camera.
+BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
+  --python scripts/blender_example.py -- build/videos/sports2d_demo.mp4 examples/output format=video
 echo "wrote examples/output/walk_smpl22.npz, walk_smpl22.png, walk_continued.npz, walk_noisy_joints3d.npz, walk_fit.npz,"
 echo "      walk_noisy_joints3d.blend, walk_noisy_joints3d_preview.png, walk_2d_fit.npz, cmu_01_01_openpose.blend"
-echo "      and cmu_01_01_openpose_preview.png"
+echo "      cmu_01_01_openpose_preview.png, sports2d_demo.blend and sports2d_demo_preview.png"

@@ -51,8 +51,15 @@ def default_venv() -> str:
     return os.path.join(base, "grammar", "detect-venv")
 
 
+# Whether an interpreter has the detector's packages, from their metadata: importing mediapipe
+# takes 2 to 3 s, and this runs when the Blender panel is given a video. A broken install that
+# passes it fails in the worker, with the worker's error.
+PROBE = ("import importlib.metadata as m, importlib.util as u; assert m.version('mediapipe') == '0.10.21'; "
+         "assert int(m.version('numpy').split('.')[0]) < 2; assert u.find_spec('cv2')")
+
+
 def _has_mediapipe(python: str, env: dict) -> bool:
-    probe = "import mediapipe.python.solutions.pose, cv2, numpy; assert int(numpy.__version__.split('.')[0]) < 2"
+    probe = PROBE
     try:
         return subprocess.run([python, "-c", probe], capture_output=True, timeout=120, env=env).returncode == 0
     except (OSError, subprocess.TimeoutExpired):
@@ -70,7 +77,7 @@ def _child_env(python: str) -> dict:
 
 def detector_python() -> str:
     """The interpreter the detector runs in (the module's text), or DetectorUnavailable. The
-    answer is remembered for the process (probing imports mediapipe, about 2 s)."""
+    answer is remembered for the process."""
     return _find_detector_python(os.environ.get("GRAMMAR_DETECT_PYTHON", ""), default_venv())
 
 

@@ -89,12 +89,13 @@ def test_one_frame_gives_one_frame(walk):
 
 
 def test_twenty_thousand_frames_run_in_bounded_windows(walk):
-    # 11 minutes at 30 Hz: one optimiser iteration each, to check the shapes and the windows
-    # (bench/fit_speed.py measures time and memory of the full schedule).
+    # 11 minutes at 30 Hz: one optimiser iteration each (the contact clean-up's too: its 4 took 60%
+    # of this test's 5.5 min), to check the shapes, the windows and the chunks (bench/fit_speed.py
+    # measures time and memory of the full schedule).
     reps = 20000 // len(walk) + 1
     track = np.concatenate([walk] * reps)[:20000]
     r = grammar.fit_joints3d(noisy(track), 30.0, prior="grammar", options=dict(
-        iterations=1, warmup_iterations=0, init=dict(max_iterations=1)))
+        iterations=1, warmup_iterations=0, init=dict(max_iterations=1), cleanup=dict(max_iterations=1)))
     assert r.joints.shape == (20000, 22, 3) and np.isfinite(r.joints).all()
 
 
