@@ -82,4 +82,5 @@ from .io.keypoints import Keypoints2D, read_keypoints  # noqa: F401
 from .detector import DetectionCancelled, DetectorUnavailable, detect, video_frame, video_info  # noqa: F401
 
 __version__ = "0.1.0"
+from . import batch  # noqa: E402,F401  (grammar.batch.fit: many takes on Dask)
 CONTACT_JOINT_NAMES = tuple(JOINT_NAMES[j] for j in CONTACT_JOINTS)

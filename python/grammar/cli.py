@@ -139,6 +139,42 @@ def _detect_person(text: str):
     return int(text)
 
 
+def _cmd_batch_fit(args) -> int:
+    from . import batch
+    options = {k: v for k, v in dict(prior=args.prior, quality=args.quality, seed=args.seed, fps=args.fps,
+                                     height=args.height, person=args.person,
+                                     intrinsics=_numbers(args.intrinsics, 4, "--intrinsics"),
+                                     image_size=_numbers(args.image_size, 2, "--image-size"),
+                                     ground=_parse_ground(args.ground) if args.ground else None).items() if v is not None}
+    if not args.inputs and not args.manifest:
+        raise ValueError("give the takes: files, folders or globs, or --manifest")
+    items = batch.collect(args.inputs, args.out, format=args.format, manifest=args.manifest, **options)
+    if not items:
+        raise ValueError(f"no takes found in {', '.join(args.inputs)}")
+    os.makedirs(args.out, exist_ok=True)
+    shown = {"dashboard": False}
+
+    def progress(p: dict) -> None:
+        if args.quiet:
+            return
+        if not shown["dashboard"]:
+            print(f"batch: Dask dashboard {p['dashboard']}", file=sys.stderr, flush=True)
+            shown["dashboard"] = True
+        print(f"batch: {p['done']} of {p['total']} done ({p['failed']} failed), {p['running']} to go",
+              file=sys.stderr, flush=True)
+
+    records = batch.fit(items, scheduler=args.scheduler, workers=args.workers,
+                        threads_per_worker=args.threads_per_worker, retries=args.retries, progress=progress,
+                        summary_dir=args.out)
+    counts = {s: sum(r["status"] == s for r in records) for s in ("done", "skipped", "failed")}
+    print(f"wrote {args.out}: {counts['done']} fitted, {counts['skipped']} unchanged, {counts['failed']} failed "
+          f"(summary.csv, summary.json)")
+    for r in records:
+        if r["status"] == "failed":
+            print(f"batch: {r['input']}: {r['error']}", file=sys.stderr)
+    return 1 if counts["failed"] else 0
+
+
 def _cmd_detect(args) -> int:
     from .atomic import check_output_path
     from .detector import detect
@@ -304,6 +340,30 @@ def parser() -> argparse.ArgumentParser:
     dt.add_argument("--end", type=int, default=None, help="frame to stop before (default: the end)")
     dt.add_argument("--quiet", action="store_true", help="no progress on stderr")
     dt.set_defaults(func=_cmd_detect)
+    b = sub.add_parser("batch", help="many takes at once on Dask").add_subparsers(dest="batch_command", required=True)
+    bf = b.add_parser("fit", help="fit a folder of takes, one Dask task each (grammar.batch)")
+    bf.add_argument("inputs", nargs="*", help="3D tracks, 2D keypoint files or OpenPose folders, videos; "
+                                              "folders (their takes) and globs")
+    bf.add_argument("--out", required=True, help="folder for <take>.npz, summary.csv and summary.json")
+    bf.add_argument("--manifest", help="CSV or JSON rows: input, and per take format, output, fps, intrinsics, "
+                                       "image_size, height, ground, prior, quality, seed, person, camera")
+    bf.add_argument("--scheduler", default="local",
+                    help="local (a cluster on this machine) or a scheduler's address, tcp://HOST:PORT")
+    bf.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores / threads)")
+    bf.add_argument("--threads-per-worker", type=int, default=1, help="threads of each local worker's fits")
+    bf.add_argument("--retries", type=int, default=1, help="reruns of a take whose fit fails")
+    bf.add_argument("--format", choices=("openpose", "openpose25b", "openpose18", "coco17", "mediapipe"),
+                    help="layout of 2D keypoint inputs (3D tracks and videos are recognised)")
+    for name in ("intrinsics", "image-size", "ground"):
+        bf.add_argument(f"--{name}", default=None, help=f"as grammar fit --{name}")
+    bf.add_argument("--fps", type=float, default=None, help="as grammar fit --fps")
+    bf.add_argument("--height", type=float, default=None, help="as grammar fit --height")
+    bf.add_argument("--person", type=int, default=None, help="as grammar fit --person")
+    bf.add_argument("--quality", choices=("draft", "standard", "high"), default="standard")
+    bf.add_argument("--prior", choices=("grammar", "humor", "none"), default="grammar")
+    bf.add_argument("--seed", type=int, default=0)
+    bf.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    bf.set_defaults(func=_cmd_batch_fit)
     e = sub.add_parser("eval", help="evaluations").add_subparsers(dest="eval_command", required=True)
     e.add_parser("noisy", help="the noisy-joints benchmark on the test split (paper Tables 1-2); "
                                "`grammar eval noisy --help` for its options", add_help=False)

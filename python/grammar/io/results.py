@@ -123,6 +123,7 @@ class FitResult:
     window_iterations: np.ndarray | None = None
     window_initial_cost: np.ndarray | None = None
     window_final_cost: np.ndarray | None = None
+    batch_key: str | None = None  # grammar.batch's content key of the input and options (its reruns skip)
 
     @property
     def num_frames(self) -> int:
@@ -214,7 +215,8 @@ class FitResult:
                    interaction=interaction, ground=ground, offsets=offsets, bone_lengths=np.linalg.norm(offsets, axis=1),
                    fps=float(fps), prior=prior, initial=initial, timings={},
                    cancelled=bool(data["cancelled"]) if "cancelled" in data else False, **camera,
-                   **_window_records(data), **_solver_records(data), seed=_seed(data))
+                   **_window_records(data), **_solver_records(data), seed=_seed(data),
+                   batch_key=str(data["batch_key"]) if "batch_key" in data else None)
 
     def save(self, path: str) -> None:
         """Writes the result as .npz with DESIGN.md's fields, atomically (grammar.atomic)."""
@@ -227,6 +229,8 @@ class FitResult:
                 camera[name] = getattr(self, name)
         if self.seed is not None:
             camera["seed"] = np.int64(self.seed)
+        if self.batch_key is not None:
+            camera["batch_key"] = np.array(str(self.batch_key))
         if self.window_kept is not None:
             camera.update(window_kept=np.asarray(self.window_kept, dtype=bool),
                           window_reason=np.array(list(self.window_reason), dtype=np.str_))
