@@ -25,7 +25,7 @@ if os.path.isdir(_vendor) and _vendor not in sys.path:
 
 from . import ops, props, ui  # noqa: E402
 from .preview import render_preview  # noqa: E402,F401
-from .api import import_result, reconstruct, write_track  # noqa: E402,F401
+from .api import import_result, import_results, reconstruct, write_track  # noqa: E402,F401
 
 _modules = (props, ops, ui)
 

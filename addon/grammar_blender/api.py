@@ -255,6 +255,25 @@ def write_track(track: grammar.Track, name: str = "", context=None) -> bpy.types
                                     unique_name((name or default_name(track.path)) + "_track"))
 
 
+def import_results(folder: str, context=None) -> tuple[list, list]:
+    """Every result file in folder (a `grammar batch fit` output: one collection per take, named
+    after its file), in name order. Returns (the new collections, [(file, error)] for the .npz
+    files that are not readable results); raises ValueError for a folder that is not one."""
+    folder = bpy.path.abspath(folder)
+    if not os.path.isdir(folder):
+        raise ValueError(f"{folder}: not a folder")
+    added, skipped = [], []
+    for name in sorted(os.listdir(folder)):
+        if not name.endswith(".npz"):
+            continue
+        path = os.path.join(folder, name)
+        try:
+            added.append(import_result(path, context=context))
+        except (ValueError, OSError) as e:
+            skipped.append((name, str(e)))
+    return added, skipped
+
+
 def import_result(filepath: str, name: str = "", context=None) -> bpy.types.Collection:
     """Writes a result file (`grammar fit`, `grammar data convert`) into the scene as it is."""
     track = grammar.read_track(bpy.path.abspath(filepath))

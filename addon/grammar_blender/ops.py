@@ -230,11 +230,40 @@ class GRAMMAR_OT_import_track(bpy.types.Operator, ImportHelper):
         return {"FINISHED"}
 
 
+class GRAMMAR_OT_import_results(bpy.types.Operator):
+    """Import every result in a folder (grammar batch fit's output), one collection per take"""
+    bl_idname = "grammar.import_results"
+    bl_label = "Import GraMMaR Results"
+    bl_options = {"UNDO"}
+
+    directory: StringProperty(name="Folder", subtype="DIR_PATH", description="A folder of result files (.npz)")
+    filter_folder: bpy.props.BoolProperty(default=True, options={"HIDDEN"})
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        try:
+            added, skipped = api.import_results(self.directory, context=context)
+        except (ValueError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for name, error in skipped:
+            self.report({"WARNING"}, f"GraMMaR: {name} skipped: {error}")
+        if not added:
+            self.report({"ERROR"}, f"GraMMaR: no result files in {self.directory}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"GraMMaR: added {len(added)} takes ({', '.join(c.name for c in added)})")
+        return {"FINISHED"}
+
+
 def menu_import(self, context):
     self.layout.operator(GRAMMAR_OT_import_track.bl_idname, text="GraMMaR Track (.npz, .csv)")
+    self.layout.operator(GRAMMAR_OT_import_results.bl_idname, text="GraMMaR Results (folder)")
 
 
-classes = (GRAMMAR_OT_reconstruct, GRAMMAR_OT_cancel, GRAMMAR_OT_import_track)
+classes = (GRAMMAR_OT_reconstruct, GRAMMAR_OT_cancel, GRAMMAR_OT_import_track, GRAMMAR_OT_import_results)
 
 
 def register():

@@ -44,6 +44,24 @@ def test_import_of_a_result_file_builds_it_as_it_is(empty_scene, walk):
     assert np.linalg.norm(heads - np.load(walk["fit"])["joints"][[0, 99]], axis=2).max() < 1e-3
 
 
+def test_a_folder_of_results_becomes_one_collection_per_take(empty_scene, walk, tmp_path, capfd):
+    import shutil
+    for name in ("take_a.npz", "take_b.npz"):  # what grammar batch fit writes: results, and its summary
+        shutil.copy(walk["fit"], tmp_path / name)
+    shutil.copy(walk["npz"], tmp_path / "joints_only.npz")  # a track, not a result: skipped, said so
+    (tmp_path / "summary.csv").write_text("input,output,status\n")
+    assert bpy.ops.grammar.import_results(directory=str(tmp_path)) == {"FINISHED"}
+    assert {"take_a", "take_b"} <= set(bpy.data.collections.keys())
+    assert "joints_only" not in bpy.data.collections
+    printed = capfd.readouterr()
+    assert "joints_only.npz skipped" in printed.out + printed.err
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(RuntimeError, match="no result files"):
+        bpy.ops.grammar.import_results(directory=str(tmp_path / "empty"))
+    with pytest.raises(RuntimeError, match="not a folder"):
+        bpy.ops.grammar.import_results(directory=str(tmp_path / "missing"))
+
+
 def test_a_frame_range_lands_on_the_same_scene_frames(empty_scene, addon, walk):
     collection = addon.reconstruct(walk["fit"], frame_start=41, frame_end=60, name="part")
     arm = collection.objects["part_armature"]
