@@ -19,6 +19,7 @@ dask-kubernetes; docs/SCALING.md).
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import glob
@@ -236,6 +237,22 @@ def client_for(scheduler: str = "local", workers: int | None = None, threads_per
     return Client(cluster)
 
 
+@contextlib.contextmanager
+def session(scheduler: str = "local", workers: int | None = None, threads_per_worker: int = 1, client=None):
+    """A distributed.Client for the block (client_for's, or `client` as given), closed afterwards
+    with its local cluster when it was made here."""
+    own = client is None
+    client = client or client_for(scheduler, workers, threads_per_worker)
+    try:
+        yield client
+    finally:
+        if own:
+            cluster = getattr(client, "cluster", None)
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
 def fit(items: list[Item], scheduler: str = "local", workers: int | None = None, threads_per_worker: int = 1,
         retries: int = 1, progress: Callable[[dict], object] | None = None, summary_dir: str | None = None,
         client=None) -> list[dict]:
@@ -248,11 +265,9 @@ def fit(items: list[Item], scheduler: str = "local", workers: int | None = None,
         folder, name = os.path.split(os.path.abspath(item.output))
         for stale in glob.glob(os.path.join(glob.escape(folder), glob.escape(f".{name}.") + "*.tmp")):
             os.remove(stale)
-    own = client is None
-    client = client or client_for(scheduler, workers, threads_per_worker)
-    try:
-        futures = {client.submit(run_item, item, retries=retries, pure=False): k for k, item in enumerate(items)}
-        records: list = [None] * len(items)
+    records: list = [None] * len(items)
+    with session(scheduler, workers, threads_per_worker, client) as c:
+        futures = {c.submit(run_item, item, retries=retries, pure=False): k for k, item in enumerate(items)}
         failed = 0
         for future in as_completed(futures):
             k = futures[future]
@@ -265,13 +280,7 @@ def fit(items: list[Item], scheduler: str = "local", workers: int | None = None,
             if progress is not None:
                 done = sum(r is not None for r in records)
                 progress(dict(done=done, failed=failed, running=len(items) - done, total=len(items),
-                              dashboard=client.dashboard_link))
-    finally:
-        if own:
-            cluster = getattr(client, "cluster", None)
-            client.close()
-            if cluster is not None:
-                cluster.close()
+                              dashboard=c.dashboard_link))
     if items:
         write_summary(records, summary_dir or os.path.dirname(os.path.abspath(items[0].output)))
     return records
