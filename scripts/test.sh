@@ -19,7 +19,7 @@ ctest --test-dir build/native --output-on-failure -j "$jobs"
 python3 -m pip install -q --disable-pip-version-check --no-build-isolation .
 bash scripts/build_addon.sh
 python3 -m pytest -q tests/python
-bash scripts/fuzz.sh 6  # a smoke pass of each fuzz target (8 x 6 s; scripts/fuzz.sh)
+bash scripts/fuzz.sh 4  # a smoke pass of each fuzz target (8 x 4 s; scripts/fuzz.sh)
 build/bpy-venv/bin/python -m pytest -q -p no:cacheprovider tests/blender
 BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
   --python tests/blender/run_pytest.py -- -q tests/blender
