@@ -36,6 +36,12 @@ from .atomic import atomic_write
 TRACK_EXTENSIONS = (".npz", ".csv")
 VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v")
 OPTION_NAMES = ("fps", "intrinsics", "image_size", "height", "ground", "prior", "quality", "seed", "person", "camera")
+# Dask's Nanny starts each worker with MALLOC_TRIM_THRESHOLD_=65536, and setting it also pins
+# glibc's mmap threshold at 128 kB: every larger temporary of a fit is then mapped, faulted in and
+# unmapped again, and a 90-frame fit took 2.2x as long (11.5 s against 5.3 s). These restore the
+# speed for the local cluster's workers; workers started elsewhere want them in their environment
+# (docs/SCALING.md).
+MALLOC_ENV = {"MALLOC_TRIM_THRESHOLD_": "134217728", "MALLOC_MMAP_THRESHOLD_": "33554432"}
 SUMMARY_FIELDS = ("input", "output", "status", "seconds", "frames", "windows", "windows_kept", "error")
 
 
@@ -226,10 +232,13 @@ def _distributed(*names):
 
 def client_for(scheduler: str = "local", workers: int | None = None, threads_per_worker: int = 1):
     """A distributed.Client: a new LocalCluster (scheduler "local"), or one connected to a
-    scheduler's address. OpenMP in each local worker gets threads_per_worker threads."""
-    from distributed import Client, LocalCluster
+    scheduler's address. OpenMP in each local worker gets threads_per_worker threads, and glibc
+    its usual allocation thresholds (MALLOC_ENV)."""
+    Client, LocalCluster = _distributed("Client", "LocalCluster")
     if scheduler != "local":
         return Client(scheduler)
+    import dask
+    dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in MALLOC_ENV.items()})
     threads = max(1, int(threads_per_worker))
     env = {"OMP_NUM_THREADS": str(threads), "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     cluster = LocalCluster(n_workers=workers or max(1, (os.cpu_count() or 2) // threads), threads_per_worker=threads,
@@ -251,6 +260,16 @@ def session(scheduler: str = "local", workers: int | None = None, threads_per_wo
             client.close()
             if cluster is not None:
                 cluster.close()
+
+
+def map_in_order(function, jobs, scheduler: str = "local", workers: int | None = None, threads_per_worker: int = 1,
+                 retries: int = 0, client=None):
+    """function(job) for every job as Dask tasks, the results yielded in the jobs' order (a job's
+    exception is raised when its turn comes). The evaluations run their clips through this."""
+    with session(scheduler, workers, threads_per_worker, client) as c:
+        futures = [c.submit(function, job, retries=retries, pure=False) for job in jobs]
+        for future in futures:
+            yield future.result()
 
 
 def fit(items: list[Item], scheduler: str = "local", workers: int | None = None, threads_per_worker: int = 1,

@@ -116,7 +116,7 @@ def test_a_separately_started_scheduler_runs_the_same_batch(takes, one_by_one, t
     scheduler = subprocess.Popen(["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                                  env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     worker = subprocess.Popen(["dask", "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard"],
-                              env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              env=dict(ENV, **batch.MALLOC_ENV), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         r = subprocess.run([sys.executable, "-m", "grammar.cli", "batch", "fit", str(takes / "take2.npz"),
                             str(takes / "take3.npz"), "--out", str(tmp_path), "--quality", "draft",
@@ -134,6 +134,8 @@ def test_a_worker_killed_mid_batch_has_its_take_rerun(takes, one_by_one, tmp_pat
     client = batch.client_for("local", workers=2)
     try:
         pids = list(client.run(os.getpid).values())
+        # glibc's thresholds as batch sets them, not the Nanny's (which made fits 2.2x slower)
+        assert set(client.run(lambda: os.environ.get("MALLOC_MMAP_THRESHOLD_")).values()) == {"33554432"}
         items = batch.collect([str(takes)], str(tmp_path), quality="draft")
         killed, stop = [], threading.Event()
 

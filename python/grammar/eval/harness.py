@@ -1,10 +1,9 @@
 """What the benchmarks on the test split share: their clips (90-frame pieces of the test clips at
-30 Hz) and their command line (`grammar eval NAME`: arguments, clips fitted in parallel with
-progress, PREFIX.json and PREFIX.md written)."""
+30 Hz) and their command line (`grammar eval NAME`: arguments, clips fitted in parallel on
+grammar.batch's Dask engine with progress, PREFIX.json and PREFIX.md written)."""
 from __future__ import annotations
 
 import argparse
-import concurrent.futures as futures
 import json
 import os
 import sys
@@ -12,7 +11,7 @@ import time
 
 import numpy as np
 
-from .. import dataset
+from .. import batch, dataset
 from ..atomic import atomic_write
 
 CLIP = 90
@@ -43,7 +42,10 @@ def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=
     p.add_argument("--seed", type=int, default=0, help="noise seed (clip k gets seed + k)")
     p.add_argument("--every", type=int, default=1, help="use every N-th clip (1: all)")
     p.add_argument("--max-clips", type=int, default=None)
-    p.add_argument("--jobs", type=int, default=2, help="clips fitted in parallel, one thread each")
+    p.add_argument("--workers", "--jobs", dest="workers", type=int, default=2,
+                   help="local Dask workers fitting clips in parallel, one thread each")
+    p.add_argument("--scheduler", default="local",
+                   help="local, or a Dask scheduler's address tcp://HOST:PORT (grammar batch, docs/SCALING.md)")
     p.add_argument("--iterations", type=int, default=None, help="L-BFGS iterations of the full stage")
     p.add_argument("--window", type=int, default=None, help="frames per rollout window (default: the fit's)")
     p.add_argument("--overlap", type=int, default=None, help="frames shared by neighbouring windows")
@@ -60,14 +62,14 @@ def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=
     jobs = [(piece, a.seed + k, options) for k, piece in enumerate(pieces)]
     t0 = time.time()
     per_clip = []
-    with futures.ProcessPoolExecutor(max_workers=max(1, a.jobs)) as pool:
-        for k, r in enumerate(pool.map(fit_one, jobs)):
-            per_clip.append(r)
-            if describe or (k + 1) % 10 == 0 or k + 1 == len(jobs):
-                el = time.time() - t0
-                print(f"eval {name}: {k + 1}/{len(jobs)} clips, {el:.0f} s, eta "
-                      f"{el / (k + 1) * (len(jobs) - k - 1):.0f} s" + (f" | {describe(r)}" if describe else ""),
-                      file=sys.stderr, flush=True)
+    clips = batch.map_in_order(fit_one, jobs, scheduler=a.scheduler, workers=max(1, a.workers))
+    for k, r in enumerate(clips):
+        per_clip.append(r)
+        if describe or (k + 1) % 10 == 0 or k + 1 == len(jobs):
+            el = time.time() - t0
+            print(f"eval {name}: {k + 1}/{len(jobs)} clips, {el:.0f} s, eta "
+                  f"{el / (k + 1) * (len(jobs) - k - 1):.0f} s" + (f" | {describe(r)}" if describe else ""),
+                  file=sys.stderr, flush=True)
     s = summarise(per_clip)
     s["command"] = f"grammar eval {name} " + " ".join(sys.argv[1:] if argv is None else argv)
     s["seconds"] = time.time() - t0
