@@ -88,15 +88,17 @@ def test_one_frame_gives_one_frame(walk):
     assert error(r.joints, walk[:1]) < 0.05
 
 
-def test_twenty_thousand_frames_run_in_bounded_windows(walk):
-    # 11 minutes at 30 Hz: one optimiser iteration each (the contact clean-up's too: its 4 took 60%
-    # of this test's 5.5 min), to check the shapes, the windows and the chunks (bench/fit_speed.py
-    # measures time and memory of the full schedule).
-    reps = 20000 // len(walk) + 1
-    track = np.concatenate([walk] * reps)[:20000]
+def test_a_long_track_runs_in_bounded_windows_and_chunks(walk):
+    # 6,000 frames (3 min 20 s at 30 Hz: 20 initialiser and clean-up chunks, 300 rollout windows),
+    # one optimiser iteration each, to check the shapes, the windows and the chunks. It was 20,000
+    # frames, 5.5 min of CI's 30 (3.7 min with the clean-up at one iteration); bench/fit_speed.py
+    # measures time and memory at 20,000 frames, with the full schedule.
+    reps = 6000 // len(walk) + 1
+    track = np.concatenate([walk] * reps)[:6000]
     r = grammar.fit_joints3d(noisy(track), 30.0, prior="grammar", options=dict(
         iterations=1, warmup_iterations=0, init=dict(max_iterations=1), cleanup=dict(max_iterations=1)))
-    assert r.joints.shape == (20000, 22, 3) and np.isfinite(r.joints).all()
+    assert r.joints.shape == (6000, 22, 3) and np.isfinite(r.joints).all()
+    assert r.windows >= 6000 // 90 and len(r.window_kept) == r.windows
 
 
 def test_progress_and_cancel(walk):
