@@ -180,3 +180,29 @@ def test_a_whole_batch_killed_and_rerun_redoes_nothing_done_and_leaves_no_partia
     for path, mtime in finished.items():
         assert summary[path] == "skipped" and os.stat(path).st_mtime_ns == mtime
     assert sorted(os.listdir(out)) == ["summary.csv", "summary.json"] + [f"take{k}.npz" for k in range(6)]
+
+
+def test_a_manifest_gives_each_take_its_options_and_bad_ones_are_refused(takes, tmp_path):
+    manifest = tmp_path / "takes.csv"
+    manifest.write_text("input,format,fps,intrinsics,ground,seed,prior,output\n"
+                        f"{takes / 'take0.npz'},,60,,estimate,5,none,\n"
+                        "clip.json,mediapipe,,\"1400,1400,960,540\",,,,fits/clip_fit.npz\n")
+    items = batch.collect([], str(tmp_path / "out"), manifest=str(manifest), quality="draft")
+    first, second = items
+    assert first.format == "joints3d" and first.output == str(tmp_path / "out" / "take0.npz")
+    assert first.options == dict(quality="draft", fps=60.0, ground="estimate", seed=5, prior="none")
+    assert second.format == "mediapipe" and second.input == str(tmp_path / "clip.json")  # relative to the manifest
+    assert second.output == str(tmp_path / "fits" / "clip_fit.npz")
+    assert second.options == dict(quality="draft", intrinsics=[1400.0, 1400.0, 960.0, 540.0])
+    bad = tmp_path / "bad.csv"
+    bad.write_text("input,speed\ntake.npz,2\n")
+    with pytest.raises(ValueError, match="row 1: unknown column"):
+        batch.collect([], str(tmp_path), manifest=str(bad))
+    with pytest.raises(ValueError, match="would both write"):
+        batch.collect([str(takes / "take0.npz"), str(takes / "take0.npz")], str(tmp_path))
+    keypoints = tmp_path / "x.json"
+    keypoints.write_text("{}")
+    with pytest.raises(ValueError, match="need a format"):  # 2D keypoints: the layout cannot be guessed
+        batch.collect([str(keypoints)], str(tmp_path))
+    with pytest.raises(ValueError, match="unknown batch option"):
+        batch.collect([str(takes)], str(tmp_path), iterations=3)
