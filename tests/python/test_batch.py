@@ -113,9 +113,12 @@ def free_port() -> int:
 def test_a_separately_started_scheduler_runs_the_same_batch(takes, one_by_one, tmp_path):
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
-    scheduler = subprocess.Popen(["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+    # `dask scheduler` and `dask worker`, through this interpreter (its scripts may not be on PATH)
+    scheduler = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                                  "--port", str(port), "--no-dashboard"],
                                  env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    worker = subprocess.Popen(["dask", "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard"],
+    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+                               "--nworkers", "1", "--no-dashboard"],
                               env=dict(ENV, **batch.MALLOC_ENV), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         r = subprocess.run([sys.executable, "-m", "grammar.cli", "batch", "fit", str(takes / "take2.npz"),
