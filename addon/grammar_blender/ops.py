@@ -10,11 +10,12 @@ import bpy
 from bpy.props import EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
+import grammar
+
 from . import api, props
 from .job import FitJob
 
 _job: FitJob | None = None  # the reconstruction under way; one at a time
-VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v")
 
 
 def job_running() -> bool:
@@ -182,8 +183,9 @@ class GRAMMAR_OT_import_track(bpy.types.Operator, ImportHelper):
     bl_options = {"UNDO"}
 
     filename_ext = ".npz"
-    filter_glob: StringProperty(default="*.npz;*.csv;*.json;" + ";".join(f"*{e}" for e in VIDEO_EXTENSIONS),
-                                options={"HIDDEN"})
+    filter_glob: StringProperty(
+        default="*.npz;*.csv;*.json;" + ";".join(f"*{e}" for e in grammar.detector.VIDEO_EXTENSIONS),
+        options={"HIDDEN"})
 
     def take_video(self, s):
         """A video for the panel (Format: Video): checked, the detector with it."""

@@ -117,7 +117,8 @@ def _video_still(collection, frame: int, folder: str) -> str | None:
     video = collection.get("grammar_video", "")
     if not video or not os.path.isfile(video):
         return None
-    if video.lower().endswith((".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp")):
+    from .scene import IMAGE_EXTENSIONS
+    if video.lower().endswith(IMAGE_EXTENSIONS):
         return video
     import grammar
     return grammar.video_frame(video, max(0, frame - 1), os.path.join(folder, "video_frame.png"))

@@ -365,10 +365,13 @@ def _camera(result, scene, collection, name: str, video: str) -> bpy.types.Objec
     return obj
 
 
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp")  # a still, not a movie
+
+
 def _background(data, path: str) -> None:
     """The video (a movie clip) or image at path behind the camera's view. The track's frame k
     came from the video's frame k, so the clip starts at scene frame 1 whatever part was fitted."""
-    movie = not path.lower().endswith((".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp"))
+    movie = not path.lower().endswith(IMAGE_EXTENSIONS)
     data.show_background_images = True
     bg = data.background_images.new()
     if movie:

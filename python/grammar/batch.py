@@ -31,10 +31,10 @@ import time
 from typing import Callable
 
 from . import __version__, api
+from .detector import VIDEO_EXTENSIONS
 from .atomic import atomic_write
 
 TRACK_EXTENSIONS = (".npz", ".csv")
-VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v")
 OPTION_NAMES = ("fps", "intrinsics", "image_size", "height", "ground", "prior", "quality", "seed", "person", "camera")
 # Dask's Nanny starts each worker with MALLOC_TRIM_THRESHOLD_=65536, and setting it also pins
 # glibc's mmap threshold at 128 kB: every larger temporary of a fit is then mapped, faulted in and
@@ -173,31 +173,41 @@ def item_key(item: Item) -> str:
     return h.hexdigest()
 
 
-def fit_item(item: Item):
-    """The item's FitResult, fitted as `grammar fit` does with the same options."""
+def fit_item(item: Item, progress: Callable[[dict], object] | None = None,
+             say: Callable[[str], object] | None = None):
+    """The item's FitResult. This is what `grammar fit` runs too, so a batch gives its results.
+    progress as the fits'; say(line) gets what is about to be fitted."""
     o = dict(item.options)
-    common = dict(prior=o.get("prior", "grammar"), quality=o.get("quality", "standard"), seed=o.get("seed", 0))
+    common = dict(prior=o.get("prior", "grammar"), quality=o.get("quality", "standard"), seed=o.get("seed", 0),
+                  progress=progress)
+    say = say or (lambda line: None)
+    what = f"prior {common['prior']}, quality {common['quality']}"
     if item.format == "joints3d":
         from .io.tracks import read_track
         track = read_track(item.input)
-        return api.fit_joints3d(track.joints, o.get("fps") or track.fps, ground=o.get("ground", (0.0, 0.0, 1.0, 0.0)),
-                                **common)
+        say(f"fit: {track.num_frames} frames at {track.fps:g} fps, {what}")
+        fps = o["fps"] if o.get("fps") is not None else track.fps
+        return api.fit_joints3d(track.joints, fps, ground=o.get("ground", (0.0, 0.0, 1.0, 0.0)), **common)
     if item.format == "video":
+        say(f"fit: {item.input}, detecting the person first, {what}")
         person = o.get("person")
         return api.fit_video(item.input, person="auto" if person is None else person, fps=o.get("fps"),
                              intrinsics=o.get("intrinsics"), height=o.get("height"), **common)
     from .io.keypoints import read_keypoints
-    kp = read_keypoints(item.input, item.format, fps=o.get("fps") or 30.0, person=o.get("person"),
+    fps = o.get("fps")
+    kp = read_keypoints(item.input, item.format, fps=fps if fps is not None else 30.0, person=o.get("person"),
                         camera=o.get("camera"), image_size=o.get("image_size"))
+    if fps is not None:  # over the file's own rate
+        kp.fps = fps
+    say(f"fit: {kp.num_frames} frames of {kp.layout} keypoints at {kp.fps:g} fps, {what}")
     return api.fit_keypoints2d(kp, intrinsics=o.get("intrinsics"), height=o.get("height"), **common)
 
 
 def _stored_key(path: str) -> str | None:
-    import numpy as np
+    from .io.results import FitResult
     try:
-        with np.load(path, allow_pickle=False) as f:
-            return str(f["batch_key"]) if "batch_key" in f.files else None
-    except Exception:  # a damaged file is fitted again
+        return FitResult.load(path).batch_key
+    except (ValueError, OSError):  # a damaged file is fitted again
         return None
 
 

@@ -189,8 +189,7 @@ def _cmd_detect(args) -> int:
 
 def _cmd_fit(args) -> int:
     import time
-    from . import api, limits
-    from .io import tracks
+    from . import api, batch, limits
     from .atomic import check_output_path
     if sum(x is not None for x in (args.joints3d, args.keypoints2d, args.video)) != 1:
         raise ValueError("give one track: --joints3d (3D joints), --keypoints2d (2D keypoints, with --format) "
@@ -213,37 +212,24 @@ def _cmd_fit(args) -> int:
         if not args.quiet:
             print(text, file=sys.stderr, flush=True)
 
-    intrinsics = _numbers(args.intrinsics, 4, "--intrinsics")
+    given = dict(prior=args.prior, quality=args.quality, seed=args.seed, fps=args.fps, height=args.height,
+                 person=args.person, intrinsics=_numbers(args.intrinsics, 4, "--intrinsics"))
     if args.video is not None:
         if args.format or args.image_size or args.camera is not None:
             raise ValueError("--format, --image-size and --camera are for --keypoints2d; --video knows its own")
-        say(f"fit: {args.video}, detecting the person first, prior {args.prior}, quality {args.quality}")
-        result = api.fit_video(args.video, person="auto" if args.person is None else args.person, fps=args.fps,
-                               intrinsics=intrinsics, height=args.height, prior=args.prior, progress=progress,
-                               quality=args.quality, seed=args.seed)
+        item = batch.Item(args.video, args.out, "video", given)
     elif args.keypoints2d is not None:
-        from .io.keypoints import check_image_size, read_keypoints
+        from .io.keypoints import check_image_size
         if args.format is None:
             raise ValueError("--keypoints2d needs --format (openpose, openpose25b, openpose18, coco17 or mediapipe)")
         size = check_image_size(_numbers(args.image_size, 2, "--image-size"), "--image-size")
-        kp = read_keypoints(args.keypoints2d, args.format, fps=args.fps if args.fps is not None else 30.0,
-                            person=args.person, camera=args.camera, image_size=size)
-        if args.fps is not None:
-            kp.fps = args.fps
-        say(f"fit: {kp.num_frames} frames of {kp.layout} keypoints at {kp.fps:g} fps, prior {args.prior}, "
-            f"quality {args.quality}")
-        result = api.fit_keypoints2d(kp, intrinsics=intrinsics, height=args.height, prior=args.prior,
-                                     progress=progress, quality=args.quality, seed=args.seed)
+        item = batch.Item(args.keypoints2d, args.out, args.format, dict(given, camera=args.camera, image_size=size))
     else:
         if args.format or args.intrinsics or args.image_size or args.height or args.person is not None:
             raise ValueError("--format, --intrinsics, --image-size, --height and --person are for --keypoints2d "
                              "or --video")
-        track = tracks.read_track(args.joints3d)
-        ground = _parse_ground(args.ground)
-        say(f"fit: {track.num_frames} frames at {track.fps:g} fps, prior {args.prior}, quality {args.quality}")
-        fps = args.fps if args.fps is not None else track.fps
-        result = api.fit_joints3d(track.joints, fps, ground=ground, prior=args.prior, seed=args.seed,
-                                  progress=progress, quality=args.quality)
+        item = batch.Item(args.joints3d, args.out, "joints3d", dict(given, ground=_parse_ground(args.ground)))
+    result = batch.fit_item(item, progress=progress, say=say)
     result.save(args.out)
     t = result.timings
     print(f"wrote {args.out}: {result.num_frames} frames in {t.get('total', 0):.1f} s "

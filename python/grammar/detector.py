@@ -35,6 +35,7 @@ from .io.errors import KeypointFormatError
 from .io.keypoints import Keypoints2D, read_keypoints
 
 WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "detect_worker.py")
+VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v")  # what file choosers and folders offer
 INSTALL_HINT = "scripts/install_detector.sh (mediapipe 0.10.21 with numpy < 2, offline afterwards)"
 
 
@@ -59,9 +60,8 @@ PROBE = ("import importlib.metadata as m, importlib.util as u; assert m.version(
 
 
 def _has_mediapipe(python: str, env: dict) -> bool:
-    probe = PROBE
     try:
-        return subprocess.run([python, "-c", probe], capture_output=True, timeout=120, env=env).returncode == 0
+        return subprocess.run([python, "-c", PROBE], capture_output=True, timeout=120, env=env).returncode == 0
     except (OSError, subprocess.TimeoutExpired):
         return False
 
