@@ -52,6 +52,16 @@ def _input_changed(self, context):
     self.input_frames = frames
 
 
+def _is_armature(self, obj):
+    return obj.type == "ARMATURE"
+
+
+class GRAMMAR_PG_bone_pair(bpy.types.PropertyGroup):
+    """One entry of the retarget's bone map: an SMPL-22 joint and the target's bone for it."""
+    joint: StringProperty(name="Joint", description="The GraMMaR (SMPL-22) joint")
+    bone: StringProperty(name="Bone", description="The target's bone that takes this joint's motion (empty: none)")
+
+
 class GRAMMAR_PG_settings(bpy.types.PropertyGroup):
     input_path: StringProperty(name="Track", subtype="FILE_PATH", update=_input_changed,
                                description="3D joint track (.npz, .csv), a result of `grammar fit`, 2D keypoints "
@@ -78,11 +88,19 @@ class GRAMMAR_PG_settings(bpy.types.PropertyGroup):
                                   description="Reconstruct only some of the track's frames")
     frame_start: IntProperty(name="Start", default=1, min=1, description="First track frame (1 is the first)")
     frame_end: IntProperty(name="End", default=1, min=1, description="Last track frame")
+    retarget_source: bpy.props.PointerProperty(name="Source", type=bpy.types.Object, poll=_is_armature,
+                                               description="The GraMMaR result's armature whose motion is carried over")
+    retarget_target: bpy.props.PointerProperty(name="Target", type=bpy.types.Object, poll=_is_armature,
+                                               description="Your character's armature, which takes the motion")
+    bone_map: bpy.props.CollectionProperty(type=GRAMMAR_PG_bone_pair)
+    bone_map_index: IntProperty(name="Bone map entry", default=0, min=0)
+    foot_lock: BoolProperty(name="Lock Feet", default=True,
+                            description="Keep planted feet still on the target (IK from the fit's contact curves)")
     progress: FloatProperty(name="Progress", subtype="PERCENTAGE", min=0, max=100, default=0)
     status: StringProperty(name="Status", default="")
 
 
-classes = (GRAMMAR_PG_settings,)
+classes = (GRAMMAR_PG_bone_pair, GRAMMAR_PG_settings)
 
 
 def register():

@@ -493,15 +493,19 @@ def _body_frame(left: np.ndarray, up: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass
 class TargetMotion:
-    """A pose per frame for the target: bones (the keyed bone names, hierarchy order), rotations
-    T x len(bones) x 4 basis quaternions (w x y z, each on the side of the one before), root (the
-    bone whose basis location is keyed) and location T x 3; joints T x 22 x 3 where the mapped
-    bones' heads go (world, NaN for joints without a bone); scale: the target's leg length over the
-    source's; locked: T x 2 (left, right) whether the ankle or toe lock held."""
+    """A pose per frame for the target: bones (the mapped bones, the keyed ones, hierarchy order),
+    rotations T x len(bones) x 4 basis quaternions (w x y z, each on the side of the one before),
+    root (the bone whose basis location is keyed) and location T x 3; pose T x len(bones) x 4 x 4
+    the bones' armature-space pose matrices (PoseBone.matrix) those keys give; at_rest: the unmapped
+    bones between the root and mapped bones, whose basis the transfer takes as the identity; joints
+    T x 22 x 3 where the mapped bones' heads go (world, NaN for joints without a bone); scale: the
+    target's leg length over the source's; locked: T x 2 (left, right) whether a foot lock held."""
     bones: tuple
     rotations: np.ndarray
     root: str
     location: np.ndarray
+    pose: np.ndarray
+    at_rest: tuple
     joints: np.ndarray
     scale: float
     locked: np.ndarray
@@ -709,33 +713,38 @@ def _lock_leg(source, target, bone_map, posed, heads, place, side) -> np.ndarray
 
 
 def _to_basis(target, bone_map, posed, heads, world_rest, W, scale, locked, t_heads) -> TargetMotion:
-    """Basis quaternions of the bones at and below the root bone, and the root's basis location."""
+    """Basis quaternions of the mapped bones and the root's basis location, from their world
+    orientations (posed) and heads; unmapped bones on the way are at rest (identity basis)."""
     B = target.index
     root = B(bone_map["pelvis"])
-    keyed = [b for b in range(len(target.names)) if b == root or _descends(target, b, root)]
+    keyed = sorted(B(b) for b in bone_map.values())
     T = len(posed)
     local = np.empty((T, len(keyed), 3, 3))
     for k, b in enumerate(keyed):
         p = target.parents[b]
         if b == root or p < 0:  # the root's parent is not posed: its rest stands in for its pose
-            parent_pose = world_rest[p] if p >= 0 else np.eye(3)
-            parent_rest = world_rest[p] if p >= 0 else np.eye(3)
+            parent_pose = parent_rest = world_rest[p] if p >= 0 else W
         else:
             parent_pose, parent_rest = posed[:, p], world_rest[p]
         local[:, k] = world_rest[b].T @ parent_rest @ np.swapaxes(parent_pose, -1, -2) @ posed[:, b]
     q = matrix_quaternion(local)
     flips = np.cumsum(np.einsum("tbi,tbi->tb", q[1:], q[:-1]) < 0, axis=0) % 2  # the short way between keys
     q[1:][flips == 1] *= -1
-    # the root's basis location: its head's move from rest, in the rest bone's axes, armature units
     inv = np.linalg.inv(target.world)
-    arm_head = heads[:, root] @ inv[:3, :3].T + inv[:3, 3]
-    Rr = target.rest[root, :3, :3] / np.linalg.norm(target.rest[root, :3, :3], axis=0, keepdims=True)
-    location = (arm_head - target.heads[root]) @ Rr
+    pose = np.tile(np.eye(4), (T, len(keyed), 1, 1))
+    pose[..., :3, :3] = W.T @ posed[:, keyed]
+    pose[..., :3, 3] = heads[:, keyed] @ inv[:3, :3].T + inv[:3, 3]
+    # the root's basis location: its head's move from rest, in the rest bone's axes, armature units
+    Rr = target.rest[root, :3, :3]
+    location = (pose[:, keyed.index(root), :3, 3] - target.heads[root]) @ Rr
+    between = [b for b in range(len(target.names)) if b not in keyed and _descends(target, b, root)
+               and any(_descends(target, m, b) for m in keyed)]
     joints = np.full((T, 22, 3), np.nan)
     for j, bone in bone_map.items():
         joints[:, JOINT_NAMES.index(j)] = heads[:, B(bone)]
     return TargetMotion(bones=tuple(target.names[b] for b in keyed), rotations=q, root=target.names[root],
-                        location=location, joints=joints, scale=float(scale), locked=locked)
+                        location=location, pose=pose, at_rest=tuple(target.names[b] for b in between),
+                        joints=joints, scale=float(scale), locked=locked)
 
 
 # ----------------------------------------------------------------------------------------------
