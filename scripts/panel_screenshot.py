@@ -4,7 +4,9 @@
 
 It imports RESULT (a `grammar fit` result) with the add-on, opens the 3D View's sidebar, frames the
 person at the middle frame and after $GRAMMAR_SCREENSHOT_DELAY seconds saves the window to OUT.png
-and quits. Blender 3.4 has no Python switch for the sidebar's tab, nor for the splash screen:
+and quits. With $GRAMMAR_SCREENSHOT_RETARGET set, it also adds Rigify's basic human metarig,
+proposes its bone map and retargets the result onto it, so the Retarget panel shows the bone-map
+list and the report. Blender 3.4 has no Python switch for the sidebar's tab, nor for the splash screen:
 panel_screenshot.sh clicks them away with xdotool meanwhile.
 """
 import os
@@ -24,6 +26,8 @@ def setup():
     for o in list(bpy.data.objects):
         bpy.data.objects.remove(o)
     bpy.ops.grammar.import_track(filepath=os.path.abspath(result))
+    if os.environ.get("GRAMMAR_SCREENSHOT_RETARGET"):
+        retarget_onto_metarig()
     scene = bpy.context.scene
     scene.frame_set((scene.frame_start + scene.frame_end) // 2)
     window = bpy.context.window_manager.windows[0]
@@ -42,6 +46,23 @@ def setup():
             space.region_3d.view_distance *= 1.6
     bpy.app.timers.register(shoot, first_interval=DELAY)
     return None
+
+
+def retarget_onto_metarig():
+    import addon_utils
+    addon_utils.enable("rigify", default_set=True)
+    source = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    bpy.ops.object.armature_basic_human_metarig_add()
+    rig = bpy.context.object
+    bpy.ops.object.mode_set(mode="OBJECT")
+    rig.location.x += 1.0
+    s = bpy.context.scene.grammar
+    s.retarget_source, s.retarget_target = source, rig
+    bpy.ops.grammar.propose_bone_map()
+    s.bone_map_index = 7
+    bpy.ops.grammar.retarget()
+    for o in bpy.context.view_layer.objects:
+        o.select_set(o in (source, rig))
 
 
 def shoot():

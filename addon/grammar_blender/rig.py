@@ -70,7 +70,8 @@ def skeleton_of(obj: bpy.types.Object) -> rr.Skeleton:
                        parents=[index[b.parent.name] if b.parent else -1 for b in order],
                        rest=np.array([np.array(b.matrix_local) for b in order]),
                        tails=np.array([np.array(b.tail_local) for b in order]),
-                       world=np.array(obj.matrix_world))
+                       world=np.array(obj.matrix_world),
+                       constrained=[any(not c.mute for c in obj.pose.bones[b.name].constraints) for b in order])
 
 
 def source_frames(obj) -> np.ndarray:

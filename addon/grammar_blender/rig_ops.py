@@ -195,10 +195,10 @@ class GRAMMAR_PT_retarget(bpy.types.Panel):
         if report:
             box = layout.box()
             box.label(text=f"Retarget report ({report['frames']} frames)")
-            grid = box.grid_flow(columns=2, even_columns=True)
             for label, value in rt.report_lines(report):
-                grid.label(text=label)
-                grid.label(text=value)
+                row = box.row()
+                row.label(text=label)
+                row.label(text=value)
         row = layout.row(align=True)
         for file_format in ("FBX", "BVH"):
             op = row.operator(GRAMMAR_OT_export_motion.bl_idname, text=f"Export {file_format}", icon="EXPORT")

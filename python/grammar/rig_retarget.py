@@ -92,12 +92,14 @@ _SIDE_PATTERNS = (  # (regex, side) on the bare name; the match is removed to le
 class Skeleton:
     """A target armature at rest. names: N bone names; parents: N indices (-1 for a root), each
     parent before its children; rest: N x 4 x 4 armature-space rest matrices (Bone.matrix_local);
-    tails: N x 3 armature-space tails; world: 4 x 4 the armature object's matrix."""
+    tails: N x 3 armature-space tails; world: 4 x 4 the armature object's matrix; constrained: N
+    flags, the bones whose pose constraints set (a control rig's mechanism; default none)."""
     names: tuple
     parents: np.ndarray
     rest: np.ndarray
     tails: np.ndarray
     world: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(4))
+    constrained: tuple = ()
 
     def __post_init__(self):
         n = len(self.names)
@@ -106,6 +108,9 @@ class Skeleton:
         object.__setattr__(self, "rest", np.asarray(self.rest, dtype=np.float64))
         object.__setattr__(self, "tails", np.asarray(self.tails, dtype=np.float64))
         object.__setattr__(self, "world", np.asarray(self.world, dtype=np.float64))
+        object.__setattr__(self, "constrained", tuple(bool(c) for c in self.constrained) or (False,) * n)
+        if len(self.constrained) != n:
+            raise ValueError(f"Skeleton.constrained: expected {n} flags, got {len(self.constrained)}")
         if n == 0:
             raise ValueError("the target skeleton has no bones")
         for field, shape in (("parents", (n,)), ("rest", (n, 4, 4)), ("tails", (n, 3)), ("world", (4, 4))):
@@ -493,7 +498,8 @@ def _body_frame(left: np.ndarray, up: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass
 class TargetMotion:
-    """A pose per frame for the target: bones (the mapped bones, the keyed ones, hierarchy order),
+    """A pose per frame for the target: bones (the keyed bones: the mapped ones and some between
+    them, see _to_basis; hierarchy order),
     rotations T x len(bones) x 4 basis quaternions (w x y z, each on the side of the one before),
     root (the bone whose basis location is keyed) and location T x 3; pose T x len(bones) x 4 x 4
     the bones' armature-space pose matrices (PoseBone.matrix) those keys give; at_rest: the unmapped
@@ -557,15 +563,16 @@ def transfer(source: SourceMotion, target: Skeleton, bone_map: dict, foot_lock: 
     t_point = lambda j: t_heads[B(bone_map[j])]  # noqa: E731
     scale = leg_length(t_point) / leg_length(lambda j: source.rest[J(j)])
 
-    # world orientations of the mapped bones; the others follow their parents rigidly
+    # world orientations: each bone turns with the joint that owns it (_owners), as its rest stands
+    # against that joint's bone; bones no joint owns keep their rest pose against their parents
     align = _rest_alignment(source, target, bone_map, t_heads)
     world_rest = W @ Rrest  # N x 3 x 3
     posed = np.empty((T, N, 3, 3))
-    joint_of = {B(b): j for j, b in bone_map.items()}
+    owner = _owners(target, bone_map)
     for b in range(N):
         p = target.parents[b]
-        if b in joint_of:
-            j = joint_of[b]
+        if owner[b] is not None:
+            j = owner[b]
             posed[:, b] = source.rotations[:, J(j)] @ align[j] @ world_rest[b]
         elif p >= 0:
             posed[:, b] = posed[:, p] @ world_rest[p].T @ world_rest[b]
@@ -585,6 +592,33 @@ def transfer(source: SourceMotion, target: Skeleton, bone_map: dict, foot_lock: 
             locked[:, k] = _lock_leg(source, target, bone_map, posed, heads, place, side)
         heads = _forward(target, posed, world_rest, t_heads, B(bone_map["pelvis"]), place(s_mid), t_mid_rest)
     return _to_basis(target, bone_map, posed, heads, world_rest, W, scale, locked, t_heads)
+
+
+def _owners(target: Skeleton, bone_map: dict) -> list:
+    """The joint whose rotation each bone takes: its own for a mapped bone; for an unmapped bone
+    below a mapped one, the joint that is the SMPL parent of every nearest mapped bone below it
+    (a rig's extra bones between the hips and the thighs turn with the pelvis), else that of its
+    parent; None for the bones above the map and those it leaves alone."""
+    joint_of = {target.index(b): j for j, b in bone_map.items()}
+    kids = _children(target)
+    owner = [None] * len(target.names)
+    for b in range(len(target.names)):
+        p = target.parents[b]
+        if b in joint_of:
+            owner[b] = joint_of[b]
+            continue
+        if p < 0 or owner[p] is None:
+            continue
+        nearest, stack = set(), list(kids[b])
+        while stack:
+            c = stack.pop()
+            if c in joint_of:
+                nearest.add(JOINT_NAMES[PARENTS[JOINT_NAMES.index(joint_of[c])]] if joint_of[c] != "pelvis" else None)
+            else:
+                stack.extend(kids[c])
+        claimed = nearest.pop() if len(nearest) == 1 else None
+        owner[b] = claimed if claimed in bone_map else owner[p]
+    return owner
 
 
 def _ankle_height(target, bone_map, t_heads, n) -> float:
@@ -713,11 +747,16 @@ def _lock_leg(source, target, bone_map, posed, heads, place, side) -> np.ndarray
 
 
 def _to_basis(target, bone_map, posed, heads, world_rest, W, scale, locked, t_heads) -> TargetMotion:
-    """Basis quaternions of the mapped bones and the root's basis location, from their world
-    orientations (posed) and heads; unmapped bones on the way are at rest (identity basis)."""
+    """Basis quaternions of the keyed bones (the mapped ones, and the unmapped ones that turn with
+    another joint than their parent, or hang from a constrained bone) and the root's basis
+    location, from their world orientations (posed) and heads; the others are at rest."""
     B = target.index
     root = B(bone_map["pelvis"])
-    keyed = sorted(B(b) for b in bone_map.values())
+    owner = _owners(target, bone_map)
+    mapped = {B(b) for b in bone_map.values()}
+    keyed = [b for b in range(len(target.names)) if b in mapped or (
+        owner[b] is not None and not target.constrained[b]
+        and (owner[b] != owner[target.parents[b]] or target.constrained[target.parents[b]]))]
     T = len(posed)
     local = np.empty((T, len(keyed), 3, 3))
     for k, b in enumerate(keyed):
@@ -738,7 +777,7 @@ def _to_basis(target, bone_map, posed, heads, world_rest, W, scale, locked, t_he
     Rr = target.rest[root, :3, :3]
     location = (pose[:, keyed.index(root), :3, 3] - target.heads[root]) @ Rr
     between = [b for b in range(len(target.names)) if b not in keyed and _descends(target, b, root)
-               and any(_descends(target, m, b) for m in keyed)]
+               and any(_descends(target, m, b) for m in keyed) and not target.constrained[b]]
     joints = np.full((T, 22, 3), np.nan)
     for j, bone in bone_map.items():
         joints[:, JOINT_NAMES.index(j)] = heads[:, B(bone)]
