@@ -20,6 +20,21 @@ python3 -m pip install -q --disable-pip-version-check --no-build-isolation .
 bash scripts/build_addon.sh
 python3 -m pytest -q tests/python
 bash scripts/fuzz.sh 4  # a smoke pass of each fuzz target (8 x 4 s; scripts/fuzz.sh)
-build/bpy-venv/bin/python -m pytest -q -p no:cacheprovider tests/blender
-BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
-  --python tests/blender/run_pytest.py -- -q tests/blender
+# The two Blender runs side by side, a core and a thread each (they are independent: own user
+# folders, own pytest temp folders), their logs printed after; either failing fails the run.
+mkdir -p build/test-logs
+OMP_NUM_THREADS=1 build/bpy-venv/bin/python -m pytest -q -p no:cacheprovider --basetemp=build/test-logs/tmp-bpy \
+  tests/blender > build/test-logs/blender-bpy.log 2>&1 &
+bpy=$!
+OMP_NUM_THREADS=1 BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
+  --python tests/blender/run_pytest.py -- -q --basetemp=build/test-logs/tmp-blender34 tests/blender \
+  > build/test-logs/blender-3.4.log 2>&1 &
+b34=$!
+status=0
+wait $bpy || status=1
+wait $b34 || status=1
+for log in build/test-logs/blender-bpy.log build/test-logs/blender-3.4.log; do
+  echo "== $log"
+  grep -v -e '^Fra:' -e '^Read blend' -e '^ Time:' "$log" | tail -n 200
+done
+exit $status
