@@ -27,7 +27,7 @@ if os.path.isdir(_vendor) and _vendor not in sys.path:
 
 from . import ops, props, rig_ops, ui  # noqa: E402
 from .preview import render_preview  # noqa: E402,F401
-from .api import import_result, import_results, reconstruct, write_track  # noqa: E402,F401
+from .api import import_result, import_results, reconstruct, refit_range, write_track  # noqa: E402,F401
 from .rig import export_motion, proposed_map, retarget, retarget_report  # noqa: E402,F401
 
 _modules = (props, ops, ui, rig_ops)

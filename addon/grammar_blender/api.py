@@ -19,6 +19,7 @@ import numpy as np
 
 import grammar
 
+from . import refit
 from . import scene as scene_writer
 
 PRIORS = ("grammar", "humor", "none")
@@ -119,15 +120,19 @@ def unique_name(name: str) -> str:
     return f"{name}_{k}"
 
 
-def write(result, name: str, frame_start: int, context=None, video: str = "") -> bpy.types.Collection:
+def write(result, name: str, frame_start: int, context=None, video: str = "", source: tuple = ("", "")
+          ) -> bpy.types.Collection:
     """Writes a FitResult into the context's scene (see scene.write_result) under a name not
-    yet taken (unique_name); video (optional) is shown behind a 2D result's camera."""
+    yet taken (unique_name); video (optional) is shown behind a 2D result's camera; source, the
+    (track file, format) it was fitted from, is kept on the collection for re-fitting a range."""
     context = context or bpy.context
     name = unique_name(name)
     if context.mode != "OBJECT" and context.view_layer.objects.active is not None:
         bpy.ops.object.mode_set(mode="OBJECT")
     collection = scene_writer.write_result(result, context.scene, name, frame_start, context.view_layer,
                                            video=bpy.path.abspath(video) if video else "")
+    if source[0]:
+        collection["grammar_input"], collection["grammar_format"] = bpy.path.abspath(source[0]), source[1]
     if result.window_kept is not None:  # what became of the prior, for the operator's reports
         collection["grammar_windows"] = result.windows
         collection["grammar_prior_kept"] = result.prior_kept
@@ -171,7 +176,44 @@ def reconstruct(filepath: str, *, prior: str = "grammar", ground: str = "known",
     result = fit.run(progress=progress, cancel=cancel)
     if result is None:
         return None
-    return write(result, name or default_name(filepath), fit.frame_start, context, video=fit.video or video)
+    return write(result, name or default_name(filepath), fit.frame_start, context, video=fit.video or video,
+                 source=(filepath, format.lower()))
+
+
+def prepare_refit(collection, frame_start: int, frame_end: int, *, prior: str, quality: str) -> "PreparedFit":
+    """A fit of scene frames frame_start..frame_end of a GraMMaR collection (or its name) from
+    the 3D track it came from, BLEND_FRAMES frames wider on each side, on the collection's ground;
+    run it, then finish_refit writes it in. Raises ValueError."""
+    name = collection if isinstance(collection, str) else collection.name
+    path, first, last = refit.fit_range(name, frame_start, frame_end)
+    prior, quality = check_choice("prior", prior, PRIORS), check_choice("quality", quality, QUALITIES)
+    track, first, last = read_track(path, first, last)
+    if track.is_result:
+        raise ValueError(f"{path} is a result, not a track: there is nothing to fit again")
+    ground = tuple(float(v) for v in bpy.data.collections[name]["grammar_ground"])
+    fn = functools.partial(grammar.fit_joints3d, track.joints[first - 1:last], track.fps, ground=ground, prior=prior,
+                           quality=quality)
+    return PreparedFit(first, last - first + 1, fn, options=grammar.api.fit_options(quality),
+                       replace=(name, frame_start, frame_end, f"prior {prior}, quality {quality}"))
+
+
+def finish_refit(fit: "PreparedFit", result) -> bpy.types.Collection:
+    """Writes a finished re-fit (prepare_refit) into its collection."""
+    name, start, end, settings = fit.replace
+    collection = bpy.data.collections[name]
+    refit.blend_into(collection, result, fit.frame_start, start, end, settings)
+    return collection
+
+
+def refit_range(collection, frame_start: int, frame_end: int, *, prior: str = "grammar",
+                quality: str = "standard", progress=None, cancel=None) -> bpy.types.Collection | None:
+    """Fits frames frame_start..frame_end of a GraMMaR collection again with other settings and
+    writes the new motion over the old there, blended over refit.BLEND_FRAMES frames on each side
+    (the keys of the rest of the motion stay as they are). Returns the collection, or None when
+    cancelled (nothing is changed). Raises ValueError."""
+    fit = prepare_refit(collection, frame_start, frame_end, prior=prior, quality=quality)
+    result = fit.run(progress=progress, cancel=cancel)
+    return None if result is None else finish_refit(fit, result)
 
 
 @dataclasses.dataclass
@@ -183,6 +225,7 @@ class PreparedFit:
     result: object = None
     options: dict = dataclasses.field(default_factory=dict)
     video: str = ""  # the video the fit came from, shown behind its camera
+    replace: tuple | None = None  # a re-fit: (collection, start, end, settings), see prepare_refit
 
     def run(self, progress=None, cancel=None):
         """The FitResult, or None when cancelled."""

@@ -53,6 +53,8 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
     frame_end: IntProperty(name="End", default=0, min=0, description="Last track frame (0: the last)")
     input_format: EnumProperty(name="Format", items=props.FORMAT_ITEMS, default="JOINTS3D")
     name: StringProperty(name="Name", description="Name of the new collection (default: the file's)")
+    replace_in: StringProperty(name="Re-fit In", description="A GraMMaR collection whose frames Start to End are "
+                                                             "fitted again and replaced, blended at both ends")
 
     @classmethod
     def poll(cls, context):
@@ -79,8 +81,19 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
                     person=s.person,
                     frame_start=start, frame_end=end, name=self.name)
 
+    def prepare_refit(self, context):
+        o = self.resolved(context)
+        return api.prepare_refit(self.replace_in, self.frame_start, self.frame_end, prior=o["prior"],
+                                 quality=o["quality"])
+
     def execute(self, context):
         try:
+            if self.replace_in:
+                fit = self.prepare_refit(context)
+                collection = api.finish_refit(fit, fit.run())
+                self.report({"INFO"}, f"GraMMaR: frames {self.frame_start}-{self.frame_end} of {collection.name} "
+                                      "fitted again")
+                return {"FINISHED"}
             collection = api.reconstruct(**self.resolved(context), context=context)
         except (ValueError, RuntimeError, OSError) as e:
             self.report({"ERROR"}, str(e))
@@ -94,10 +107,10 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
             return self.execute(context)
         o = self.resolved(context)
         try:
-            fit = api.prepare(o["filepath"], prior=o["prior"], ground=o["ground"], quality=o["quality"],
-                              frame_start=o["frame_start"], frame_end=o["frame_end"], format=o["format"],
-                              image_size=o["image_size"], focal_length=o["focal_length"], height=o["height"],
-                              person=o["person"])
+            fit = self.prepare_refit(context) if self.replace_in else api.prepare(
+                o["filepath"], prior=o["prior"], ground=o["ground"], quality=o["quality"],
+                frame_start=o["frame_start"], frame_end=o["frame_end"], format=o["format"],
+                image_size=o["image_size"], focal_length=o["focal_length"], height=o["height"], person=o["person"])
             if fit.function is None:  # a result file: nothing to fit
                 return self.execute(context)
             _job = FitJob(fit).start()
@@ -105,6 +118,8 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
         start = fit.frame_start
+        self._fit = fit
+        self._source = (o["filepath"], o["format"])
         self._video = fit.video or o["video"]
         self._name = o["name"] or api.default_name(o["filepath"])
         self._start = start
@@ -133,7 +148,13 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
             self.report({"ERROR"}, f"GraMMaR: {_job.error}")
             return {"CANCELLED"}
         try:
-            collection = api.write(_job.result, self._name, self._start, context, video=self._video)
+            if self._fit.replace is not None:
+                collection = api.finish_refit(self._fit, _job.result)
+                self.report({"INFO"}, f"GraMMaR: frames {self._fit.replace[1]}-{self._fit.replace[2]} of "
+                                      f"{collection.name} fitted again")
+                return {"FINISHED"}
+            collection = api.write(_job.result, self._name, self._start, context, video=self._video,
+                                   source=self._source)
         except (ValueError, RuntimeError) as e:
             self.report({"ERROR"}, f"GraMMaR: could not write the result: {e}")
             return {"CANCELLED"}

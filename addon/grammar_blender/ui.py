@@ -56,6 +56,22 @@ class GRAMMAR_PT_reconstruct(bpy.types.Panel):
             col.operator(ops.GRAMMAR_OT_cancel.bl_idname, icon="CANCEL")
         else:
             layout.operator(ops.GRAMMAR_OT_reconstruct.bl_idname, icon="ARMATURE_DATA")
+            self.draw_refit(context, layout)
+
+    def draw_refit(self, context, layout):
+        """Re-fit the timeline's preview range of the active result with the settings above."""
+        obj = context.view_layer.objects.active
+        collection = obj.users_collection[0] if obj is not None and obj.users_collection else None
+        if collection is None or "grammar_input" not in collection or obj.type != "ARMATURE":
+            return
+        scene = context.scene
+        if not scene.use_preview_range:
+            layout.label(text="Re-fit frames: set a preview range (Ctrl P in the timeline)", icon="INFO")
+            return
+        start, end = scene.frame_preview_start, scene.frame_preview_end
+        op = layout.operator(ops.GRAMMAR_OT_reconstruct.bl_idname, text=f"Re-fit Frames {start}-{end}",
+                             icon="FILE_REFRESH")
+        op.replace_in, op.frame_start, op.frame_end = collection.name, start, end
 
 
 classes = (GRAMMAR_PT_reconstruct,)
