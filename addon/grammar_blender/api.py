@@ -120,17 +120,19 @@ def unique_name(name: str) -> str:
     return f"{name}_{k}"
 
 
-def write(result, name: str, frame_start: int, context=None, video: str = "", source: tuple = ("", "")
-          ) -> bpy.types.Collection:
+def write(result, name: str, frame_start: int, context=None, video: str = "", source: tuple = ("", ""),
+          body_model: str = "") -> bpy.types.Collection:
     """Writes a FitResult into the context's scene (see scene.write_result) under a name not
     yet taken (unique_name); video (optional) is shown behind a 2D result's camera; source, the
-    (track file, format) it was fitted from, is kept on the collection for re-fitting a range."""
+    (track file, format) it was fitted from, is kept on the collection for re-fitting a range;
+    body_model, the user's own SMPL-family model file (.npz), gives the body (body_mesh)."""
     context = context or bpy.context
     name = unique_name(name)
+    body = body_mesh(body_model, result) if body_model else None
     if context.mode != "OBJECT" and context.view_layer.objects.active is not None:
         bpy.ops.object.mode_set(mode="OBJECT")
     collection = scene_writer.write_result(result, context.scene, name, frame_start, context.view_layer,
-                                           video=bpy.path.abspath(video) if video else "")
+                                           video=bpy.path.abspath(video) if video else "", body=body)
     if source[0]:
         collection["grammar_input"], collection["grammar_format"] = bpy.path.abspath(source[0]), source[1]
     if result.window_kept is not None:  # what became of the prior, for the operator's reports
@@ -146,6 +148,14 @@ def write(result, name: str, frame_start: int, context=None, video: str = "", so
     return collection
 
 
+def body_mesh(path: str, result):
+    """The user's body model at path fitted to the result's bone lengths (grammar.body_model).
+    Raises ValueError for a file of another layout."""
+    from grammar import body_model
+    model = body_model.read_body_model(bpy.path.abspath(path))
+    return body_model.fit_body_mesh(model, scene_writer.rest_positions(np.asarray(result.offsets)))
+
+
 def prior_report(collection) -> tuple[str, bool]:
     """(the prior's summary line, whether some window fell back to the initialiser's motion) of a
     result written by write(); ("", False) where the result has no window records."""
@@ -157,7 +167,8 @@ def prior_report(collection) -> tuple[str, bool]:
 def reconstruct(filepath: str, *, prior: str = "grammar", ground: str = "known", quality: str = "standard",
                 frame_start: int = 1, frame_end: int = 0, name: str = "", context=None,
                 progress=None, cancel=None, format: str = "joints3d", image_size=None, focal_length: float = 0.0,
-                height: float = 0.0, video: str = "", person: int = 0) -> bpy.types.Collection | None:
+                height: float = 0.0, video: str = "", person: int = 0, body_model: str = ""
+                ) -> bpy.types.Collection | None:
     """Fits the track at filepath and writes the result into the scene; a result file is written
     as it is. prior: grammar, humor or none; quality: draft, standard or high; frames
     frame_start..frame_end of the track (1-based, 0: to the end) land on the same scene frames.
@@ -168,16 +179,21 @@ def reconstruct(filepath: str, *, prior: str = "grammar", ground: str = "known",
     camera. format video: filepath is a video file from a static camera, in which the person
     (person: 0 the largest, K the K-th from the left) is detected first (grammar.fit_video); the
     video is shown behind the camera, and its frames are the scene's. progress and cancel as for
-    grammar.fit_joints3d (and fit_video). Returns the new collection, or None when cancelled (the
-    scene is then untouched). Raises ValueError, or grammar.DetectorUnavailable (an OSError)."""
+    grammar.fit_joints3d (and fit_video). body_model: the user's own SMPL, SMPL+H or SMPL-X model
+    file (.npz) for the body mesh (empty: the low-poly body). Returns the new collection, or None
+    when cancelled (the scene is then untouched). Raises ValueError, or grammar.DetectorUnavailable
+    (an OSError)."""
     fit = prepare(filepath, prior=prior, ground=ground, quality=quality, frame_start=frame_start,
                   frame_end=frame_end, format=format, image_size=image_size, focal_length=focal_length,
                   height=height, person=person)
+    if body_model:  # a bad file is an error before the fit, not after it
+        from grammar import body_model as bm
+        bm.read_body_model(bpy.path.abspath(body_model))
     result = fit.run(progress=progress, cancel=cancel)
     if result is None:
         return None
     return write(result, name or default_name(filepath), fit.frame_start, context, video=fit.video or video,
-                 source=(filepath, format.lower()))
+                 source=(filepath, format.lower()), body_model=body_model)
 
 
 def prepare_refit(collection, frame_start: int, frame_end: int, *, prior: str, quality: str) -> "PreparedFit":
@@ -317,9 +333,10 @@ def import_results(folder: str, context=None) -> tuple[list, list]:
     return added, skipped
 
 
-def import_result(filepath: str, name: str = "", context=None) -> bpy.types.Collection:
-    """Writes a result file (`grammar fit`, `grammar data convert`) into the scene as it is."""
+def import_result(filepath: str, name: str = "", context=None, body_model: str = "") -> bpy.types.Collection:
+    """Writes a result file (`grammar fit`, `grammar data convert`) into the scene as it is
+    (body_model as for reconstruct)."""
     track = grammar.read_track(bpy.path.abspath(filepath))
     if not track.is_result:
         raise ValueError(f"{filepath}: a joint track, not a result; reconstruct it instead")
-    return write(track.result, name or default_name(filepath), 1, context)
+    return write(track.result, name or default_name(filepath), 1, context, body_model=body_model)

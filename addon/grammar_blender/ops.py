@@ -78,7 +78,7 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
                     quality=(self.quality if given("quality") else s.quality).lower(),
                     format=(self.input_format if given("input_format") else s.input_format).lower(),
                     image_size=size, focal_length=s.focal_length, height=s.person_height, video=s.video_path,
-                    person=s.person,
+                    person=s.person, body_model=s.body_model_path,
                     frame_start=start, frame_end=end, name=self.name)
 
     def prepare_refit(self, context):
@@ -113,6 +113,9 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
                 image_size=o["image_size"], focal_length=o["focal_length"], height=o["height"], person=o["person"])
             if fit.function is None:  # a result file: nothing to fit
                 return self.execute(context)
+            if o["body_model"]:  # a bad model file is an error now, not after the fit
+                from grammar import body_model
+                body_model.read_body_model(bpy.path.abspath(o["body_model"]))
             _job = FitJob(fit).start()
         except (ValueError, RuntimeError, OSError) as e:
             self.report({"ERROR"}, str(e))
@@ -120,6 +123,7 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
         start = fit.frame_start
         self._fit = fit
         self._source = (o["filepath"], o["format"])
+        self._body_model = o["body_model"]
         self._video = fit.video or o["video"]
         self._name = o["name"] or api.default_name(o["filepath"])
         self._start = start
@@ -154,7 +158,7 @@ class GRAMMAR_OT_reconstruct(bpy.types.Operator):
                                       f"{collection.name} fitted again")
                 return {"FINISHED"}
             collection = api.write(_job.result, self._name, self._start, context, video=self._video,
-                                   source=self._source)
+                                   source=self._source, body_model=self._body_model)
         except (ValueError, RuntimeError) as e:
             self.report({"ERROR"}, f"GraMMaR: could not write the result: {e}")
             return {"CANCELLED"}
@@ -241,7 +245,7 @@ class GRAMMAR_OT_import_track(bpy.types.Operator, ImportHelper):
             s.input_path = self.filepath
             s.frame_start, s.frame_end = 1, track.num_frames
             if track.is_result:
-                collection = api.import_result(self.filepath, context=context)
+                collection = api.import_result(self.filepath, context=context, body_model=s.body_model_path)
                 report_added(self, collection)
             else:
                 collection = api.write_track(track, context=context)

@@ -79,6 +79,9 @@ class GRAMMAR_PG_settings(bpy.types.PropertyGroup):
                         description="Whom to follow in a video: 0 the largest, K the K-th from the left")
     video_path: StringProperty(name="Video", subtype="FILE_PATH",
                                description="The video (or an image) to show behind the camera (optional)")
+    body_model_path: StringProperty(name="Body Model", subtype="FILE_PATH",
+                                    description="Optional: your own licensed SMPL, SMPL+H or SMPL-X model file (.npz) "
+                                                "for the body mesh; never shipped or downloaded (empty: a low-poly body)")
     input_info: StringProperty(name="Track info", default="")
     input_frames: IntProperty(name="Track frames", default=0, min=0)
     prior: EnumProperty(name="Prior", items=PRIOR_ITEMS, default="GRAMMAR")

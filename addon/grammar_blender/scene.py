@@ -67,18 +67,22 @@ def key_channel(fcurves, data_path: str, index: int, group: str, frames: np.ndar
 
 
 def write_result(result, scene: bpy.types.Scene, name: str, frame_start: int = 1,
-                 view_layer: bpy.types.ViewLayer | None = None, video: str = "") -> bpy.types.Collection:
+                 view_layer: bpy.types.ViewLayer | None = None, video: str = "", body=None) -> bpy.types.Collection:
     """Adds a collection `name` to the scene with the armature `<name>_armature` (action
     `<name>_action`, bone shapes in the hidden `<name>_widgets`), the body `<name>_body`, the
     ground `<name>_ground` and, where the result has one, the camera `<name>_camera` (the
     scene's camera from then on, its resolution the scene's, `video` behind it); result frame k
-    is scene frame frame_start + k. Sets the scene's frame rate and range. Returns the collection."""
+    is scene frame frame_start + k; body, a grammar.body_model.BodyMesh from the user's own model
+    file, replaces the low-poly body. Sets the scene's frame rate and range. Returns the collection."""
     T = result.num_frames
     collection = bpy.data.collections.new(name)
     scene.collection.children.link(collection)
     armature = _armature(result, collection, name, view_layer or bpy.context.view_layer)
     _animate(armature, result, name, frame_start)
-    _body(armature, result, collection, name)
+    if body is None:
+        _body(armature, result, collection, name)
+    else:
+        model_body(armature, body, collection, name)
     _ground(result, collection, name)
     if getattr(result, "camera_R", None) is not None:
         _camera(result, scene, collection, name, video)
@@ -254,6 +258,27 @@ def _body(armature, result, collection, name: str) -> bpy.types.Object:
     obj.parent = armature
     modifier = obj.modifiers.new("Armature", "ARMATURE")
     modifier.object = armature
+    obj.data.materials.append(_material(f"{name}_body", (0.85, 0.55, 0.35, 1.0)))
+    return obj
+
+
+def model_body(armature, body, collection, name: str) -> bpy.types.Object:
+    """`<name>_body` from a BodyMesh (vertices at the armature's rest, weights on its 22 bones),
+    skinned with an Armature modifier."""
+    mesh = bpy.data.meshes.new(f"{name}_body")
+    mesh.from_pydata([tuple(v) for v in body.vertices], [], [tuple(f) for f in body.faces])
+    mesh.update()
+    obj = bpy.data.objects.new(f"{name}_body", mesh)
+    collection.objects.link(obj)
+    for j, joint in enumerate(JOINT_NAMES):
+        group = obj.vertex_groups.new(name=joint)
+        for weight in np.unique(np.round(body.weights[:, j], 4)):
+            if weight <= 0:
+                continue
+            members = np.flatnonzero(np.round(body.weights[:, j], 4) == weight)
+            group.add(members.tolist(), float(weight), "REPLACE")
+    obj.parent = armature
+    obj.modifiers.new("Armature", "ARMATURE").object = armature
     obj.data.materials.append(_material(f"{name}_body", (0.85, 0.55, 0.35, 1.0)))
     return obj
 

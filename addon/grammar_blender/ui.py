@@ -41,6 +41,7 @@ class GRAMMAR_PT_reconstruct(bpy.types.Panel):
             layout.prop(s, "video_path")
         layout.prop(s, "prior")
         layout.prop(s, "quality")
+        layout.prop(s, "body_model_path")
         layout.prop(s, "use_frame_range")
         if s.use_frame_range:
             sub = layout.column(align=True)
