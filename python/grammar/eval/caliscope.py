@@ -135,18 +135,32 @@ def joint_distances(a: np.ndarray, b: np.ndarray) -> dict:
     return dict(raw=raw, similarity=sim, pa=pa, scale=float(s))
 
 
-def evaluate(folder: str, prior: str = "grammar", quality: str = "standard") -> dict:
+def fit_view_or_error(job) -> tuple[int, dict | None, str]:
+    """(port, fit_view's result or None, the error): a view that cannot be fitted (say, it never
+    shows the hips) is recorded, not raised, so the other views' tasks go on."""
+    port = job[0]
+    try:
+        return port, fit_view(*job), ""
+    except ValueError as e:
+        return port, None, str(e)
+
+
+def evaluate(folder: str, prior: str = "grammar", quality: str = "standard", scheduler: str = "local",
+             workers: int = 2) -> dict:
+    """The views fitted one by one, each a task on the batch engine (grammar.batch.map_in_order)."""
+    from .. import batch
     cameras, raw, tri = read_views(folder)
     truth = triangulated_smpl(tri)
     legs = truth[:, 0] - 0.5 * (truth[:, 7] + truth[:, 8])  # pelvis - mid-ankles
     legs = legs[~np.isnan(legs).any(axis=1)]
     vertical = (legs / np.linalg.norm(legs, axis=1, keepdims=True)).mean(axis=0)
     views, failed = [], {}
-    for p in sorted(cameras):
-        try:
-            views.append(fit_view(p, cameras[p], raw[p], prior, quality))
-        except ValueError as e:  # a view that cannot be fitted (say, it never shows the hips)
-            failed[p] = str(e)
+    jobs = [(p, cameras[p], raw[p], prior, quality) for p in sorted(cameras)]
+    for port, view, error in batch.map_in_order(fit_view_or_error, jobs, scheduler=scheduler, workers=max(1, workers)):
+        if view is None:
+            failed[port] = error
+        else:
+            views.append(view)
     ports = [v["port"] for v in views]
     pair_normals = {f"{a['port']}-{b['port']}": metrics.angle_deg(a["normal"], b["normal"])
                     for i, a in enumerate(views) for b in views[i + 1:]}
@@ -188,11 +202,14 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="build/eval_caliscope", help="output prefix: PREFIX.json and PREFIX.md")
     p.add_argument("--priors", default="humor,grammar", help="comma-separated priors to fit with")
     p.add_argument("--quality", default="standard", choices=("draft", "standard", "high"))
+    p.add_argument("--workers", "--jobs", dest="workers", type=int, default=2,
+                   help="local Dask workers fitting views in parallel, one thread each")
+    p.add_argument("--scheduler", default="local", help="'local', or a Dask scheduler's address (tcp://HOST:PORT)")
     a = p.parse_args(argv)
     if not os.path.exists(os.path.join(a.data, "config.toml")):
         print(f"grammar eval caliscope: {a.data} has no config.toml", file=sys.stderr)
         return 2
-    results = {prior: evaluate(a.data, prior, a.quality) for prior in a.priors.split(",")}
+    results = {prior: evaluate(a.data, prior, a.quality, a.scheduler, a.workers) for prior in a.priors.split(",")}
     command = "grammar eval caliscope " + " ".join(sys.argv[1:] if argv is None else argv)
     write_results(a.out, dict(command=command, results=results), markdown(results))
     return 0
