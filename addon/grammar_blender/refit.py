@@ -112,6 +112,17 @@ def blend_into(collection, result, first: int, start: int, end: int, settings: s
         y = co[1::2]
         y[at] = values if key[0].endswith("rotation_quaternion") else (1 - w) * y[at] + w * values
         co[1::2] = y
+    for joint in JOINT_NAMES:  # each re-fitted key on the side of the one before it (the old one first)
+        keys = [(f'pose.bones["{joint}"].rotation_quaternion', i) for i in range(4)]
+        at = where[keys[0]]
+        q = np.stack([olds[k][1::2] for k in keys], -1)
+        for k in range(at[0], at[-1] + 1):
+            if k > 0 and q[k] @ q[k - 1] < 0:
+                q[k] *= -1
+        for i, key in enumerate(keys):
+            olds[key][1::2][at] = q[at, i]
+    for key in new:
+        co = olds[key]
         fc = curves[key]
         fc.keyframe_points.foreach_set("co", co.astype(np.float32))
         fc.update()

@@ -138,6 +138,7 @@ def _prepare_rig(target, skeleton: rr.Skeleton, motion: rr.TargetMotion) -> list
     for name in list(motion.at_rest) + above:
         pb = target.pose.bones[name]
         pb.location, pb.rotation_quaternion, pb.rotation_euler, pb.scale = (0, 0, 0), (1, 0, 0, 0), (0, 0, 0), (1, 1, 1)
+        pb.rotation_axis_angle = (0, 0, 1, 0)
     if motion.at_rest or above:
         changed.append(f"at rest: {', '.join(list(motion.at_rest) + above)}")
     for pb in target.pose.bones:
@@ -154,7 +155,7 @@ def _constrained(target, skeleton: rr.Skeleton, motion: rr.TargetMotion) -> bool
     for name in motion.bones:
         p = skeleton.parents[skeleton.index(name)]
         while p >= 0:
-            if target.pose.bones[skeleton.names[p]].constraints:
+            if skeleton.constrained[p]:
                 return True
             p = skeleton.parents[p]
     return False
@@ -240,20 +241,31 @@ def retarget(source, target, bone_map: dict | None = None, foot_lock: bool = Tru
     if bone_map is None:
         bone_map, how = rr.propose_bone_map(skeleton)
     bone_map = rr.check_bone_map(bone_map, skeleton)
+    root = target.data.bones[bone_map["pelvis"]]
+    if root.parent is not None and root.use_connect:
+        raise ValueError(f"the pelvis bone {root.name!r} is connected to its parent {root.parent.name!r}, so it cannot "
+                         "move; map the pelvis to a bone that can (or disconnect it)")
     motion_in = source_motion(source)
     motion = rr.transfer(motion_in, skeleton, bone_map, foot_lock=foot_lock)
+    previous = target.animation_data.action if target.animation_data else None
     changed = _prepare_rig(target, skeleton, motion)
     frames = source_frames(source)
     action, fcurves = compat.new_action(target, f"{target.name}_{source.name}")
-    curves = _key(fcurves, motion, frames)
-    if _constrained(target, skeleton, motion):
-        _follow_constraints(target, skeleton, motion, curves, frames)
-        changed.append("keys solved against the rig's constraints")
+    try:
+        curves = _key(fcurves, motion, frames)
+        if _constrained(target, skeleton, motion):
+            _follow_constraints(target, skeleton, motion, curves, frames)
+            changed.append("keys solved against the rig's constraints")
+        report = measure(source, target, motion_in, bone_map, foot_lock)
+    except Exception:  # no half-written action is left behind
+        target.animation_data.action = previous
+        bpy.data.actions.remove(action)
+        raise
     target["grammar_bone_map"] = json.dumps(bone_map)
     target["grammar_bone_map_found_by"] = how
     target["grammar_source"] = source.name
     target["grammar_rig_changes"] = "; ".join(changed)
-    target["grammar_retarget_report"] = json.dumps(measure(source, target, motion_in, bone_map, foot_lock))
+    target["grammar_retarget_report"] = json.dumps(report)
     return action
 
 

@@ -1,5 +1,5 @@
 """Operators and the panel for carrying a result onto the animator's own rig: propose, edit,
-save and load the bone map, retarget, and export FBX or BVH. Thin wrappers over retarget.py that
+save and load the bone map, retarget, and export FBX or BVH. Thin wrappers over rig.py that
 turn errors into reports; they work from the UI and from scripts and `blender -b` alike:
 
     bpy.ops.grammar.retarget(source="walk_armature", target="rig")

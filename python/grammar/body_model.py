@@ -7,8 +7,9 @@ GraMMaR never ships or downloads such a file; without one the add-on keeps its l
     >>> mesh.vertices.shape, mesh.weights.shape                  # (V, 3), (V, 22)
 
 The template is turned and moved onto the rest joints (the rigid fit of its first 22 regressed
-joints to them), then each vertex moves with the joints that skin it (the joints' remaining
-offsets blended by its weights), so limbs take the fit's lengths. Weights of the hand, jaw and eye
+joints to them), then each vertex is moved by the joints' remaining offsets, blended by its
+weights: the joints land on the fit's, and a limb's skin follows its two ends (translated, not
+reshaped; no shape coefficients are fitted). Weights of the hand, jaw and eye
 joints go to the body joint they hang from (wrist, head).
 """
 from __future__ import annotations
@@ -57,12 +58,23 @@ def read_body_model(path: str) -> BodyModel:
         data = np.load(path, allow_pickle=False)
     except (ValueError, OSError) as e:
         raise ValueError(f"{name}: not a body model file (.npz): {e}") from None
-    missing = [k for k in FIELDS if k not in data.files]
-    if missing:
-        raise ValueError(f"{name}: not an SMPL-family model: no {', '.join(missing)} (it holds "
-                         f"{', '.join(data.files) or 'nothing'})")
-    v, f, w = (np.asarray(data[k]) for k in ("v_template", "f", "weights"))
-    reg, tree = np.asarray(data["J_regressor"], dtype=np.float64), np.asarray(data["kintree_table"])
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise ValueError(f"{name}: not a body model file (.npz): it holds a single array")
+    with data:
+        missing = [k for k in FIELDS if k not in data.files]
+        if missing:
+            raise ValueError(f"{name}: not an SMPL-family model: no {', '.join(missing)} (it holds "
+                             f"{', '.join(data.files) or 'nothing'})")
+        fields = {}
+        for k in FIELDS:
+            try:
+                fields[k] = np.asarray(data[k])
+            except ValueError as e:  # an object array, which needs pickle
+                raise ValueError(f"{name}: '{k}' is not a plain numeric array ({e})") from None
+            if not (np.issubdtype(fields[k].dtype, np.number) or fields[k].dtype == bool):
+                raise ValueError(f"{name}: '{k}' holds {fields[k].dtype}, not numbers")
+    v, f, w, tree = fields["v_template"], fields["f"], fields["weights"], fields["kintree_table"]
+    reg = fields["J_regressor"].astype(np.float64)
     V = len(v)
     _shape(name, "v_template", v, v.ndim == 2 and v.shape[1] == 3 and V >= 22, "V x 3")
     J = w.shape[1] if w.ndim == 2 else 0
@@ -77,6 +89,10 @@ def read_body_model(path: str) -> BodyModel:
             raise ValueError(f"{name}: '{field}' holds NaN or infinity")
     parents = tree[0].astype(np.int64)
     parents[0] = -1
+    bad = [j for j in range(1, J) if not 0 <= parents[j] < j]
+    if bad:
+        raise ValueError(f"{name}: 'kintree_table' gives joint {bad[0]} the parent {parents[bad[0]]}; each joint's "
+                         "parent must come before it")
     if tuple(parents[:22]) != PARENTS:
         raise ValueError(f"{name}: its first 22 joints are not SMPL's body (parents {tuple(parents[:22])}, "
                          f"expected {PARENTS})")

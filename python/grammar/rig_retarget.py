@@ -2,7 +2,7 @@
 the bone map (proposed from the bones' names or the hierarchy's shape, saved as JSON), the transfer
 by world-space orientation with the two rest poses aligned, foot locking from the fit's contact
 curves by two-bone IK, and the retarget error. Blender's side (reading armatures, baking keys) is
-the add-on's `retarget.py`; nothing here imports bpy.
+the add-on's `rig.py`; nothing here imports bpy.
 
     >>> target = Skeleton(names, parents, rest, tails)          # Bone.matrix_local etc.
     >>> bone_map, convention = propose_bone_map(target)         # {"left_hip": "thigh.L", ...}
@@ -122,6 +122,7 @@ class Skeleton:
                                  "must come before its children")
         if not np.isfinite(self.rest).all() or not np.isfinite(self.world).all():
             raise ValueError("Skeleton: the rest matrices or the object's matrix hold NaN or infinity")
+        rigid_scale(self.world, "the target armature object")
 
     @property
     def heads(self) -> np.ndarray:
@@ -132,6 +133,18 @@ class Skeleton:
 
     def world_points(self, points: np.ndarray) -> np.ndarray:
         return points @ self.world[:3, :3].T + self.world[:3, 3]
+
+
+def rigid_scale(matrix: np.ndarray, what: str) -> float:
+    """The uniform scale of a 4 x 4 object matrix whose 3 x 3 part is a rotation times it; raises
+    ValueError for a mirrored, flattened or unevenly scaled one (apply the scale first)."""
+    M = np.asarray(matrix, dtype=np.float64)[:3, :3]
+    det = np.linalg.det(M)
+    scale = float(np.cbrt(det)) if det > 0 else 0.0
+    if scale <= 1e-9 or np.abs(M.T @ M / scale ** 2 - np.eye(3)).max() > 1e-4:
+        raise ValueError(f"{what} is mirrored, flattened or scaled unevenly (scale {np.linalg.norm(M, axis=0).round(4)},"
+                         f" determinant {det:.3g}); apply its scale first (Object > Apply > Scale)")
+    return scale
 
 
 @dataclasses.dataclass
@@ -194,6 +207,7 @@ class SourceMotion:
         T x 22 x 3 x 3 (the bones' basis, identity rest orientation), pelvis positions T x 3
         (armature space) and the armature object's 4 x 4 matrix (rigid)."""
         world = np.eye(4) if world is None else np.asarray(world, dtype=np.float64)
+        rigid_scale(world, "the source armature object")
         local = np.asarray(local, dtype=np.float64)
         rest = np.asarray(rest, dtype=np.float64)
         T = len(local)
@@ -321,6 +335,16 @@ def _path_to(kids, start, key) -> list:
     return path[::-1]
 
 
+def _limb(chain: list, parts: tuple, upper: int, before: str = "") -> dict:
+    """{part: bone} along a limb's chain (from the body outwards): parts[0] is chain[upper] and the
+    others follow it one bone each (further bones, such as end bones, are left out); `before`
+    names the bone in front of it (the collar)."""
+    out = {part: chain[upper + k] for k, part in enumerate(parts) if upper + k < len(chain)}
+    if before and upper > 0:
+        out[before] = chain[upper - 1]
+    return out
+
+
 def _by_shape(skeleton: Skeleton) -> dict:
     """A map from the hierarchy alone: the hips are the bone below which two chains go down (the
     legs) and one goes up; the chest is where that chain branches into two sideways chains (the
@@ -334,17 +358,22 @@ def _by_shape(skeleton: Skeleton) -> dict:
         up = [c for c in kids[hips] if c not in down and max(heads[s, 2] for s in _subtree(kids, c)) > heads[hips, 2]]
         if len(down) < 2 or not up:
             continue
-        legs = [[b for b in _path_to(kids, c, lowest) if np.linalg.norm(tails[b] - heads[b]) > 1e-4]
-                for c in down[:2]]
-        toes = [tails[leg[-1]] - heads[leg[-2]] for leg in legs if len(leg) >= 4]
+        length = lambda b: float(np.linalg.norm(tails[b] - heads[b]))  # noqa: E731
+        legs = []
+        for c in down[:2]:  # the thigh: the first long bone (a CMU-style hip joint bone is short)
+            chain = [b for b in _path_to(kids, c, lowest) if length(b) > 1e-4]
+            longest = max(length(b) for b in chain[:3])
+            thigh = next(k for k, b in enumerate(chain) if length(b) > 0.6 * longest)
+            legs.append(_limb(chain, ("hip", "knee", "ankle", "foot"), thigh))
+        toes = [tails[leg["foot"]] - heads[leg["ankle"]] for leg in legs if "foot" in leg]
         forward = np.mean(toes, axis=0) if toes else np.array([0.0, -1.0, 0.0])
         forward[2] = 0.0
         left = np.cross([0.0, 0.0, 1.0], forward if np.linalg.norm(forward) > 1e-9 else [0.0, -1.0, 0.0])
-        by_side = lambda chains: sorted(chains, key=lambda ch: -heads[ch[-1]] @ left)  # noqa: E731 (left first)
+        left /= np.linalg.norm(left)
+        by_side = lambda limbs: sorted(limbs, key=lambda m: -heads[list(m.values())[-1]] @ left)  # noqa: E731
         found = {"pelvis": skeleton.names[hips]}
-        for side, chain in zip(("left", "right"), by_side(legs)):
-            for joint, b in zip(("hip", "knee", "ankle", "foot"), chain[-4:] if len(chain) >= 4 else chain):
-                found[f"{side}_{joint}"] = skeleton.names[b]
+        for side, leg in zip(("left", "right"), by_side(legs)):
+            found.update({f"{side}_{part}": skeleton.names[b] for part, b in leg.items()})
         spine = _path_to(kids, max(up, key=lambda c: len(_subtree(kids, c))), lambda i: heads[i, 2])
         chest = next((b for b in spine if len(kids[b]) >= 3), None)
         if chest is None:
@@ -354,12 +383,20 @@ def _by_shape(skeleton: Skeleton) -> dict:
             found[joint] = skeleton.names[b]
         for joint, b in zip(("neck", "head"), spine[cut + 1:cut + 3]):
             found[joint] = skeleton.names[b]
-        arms = by_side([_path_to(kids, c, lambda i: abs(heads[i] @ left)) for c in kids[chest] if c not in spine])
+        arms = []
+        for c in kids[chest]:
+            if c in spine:
+                continue
+            chain = _path_to(kids, c, lambda i: abs(heads[i] @ left))
+            hand = next((k for k, b in enumerate(chain) if len(kids[b]) >= 2), len(chain) - 1)  # fingers below
+            chain = chain[:hand + 1]
+            # the upper arm starts well off the body's midline; a collar starts near it
+            upper = next((k for k, b in enumerate(chain) if abs((heads[b] - heads[chest]) @ left) > 0.06 * height), 0)
+            arms.append(_limb(chain, ("shoulder", "elbow", "wrist"), upper, before="collar"))
         if len(arms) >= 2:
-            for side, chain in zip(("left", "right"), (arms[0], arms[-1])):
-                parts = ("collar", "shoulder", "elbow", "wrist")[-len(chain[-4:]):]
-                for joint, b in zip(parts, chain[-4:]):
-                    found[f"{side}_{joint}"] = skeleton.names[b]
+            arms = by_side(arms)
+            for side, arm in zip(("left", "right"), (arms[0], arms[-1])):
+                found.update({f"{side}_{part}": skeleton.names[b] for part, b in arm.items()})
         return found
     return {}
 
@@ -485,7 +522,8 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _body_frame(left: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """Columns: the body's left, its forward (left x up... facing) and up, orthonormal, up exact."""
+    """Columns: the body's left, up x left (the body's back) and up, orthonormal, up exact; only
+    ever compared with another body's frame built the same way."""
     z = up / np.linalg.norm(up)
     x = left - z * (left @ z)
     x /= np.linalg.norm(x)
@@ -555,6 +593,7 @@ def transfer(source: SourceMotion, target: Skeleton, bone_map: dict, foot_lock: 
     solved by two-bone IK so that each ankle follows the source's (scaled), held still where the
     source's ankle or toe contact curve says the foot is planted."""
     bone_map = check_bone_map(bone_map, target)
+    _check_target(target, bone_map)
     T, N = source.num_frames, len(target.names)
     W = target.world[:3, :3] / np.cbrt(np.linalg.det(target.world[:3, :3]))  # rotation of the object
     t_heads = target.world_points(target.heads)
@@ -592,6 +631,23 @@ def transfer(source: SourceMotion, target: Skeleton, bone_map: dict, foot_lock: 
             locked[:, k] = _lock_leg(source, target, bone_map, posed, heads, place, side)
         heads = _forward(target, posed, world_rest, t_heads, B(bone_map["pelvis"]), place(s_mid), t_mid_rest)
     return _to_basis(target, bone_map, posed, heads, world_rest, W, scale, locked, t_heads)
+
+
+def _check_target(target: Skeleton, bone_map: dict) -> None:
+    """ValueError for a map the transfer cannot move: bones outside the pelvis bone's subtree,
+    legs of no length, hips on top of each other."""
+    root = target.index(bone_map["pelvis"])
+    outside = [b for j, b in bone_map.items() if j != "pelvis" and not _descends(target, target.index(b), root)]
+    if outside:
+        raise ValueError(f"bone map: {', '.join(outside)} do not hang from the pelvis bone {bone_map['pelvis']!r}, "
+                         "which carries the motion; map the pelvis to the bone the legs and spine hang from")
+    heads = target.world_points(target.heads)
+    at = lambda j: heads[target.index(bone_map[j])]  # noqa: E731
+    if leg_length(at) < 1e-4:
+        raise ValueError("bone map: the legs have no length (hip, knee and ankle bones start at the same point)")
+    if np.linalg.norm(at("left_hip") - at("right_hip")) < 1e-4:
+        raise ValueError(f"bone map: the left and right hip bones ({bone_map['left_hip']}, {bone_map['right_hip']}) "
+                         "start at the same point")
 
 
 def _owners(target: Skeleton, bone_map: dict) -> list:
@@ -710,7 +766,7 @@ def _lock_leg(source, target, bone_map, posed, heads, place, side) -> np.ndarray
             foot = heads[:, B(bone_map[f"{side}_foot"])] - heads[:, B(bone_map[f"{side}_ankle"])]
             toe_goal = _pinned(ankle_goal + foot, toe_on, n)
             ankle_goal = toe_goal - foot
-        locked = ankle_on | toe_on
+        locked = ankle_on | toe_on if f"{side}_foot" in bone_map else ankle_on
     hip, knee, ankle = (B(bone_map[f"{side}_{j}"]) for j in ("hip", "knee", "ankle"))
     H, K, A = heads[:, hip], heads[:, knee], heads[:, ankle]
     l1 = np.linalg.norm(K[0] - H[0])
@@ -737,7 +793,7 @@ def _lock_leg(source, target, bone_map, posed, heads, place, side) -> np.ndarray
     turned_a = H + np.einsum("tij,tj->ti", turn_thigh, A - H)
     turn_shin = rotation_between(turned_a - new_k, new_a - new_k)
     for b in chain:
-        if b != hip:
+        if b == knee or _descends(target, b, knee):
             posed[:, b] = turn_shin @ posed[:, b]
     below_ankle = [b for b in chain if b == ankle or _descends(target, b, ankle)]
     undo = foot_world @ np.swapaxes(posed[:, ankle], 1, 2)
@@ -814,6 +870,8 @@ def foot_sliding_cm_s(joints: np.ndarray, planted: np.ndarray, ground: np.ndarra
     """Mean speed along the ground (cm/s) of the toes (joints T x 22 x 3; the toe joints, or the
     ankles where a toe is NaN) in the frames planted (T x 2: left, right) says they are down, as
     RESULTS.md's skating; None when they never are."""
+    if len(joints) < 2:
+        return None
     n = np.asarray(ground[:3], dtype=np.float64)
     n = n / np.linalg.norm(n)
     speeds = []

@@ -40,7 +40,8 @@ def refitted(addon, walk, grammar):
 
 def test_only_the_range_and_its_blend_change(refitted):
     collection, _, before, after, _ = refitted
-    outside = np.r_[0:START - BLEND - 1, END + BLEND:150]  # 0-based key indices
+    frames = len(next(iter(before.values())))
+    outside = np.r_[0:START - BLEND - 1, END + BLEND:frames]  # 0-based key indices
     changed = 0
     for key in before:
         assert np.array_equal(before[key][outside], after[key][outside]), key
@@ -57,12 +58,16 @@ def test_the_range_holds_the_new_fit_and_the_ends_blend(refitted):
         got = after['pose.bones["pelvis"].location', i]
         assert np.allclose(got[START - 1:END], new[BLEND:BLEND + END - START + 1, i], atol=1e-6)
         old = before['pose.bones["pelvis"].location', i]
-        for k in range(1, BLEND + 1):  # k frames before the range: share (BLEND + 1 - k) / (BLEND + 1)
+        for k in range(1, BLEND + 1):  # k frames outside the range: the new fit's share is (BLEND + 1 - k) / (BLEND + 1)
             w = (BLEND + 1 - k) / (BLEND + 1)
-            f = START - 1 - k
+            f = START - 1 - k  # before, as a 0-based key index (scene frame START - k)
             assert got[f] == pytest.approx((1 - w) * old[f] + w * new[BLEND - k, i], abs=1e-6)
-    q = np.stack([after[f'pose.bones["left_knee"].rotation_quaternion', i] for i in range(4)], -1)
-    assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-5)
+            f = END - 1 + k  # after (scene frame END + k)
+            assert got[f] == pytest.approx((1 - w) * old[f] + w * new[END - START + BLEND + k, i], abs=1e-6)
+    for joint in ("pelvis", "left_knee", "right_wrist", "head"):
+        q = np.stack([after[f'pose.bones["{joint}"].rotation_quaternion', i] for i in range(4)], -1)
+        assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-5)
+        assert (np.einsum("ti,ti->t", q[1:], q[:-1]) >= 0).all(), joint  # every key the short way from the last
 
 
 def test_bad_ranges_and_results_without_a_track_are_errors(refitted, addon, walk):

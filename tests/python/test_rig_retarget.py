@@ -149,7 +149,14 @@ def test_foot_locking_keeps_planted_feet_still(walk):
           f"locked {slide(locked.joints):.2f}")
     assert slide(locked.joints) <= 0.5 * slide(free.joints)
     assert slide(locked.joints) <= 1.5 * slide(source.joints)
-    assert (locked.locked == planted).all()
+    # without toe bones only the heel's contact can lock a foot
+    no_toes = {j: j for j in grammar.JOINT_NAMES if not j.endswith("_foot")}
+    heels = rr.transfer(source, target, no_toes, foot_lock=True)
+    ankle_down = np.stack([source.contacts[:, rr.CONTACT_JOINTS.index(f"{s}_ankle")] >= 0.5
+                           for s in ("left", "right")], axis=1)
+    assert (heels.locked == ankle_down).all() and ankle_down.sum() < planted.sum()
+    # keys go the short way: each quaternion on the side of the one before
+    assert (np.einsum("tbi,tbi->tb", locked.rotations[1:], locked.rotations[:-1]) >= 0).all()
 
 
 def test_names_of_other_conventions_and_the_shape_alone_give_the_same_map(walk):
@@ -173,6 +180,30 @@ def test_names_of_other_conventions_and_the_shape_alone_give_the_same_map(walk):
     found, how = rr.propose_bone_map(make_target(offsets, anonymous))
     assert how == "shape"
     assert {j: found.get(j) for j in truth} == dict(zip(grammar.JOINT_NAMES, anonymous))
+
+
+def with_fingers_and_end_bones(target: rr.Skeleton) -> rr.Skeleton:
+    """The target with two finger bones on each hand and an end bone past each toe, as rigs have."""
+    names, parents = list(target.names), list(target.parents)
+    rest, tails = list(target.rest), list(target.tails)
+    for j, tip in ((J("left_wrist"), 0.08), (J("right_wrist"), 0.08), (J("left_foot"), 0.03), (J("right_foot"), 0.03)):
+        count = 2 if "wrist" in grammar.JOINT_NAMES[j] else 1
+        for k in range(count):
+            m = target.rest[j].copy()
+            m[:3, 3] = target.tails[j]
+            names.append(f"{target.names[j]}_end{k}")
+            parents.append(j)
+            rest.append(m)
+            tails.append(target.tails[j] + (target.tails[j] - target.heads[j]) / np.linalg.norm(
+                target.tails[j] - target.heads[j]) * tip * target.world[0, 0] ** -1 + [0, 0.01 * k, 0])
+    return rr.Skeleton(names, parents, np.array(rest), np.array(tails), target.world)
+
+
+def test_the_shape_alone_copes_with_fingers_and_end_bones(walk):
+    _, offsets = walk
+    anonymous = tuple(f"Bone.{k:03d}" for k in range(22))
+    found, how = rr.propose_bone_map(with_fingers_and_end_bones(make_target(offsets, anonymous)))
+    assert how == "shape" and {j: found.get(j) for j in grammar.JOINT_NAMES} == dict(zip(grammar.JOINT_NAMES, anonymous))
 
 
 def test_bad_maps_and_presets_are_clear_errors(walk, tmp_path):
@@ -199,6 +230,13 @@ def test_bad_maps_and_presets_are_clear_errors(walk, tmp_path):
             rr.load_bone_map(str(path))
     with pytest.raises(ValueError, match="expected shape"):
         rr.Skeleton(("a", "b"), (-1, 0), np.tile(np.eye(4), (3, 1, 1)), np.zeros((2, 3)))
+    for scale in ([1, 1, -1], [1, 2, 1], [0, 0, 0]):  # mirrored, uneven, flat
+        with pytest.raises(ValueError, match="apply its scale"):
+            rr.Skeleton(target.names, target.parents, target.rest, target.tails, np.diag(scale + [1]))
+    source, _ = walk
+    elsewhere = make_target(offsets, grammar.JOINT_NAMES)
+    with pytest.raises(ValueError, match="do not hang from the pelvis bone"):
+        rr.transfer(source, elsewhere, {**{k: v for k, v in good.items() if k != "spine1"}, "pelvis": "spine1"})
     with pytest.raises(ValueError, match="before its children"):
         rr.Skeleton(("a", "b"), (1, -1), np.tile(np.eye(4), (2, 1, 1)), np.zeros((2, 3)))
 
