@@ -67,18 +67,23 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         video = os.path.join(tmp, "demo_720p.mp4")
         subprocess.run([python, "-c", RESIZE, DEMO, video, str(a.frames)], check=True, capture_output=True)
-        ours, base = [], []
+        ours, loops, base = [], [], []
         for _ in range(a.repeats):
             seconds = timed([python, detector.WORKER, video, os.path.join(tmp, "out.json")])
             with open(os.path.join(tmp, "out.json")) as f:
-                ours.append(len(json.load(f)["frames"]) / seconds)
+                record = json.load(f)
+            ours.append(len(record["frames"]) / seconds)
+            loops.append(len(record["frames"]) / record["seconds"]["frames"])
             r = subprocess.run([python, "-c", BASELINE, video], check=True, capture_output=True, text=True)
             base.append(float(r.stdout.strip().splitlines()[-1]))
     best_ours, best_base = max(ours), max(base)
     print(f"grammar detect, 1280 x 720, up to {a.frames} frames: {best_ours:.1f} frames/s (best of {a.repeats}, "
           f"the process's whole wall time: start-up, models, decoding, JSON)")
+    print(f"grammar detect, its frames loop alone (decoding, following, searches; as the baseline is timed): "
+          f"{max(loops):.1f} frames/s")
     print(f"baseline, MediaPipe Pose on whole frames: {best_base:.1f} frames/s (frames loop only)")
-    print(f"ratio: {best_ours / best_base:.2f}; load average while measured: {os.getloadavg()[0]:.1f} "
+    print(f"ratios to the baseline: whole process {best_ours / best_base:.2f}, frames loop {max(loops) / best_base:.2f}; "
+          f"load average while measured: {os.getloadavg()[0]:.1f} "
           f"on {os.cpu_count()} cores")
     return 0
 

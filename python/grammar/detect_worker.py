@@ -28,6 +28,7 @@ import json
 import math
 import os
 import sys
+import time
 
 LANDMARKS = 33
 FORMAT_VERSION = 1
@@ -251,6 +252,7 @@ def write_still(capture, frame, index: int, path: str, out: str) -> int:
 
 
 def main(argv=None) -> int:
+    started = time.perf_counter()
     a = parse(argv)
     capture, frame, info = open_video(a.video)
     if a.info:
@@ -263,6 +265,7 @@ def main(argv=None) -> int:
     frames, indices, index = [], [], 0
     stop = end if end is not None else (total if total > 0 else None)
     wanted = len(range(a.start, stop, a.every)) if stop is not None else None
+    looping = time.perf_counter()
     while frame is not None and (end is None or index < end):
         if index >= a.start and (index - a.start) % a.every == 0:
             frames.append(frame_record(follower.step(frame)))
@@ -272,6 +275,7 @@ def main(argv=None) -> int:
         ok, frame = capture.read()
         if not ok:
             frame = None
+    looped = time.perf_counter() - looping
     follower.close()
     if not indices:
         fail(2, f"{a.video}: no frames in [{a.start}, {end if end is not None else 'the end'}) "
@@ -281,7 +285,10 @@ def main(argv=None) -> int:
     record = {"format": "grammar-detect", "version": FORMAT_VERSION, "layout": "mediapipe", "units": "pixels",
               "video": os.path.abspath(a.video), "image_size": [info["width"], info["height"]],
               "fps": info["fps"] / a.every, "video_fps": info["fps"], "rotation": info["rotation"],
-              "person": a.person, "every": a.every, "frame_indices": indices, "frames": frames}
+              "person": a.person, "every": a.every, "frame_indices": indices, "frames": frames,
+              # seconds: before the first frame (imports, the video opened, the models loaded), and
+              # the frames' loop (decoding, detection, the searches)
+              "seconds": {"start": round(looping - started, 3), "frames": round(looped, 3)}}
     with open(a.out, "w") as f:  # a temporary file of grammar.detect's, moved into place by it
         json.dump(record, f)
     return 0
