@@ -9,6 +9,8 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from grammar.rig_retarget import short_way
+
 from . import compat
 from .scene import CONTACT_JOINTS, JOINT_NAMES, quaternions
 
@@ -116,9 +118,7 @@ def blend_into(collection, result, first: int, start: int, end: int, settings: s
         keys = [(f'pose.bones["{joint}"].rotation_quaternion', i) for i in range(4)]
         at = where[keys[0]]
         q = np.stack([olds[k][1::2] for k in keys], -1)
-        for k in range(at[0], at[-1] + 1):
-            if k > 0 and q[k] @ q[k - 1] < 0:
-                q[k] *= -1
+        short_way(q[max(0, at[0] - 1):at[-1] + 1])  # a view: from the key before the re-fitted ones
         for i, key in enumerate(keys):
             olds[key][1::2][at] = q[at, i]
     for key in new:

@@ -58,13 +58,11 @@ def check_source(obj) -> bpy.types.Object:
 def skeleton_of(obj: bpy.types.Object) -> rr.Skeleton:
     """The armature's rest as a rig_retarget.Skeleton, parents before children."""
     bpy.context.view_layer.update()  # matrix_world after a script's change to the object
-    bones = list(obj.data.bones)
-    order, placed = [], set()
-    while len(order) < len(bones):
-        for b in bones:
-            if b.name not in placed and (b.parent is None or b.parent.name in placed):
-                order.append(b)
-                placed.add(b.name)
+    order, stack = [], [b for b in reversed(obj.data.bones) if b.parent is None]
+    while stack:  # depth first: every parent before its children
+        b = stack.pop()
+        order.append(b)
+        stack.extend(reversed(b.children))
     index = {b.name: k for k, b in enumerate(order)}
     return rr.Skeleton(names=[b.name for b in order],
                        parents=[index[b.parent.name] if b.parent else -1 for b in order],
@@ -190,7 +188,7 @@ def _follow_constraints(target, skeleton: rr.Skeleton, motion: rr.TargetMotion, 
     index = {n: k for k, n in enumerate(motion.bones)}
     level = {}
     for name in motion.bones:  # hierarchy order: a mapped ancestor's level is known
-        p, depth = skeleton.parents[skeleton.index(name)], 0
+        p = skeleton.parents[skeleton.index(name)]
         while p >= 0 and skeleton.names[p] not in index:
             p = skeleton.parents[p]
         level[name] = 0 if p < 0 else level[skeleton.names[p]] + 1
@@ -212,9 +210,7 @@ def _follow_constraints(target, skeleton: rr.Skeleton, motion: rr.TargetMotion, 
                     if bone.parent else np.array(bone.matrix_local)
                 basis = np.linalg.inv(parent_pose[:, k] @ offset) @ motion.pose[:, index[n]]
                 R = basis[:, :3, :3] / np.linalg.norm(basis[:, :3, :3], axis=1, keepdims=True)
-                q = rr.matrix_quaternion(R)
-                flips = np.cumsum(np.einsum("ti,ti->t", q[1:], q[:-1]) < 0) % 2
-                q[1:][flips == 1] *= -1
+                q = rr.short_way(rr.matrix_quaternion(R))
                 for c in range(4):
                     _rekey(curves[n, "rotation_quaternion", c], q[:, c])
                 if n == motion.root:
@@ -256,7 +252,7 @@ def retarget(source, target, bone_map: dict | None = None, foot_lock: bool = Tru
         if _constrained(target, skeleton, motion):
             _follow_constraints(target, skeleton, motion, curves, frames)
             changed.append("keys solved against the rig's constraints")
-        report = measure(source, target, motion_in, bone_map, foot_lock)
+        report = measure(source, target, skeleton, motion_in, bone_map, foot_lock)
     except Exception:  # no half-written action is left behind
         target.animation_data.action = previous
         bpy.data.actions.remove(action)
@@ -286,7 +282,8 @@ def evaluated_heads(target, names, frames) -> np.ndarray:
     return out
 
 
-def measure(source, target, motion_in: rr.SourceMotion, bone_map: dict, foot_lock: bool) -> dict:
+def measure(source, target, skeleton: rr.Skeleton, motion_in: rr.SourceMotion, bone_map: dict,
+            foot_lock: bool) -> dict:
     """The retarget report: feet, toes, hands and head against the source (per cent of leg length,
     relative to the hips), the toes' sliding in planted frames (cm/s) of the source, of the target
     without locking and of the target as baked, over the first MEASURED_FRAMES frames."""
@@ -297,7 +294,6 @@ def measure(source, target, motion_in: rr.SourceMotion, bone_map: dict, foot_loc
     joints = np.full((T, 22, 3), np.nan)
     joints[:, [JOINT_NAMES.index(j) for j in mapped]] = heads
     s_joints = motion_in.joints[:T]
-    skeleton = skeleton_of(target)
     t_rest = skeleton.world_points(skeleton.heads)
     t_leg = rr.leg_length(lambda j: t_rest[skeleton.index(bone_map[j])])
     s_leg = rr.leg_length(lambda j: motion_in.rest[JOINT_NAMES.index(j)])

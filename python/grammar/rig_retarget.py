@@ -207,7 +207,7 @@ class SourceMotion:
         T x 22 x 3 x 3 (the bones' basis, identity rest orientation), pelvis positions T x 3
         (armature space) and the armature object's 4 x 4 matrix (rigid)."""
         world = np.eye(4) if world is None else np.asarray(world, dtype=np.float64)
-        rigid_scale(world, "the source armature object")
+        W = world[:3, :3] / rigid_scale(world, "the source armature object")  # the object's rotation
         local = np.asarray(local, dtype=np.float64)
         rest = np.asarray(rest, dtype=np.float64)
         T = len(local)
@@ -218,7 +218,6 @@ class SourceMotion:
             q = PARENTS[j]
             R[:, j] = R[:, q] @ local[:, j]
             p[:, j] = p[:, q] + R[:, q] @ (rest[j] - rest[q])
-        W = world[:3, :3] / np.cbrt(np.linalg.det(world[:3, :3]))
         joints = p @ world[:3, :3].T + world[:3, 3]
         return cls(joints=joints, rotations=W @ R @ W.T, rest=rest @ world[:3, :3].T + world[:3, 3],
                    rest_up=W[:, 2], **kw)
@@ -272,7 +271,6 @@ def _side_and_core(name: str) -> tuple[str, str]:
         if re.search(pattern, bare, flags):
             core = re.sub(pattern, "", bare, count=1, flags=flags)
             return side, re.sub(r"[^a-z]", "", core.lower())
-        continue
     return "", re.sub(r"[^a-z]", "", bare.lower())
 
 
@@ -501,6 +499,14 @@ def matrix_quaternion(R: np.ndarray) -> np.ndarray:
     return q.reshape(R.shape[:-2] + (4,))
 
 
+def short_way(q: np.ndarray) -> np.ndarray:
+    """q (T x ... x 4) with each quaternion on the side of the one before it along the first axis,
+    so that interpolating between keys never turns the long way round (in place; returned)."""
+    flips = np.cumsum(np.einsum("t...i,t...i->t...", q[1:], q[:-1]) < 0, axis=0) % 2
+    q[1:][flips == 1] *= -1
+    return q
+
+
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotations (... x 3 x 3) taking directions a to b (... x 3)."""
     a = a / np.linalg.norm(a, axis=-1, keepdims=True)
@@ -595,7 +601,7 @@ def transfer(source: SourceMotion, target: Skeleton, bone_map: dict, foot_lock: 
     bone_map = check_bone_map(bone_map, target)
     _check_target(target, bone_map)
     T, N = source.num_frames, len(target.names)
-    W = target.world[:3, :3] / np.cbrt(np.linalg.det(target.world[:3, :3]))  # rotation of the object
+    W = target.world[:3, :3] / rigid_scale(target.world, "the target armature object")  # the object's rotation
     t_heads = target.world_points(target.heads)
     Rrest = target.rest[:, :3, :3] / np.linalg.norm(target.rest[:, :3, :3], axis=1, keepdims=True)
     J, B = JOINT_NAMES.index, target.index
@@ -630,7 +636,7 @@ def transfer(source: SourceMotion, target: Skeleton, bone_map: dict, foot_lock: 
         for k, side in enumerate(("left", "right")):
             locked[:, k] = _lock_leg(source, target, bone_map, posed, heads, place, side)
         heads = _forward(target, posed, world_rest, t_heads, B(bone_map["pelvis"]), place(s_mid), t_mid_rest)
-    return _to_basis(target, bone_map, posed, heads, world_rest, W, scale, locked, t_heads)
+    return _to_basis(target, bone_map, owner, posed, heads, world_rest, W, scale, locked)
 
 
 def _check_target(target: Skeleton, bone_map: dict) -> None:
@@ -802,13 +808,12 @@ def _lock_leg(source, target, bone_map, posed, heads, place, side) -> np.ndarray
     return locked
 
 
-def _to_basis(target, bone_map, posed, heads, world_rest, W, scale, locked, t_heads) -> TargetMotion:
+def _to_basis(target, bone_map, owner, posed, heads, world_rest, W, scale, locked) -> TargetMotion:
     """Basis quaternions of the keyed bones (the mapped ones, and the unmapped ones that turn with
     another joint than their parent, or hang from a constrained bone) and the root's basis
     location, from their world orientations (posed) and heads; the others are at rest."""
     B = target.index
     root = B(bone_map["pelvis"])
-    owner = _owners(target, bone_map)
     mapped = {B(b) for b in bone_map.values()}
     keyed = [b for b in range(len(target.names)) if b in mapped or (
         owner[b] is not None and not target.constrained[b]
@@ -822,9 +827,7 @@ def _to_basis(target, bone_map, posed, heads, world_rest, W, scale, locked, t_he
         else:
             parent_pose, parent_rest = posed[:, p], world_rest[p]
         local[:, k] = world_rest[b].T @ parent_rest @ np.swapaxes(parent_pose, -1, -2) @ posed[:, b]
-    q = matrix_quaternion(local)
-    flips = np.cumsum(np.einsum("tbi,tbi->tb", q[1:], q[:-1]) < 0, axis=0) % 2  # the short way between keys
-    q[1:][flips == 1] *= -1
+    q = short_way(matrix_quaternion(local))
     inv = np.linalg.inv(target.world)
     pose = np.tile(np.eye(4), (T, len(keyed), 1, 1))
     pose[..., :3, :3] = W.T @ posed[:, keyed]
