@@ -6,7 +6,9 @@
 # 5.x, the 4.2+ extension) and inside Debian's Blender 3.4 binary (the legacy add-on).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+mark() { echo "test.sh: $1 by ${SECONDS} s"; }  # where CI's 30 minutes go
 bash scripts/install_deps.sh
+mark "dependencies"
 
 jobs=$(nproc)
 # The portable configuration, the one that ships (no -march=native: -DGRAMMAR_NATIVE_ARCH=ON is for
@@ -15,10 +17,16 @@ jobs=$(nproc)
 cmake -S . -B build/native -G Ninja -DCMAKE_BUILD_TYPE=Release -DGRAMMAR_BUILD_TESTS=ON -DGRAMMAR_NATIVE_ARCH=OFF
 cmake --build build/native -j "$jobs"
 ctest --test-dir build/native --output-on-failure -j "$jobs"
+mark "native build and ctest"
 
 python3 -m pip install -q --disable-pip-version-check --no-build-isolation .
 bash scripts/build_addon.sh
-python3 -m pytest -q tests/python
+mark "package and add-on"
+# Every core runs pytest, a test file per worker (module fixtures are fitted once) and one OpenMP
+# thread per fit, so two workers do not oversubscribe two cores: 5 min here against 9.7 one by one.
+# The native suite above runs its fits on all cores.
+OMP_NUM_THREADS=1 python3 -m pytest -q -n "$jobs" --dist loadfile tests/python
+mark "pytest"
 bash scripts/fuzz.sh 4  # a smoke pass of each fuzz target (8 x 4 s; scripts/fuzz.sh)
 # The two Blender runs side by side, a core and a thread each (they are independent: own user
 # folders, own pytest temp folders), their logs printed after; either failing fails the run.
@@ -37,4 +45,5 @@ for log in build/test-logs/blender-bpy.log build/test-logs/blender-3.4.log; do
   echo "== $log"
   grep -v -e '^Fra:' -e '^Read blend' -e '^ Time:' "$log" | tail -n 200
 done
+mark "Blender suites"
 exit $status
