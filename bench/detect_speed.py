@@ -4,7 +4,8 @@ The sports2d demo (scripts/fetch_videos.sh) resized to 1280 x 720 (mp4v), then, 
 environment, alternating so that both see the same load: `grammar detect`'s worker (decoding,
 following one person in its crop, the searches when the person is lost, writing the JSON), and
 the baseline, MediaPipe Pose (model complexity 1, tracking) on every whole frame with nothing
-else. Prints frames per second of each, the ratio, and what else ran on the machine (the load).
+else. Ours runs with one thread (MediaPipe's own count) and with grammar.detector.default_threads().
+Prints frames per second of each, the ratios, and what else ran on the machine (the load).
 The issue asks for at least 20 frames/s on this 2-core machine.
 """
 from __future__ import annotations
@@ -67,24 +68,28 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         video = os.path.join(tmp, "demo_720p.mp4")
         subprocess.run([python, "-c", RESIZE, DEMO, video, str(a.frames)], check=True, capture_output=True)
-        ours, loops, base = [], [], []
+        threads = detector.default_threads()
+        runs = {t: ([], []) for t in sorted({1, threads})}  # threads: (whole process, frames loop)
+        base = []
         for _ in range(a.repeats):
-            seconds = timed([python, detector.WORKER, video, os.path.join(tmp, "out.json")])
-            with open(os.path.join(tmp, "out.json")) as f:
-                record = json.load(f)
-            ours.append(len(record["frames"]) / seconds)
-            loops.append(len(record["frames"]) / record["seconds"]["frames"])
+            for t, (whole, loop) in runs.items():
+                out = os.path.join(tmp, "out.json")
+                seconds = timed([python, detector.WORKER, video, out, "--threads", str(t)])
+                with open(out) as f:
+                    record = json.load(f)
+                whole.append(len(record["frames"]) / seconds)
+                loop.append(len(record["frames"]) / record["seconds"]["frames"])
             r = subprocess.run([python, "-c", BASELINE, video], check=True, capture_output=True, text=True)
             base.append(float(r.stdout.strip().splitlines()[-1]))
-    best_ours, best_base = max(ours), max(base)
-    print(f"grammar detect, 1280 x 720, up to {a.frames} frames: {best_ours:.1f} frames/s (best of {a.repeats}, "
-          f"the process's whole wall time: start-up, models, decoding, JSON)")
-    print(f"grammar detect, its frames loop alone (decoding, following, searches; as the baseline is timed): "
-          f"{max(loops):.1f} frames/s")
-    print(f"baseline, MediaPipe Pose on whole frames: {best_base:.1f} frames/s (frames loop only)")
-    print(f"ratios to the baseline: whole process {best_ours / best_base:.2f}, frames loop {max(loops) / best_base:.2f}; "
-          f"load average while measured: {os.getloadavg()[0]:.1f} "
-          f"on {os.cpu_count()} cores")
+    best_base = max(base)
+    for t, (whole, loop) in runs.items():
+        what = "the default" if t == threads else "MediaPipe's own count"
+        print(f"grammar detect, 1280 x 720, up to {a.frames} frames, {t} thread(s) ({what}): "
+              f"{max(whole):.1f} frames/s for the whole process (start-up, models, decoding, JSON), "
+              f"{max(loop):.1f} in its frames loop (decoding, following, searches; as the baseline is timed); "
+              f"best of {a.repeats}; ratios to the baseline {max(whole) / best_base:.2f} and {max(loop) / best_base:.2f}")
+    print(f"baseline, MediaPipe Pose (1 thread, as shipped) on whole frames: {best_base:.1f} frames/s (frames loop only)")
+    print(f"load average while measured: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return 0
 
 

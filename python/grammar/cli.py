@@ -180,7 +180,7 @@ def _cmd_detect(args) -> int:
     from .detector import detect
     check_output_path(args.out, ".json")
     kp = detect(args.video, out=args.out, person=_detect_person(args.person), every=args.every, start=args.start,
-                end=args.end, progress=_detect_progress(args.quiet, "detect"))
+                end=args.end, threads=args.threads, progress=_detect_progress(args.quiet, "detect"))
     found = int((kp.confidence > 0).any(axis=1).sum())
     print(f"wrote {args.out}: {kp.num_frames} frames at {kp.fps:g} fps, {kp.image_size[0]} x {kp.image_size[1]}, "
           f"a person in {found} of them")
@@ -324,6 +324,8 @@ def parser() -> argparse.ArgumentParser:
     dt.add_argument("--every", type=int, default=1, help="every N-th frame (the keypoints' rate is the video's / N)")
     dt.add_argument("--start", type=int, default=0, help="first frame")
     dt.add_argument("--end", type=int, default=None, help="frame to stop before (default: the end)")
+    dt.add_argument("--threads", type=int, default=None,
+                    help="the networks' threads (default: OMP_NUM_THREADS, else the cores, at most 4)")
     dt.add_argument("--quiet", action="store_true", help="no progress on stderr")
     dt.set_defaults(func=_cmd_detect)
     b = sub.add_parser("batch", help="many takes at once on Dask").add_subparsers(dest="batch_command", required=True)

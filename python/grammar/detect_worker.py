@@ -14,10 +14,11 @@ container's frame count is often an estimate and serves only the progress). Exit
 Following one person. MediaPipe's legacy Pose sees one person per image, so the worker finds
 people by detecting repeatedly with those already found painted out, and follows its person in a
 square crop around the last frame's body (twice its height), re-centred when the body drifts
-from the crop's middle. When the person is lost, it searches the whole frame and takes the
-candidate nearest to where the person should be by now (the last place moved on at the last
-speed), within one body height, a reach that grows by one height a second (30 frames) while the
-person stays lost: it would rather report nobody than jump to someone else nearby. `--person auto` starts with the
+from the crop's middle. When the person is lost, it looks first in a crop around where the person
+should be by now (the last place moved on at the last speed), then in the whole frame, taking the
+candidate nearest to there, within one body height, a reach that grows by one height a second (30
+frames) while the person stays lost: it would rather report nobody than jump to someone else
+nearby. The networks run on `--threads` threads (XNNPACK's; MediaPipe's own default is one). `--person auto` starts with the
 largest person of the first frame with anyone in it; `--person K`, with the K-th from the left
 (0 the leftmost) in the first frame where K + 1 people are found.
 """
@@ -27,7 +28,9 @@ import argparse
 import json
 import math
 import os
+import queue
 import sys
+import threading
 import time
 
 LANDMARKS = 33
@@ -37,6 +40,7 @@ CROP_PIXELS = 384        # the tracker's crop is shrunk to this (its longer side
 SEARCH_PIXELS = 0        # a whole-frame search sees the whole frame (shrinking it lost the demo's man)
 LOST_REACH_FRAMES = 30   # the search's reach grows by a body height every this many frames lost
 SEARCH_PEOPLE = 3        # people a whole-frame search looks for
+WHOLE_FRAME_EVERY = 4    # after this many frames lost, the whole frame is searched every this many
 VISIBLE = 0.5            # a landmark counts towards the body's box when its visibility is above this
 
 
@@ -48,6 +52,7 @@ def parse(argv):
     p.add_argument("--every", type=int, default=1)
     p.add_argument("--start", type=int, default=0)
     p.add_argument("--end", type=int, default=None)
+    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--info", action="store_true")
     p.add_argument("--still", type=int, default=None)
     a = p.parse_args(argv)
@@ -55,6 +60,8 @@ def parse(argv):
         p.error(f"--person must be auto or a whole number, got {a.person!r}")
     if a.every < 1 or a.start < 0 or (a.end is not None and a.end <= a.start):
         p.error("--every must be >= 1, --start >= 0 and --end > --start")
+    if a.threads < 1:
+        p.error("--threads must be >= 1")
     if a.still is not None and a.still < 0:
         p.error("--still must be >= 0")
     return a
@@ -84,13 +91,33 @@ def open_video(path: str):
     return capture, frame, info
 
 
+def pose_solution(threads: int, **options):
+    """MediaPipe's legacy Pose with its two networks (person detection, landmarks) on `threads`
+    threads each. MediaPipe gives XNNPACK one thread on desktop Linux and has no option for more,
+    so the subclass sets the inference nodes' thread count in the expanded graph it is built from.
+    Two threads on two idle cores ran the landmark network 1.6 to 1.9x faster here; more threads
+    than free cores make XNNPACK's spinning workers wait on each other (3 on 2 cores ran at a
+    twentieth of the speed)."""
+    from mediapipe.calculators.tensor import inference_calculator_pb2
+    from mediapipe.python.solutions import pose
+
+    class ThreadedPose(pose.Pose):
+        def _modify_calculator_options(self, config, params):
+            super()._modify_calculator_options(config, params)
+            for node in config.node:
+                if node.calculator.startswith("InferenceCalculator"):
+                    ext = node.options.Extensions[inference_calculator_pb2.InferenceCalculatorOptions.ext]
+                    ext.delegate.xnnpack.num_threads = threads
+
+    return ThreadedPose(**options)
+
+
 class Detector:
     """MediaPipe Pose on a region of a frame: landmarks in the frame's pixels, or None."""
 
-    def __init__(self, tracking: bool):
-        from mediapipe.python.solutions import pose
-        self.pose = pose.Pose(static_image_mode=not tracking, model_complexity=1, smooth_landmarks=tracking,
-                              min_detection_confidence=0.5, min_tracking_confidence=0.5)
+    def __init__(self, tracking: bool, threads: int = 1):
+        self.pose = pose_solution(threads, static_image_mode=not tracking, model_complexity=1,
+                                  smooth_landmarks=tracking, min_detection_confidence=0.5, min_tracking_confidence=0.5)
 
     def run(self, bgr, box=None, longest: int = 0):
         """Landmarks of the person in bgr[box] (the whole frame when box is None), the region
@@ -150,9 +177,10 @@ def crop_box(centre, size, width, height):
 class Follower:
     """One person through the frames (the module's text)."""
 
-    def __init__(self, person, width, height):
-        self.person, self.width, self.height = person, width, height
-        self.finder, self.tracker = Detector(tracking=False), Detector(tracking=True)
+    def __init__(self, person, width, height, threads: int = 1):
+        self.person, self.width, self.height, self.threads = person, width, height, threads
+        self.finder = Detector(False, threads)
+        self.tracker = None   # made on first use, and made anew when it holds on to someone else
         self.last = None      # (cx, cy, size) where the person was last seen
         self.velocity = (0.0, 0.0)  # pixels per frame, smoothed
         self.crop = None      # the tracker's crop
@@ -175,10 +203,21 @@ class Follower:
         return cx + n * self.velocity[0], cy + n * self.velocity[1]
 
     def _search(self, bgr):
-        """The candidate nearest to where the person is expected, within one body height, a reach
-        that grows by a height for every LOST_REACH_FRAMES frames lost."""
+        """The person found again: first in a crop around where they are expected (one run, and
+        they look larger there than in the whole frame), then among the whole frame's candidates
+        the one nearest to where they are expected, within one body height, a reach that grows by
+        a height for every LOST_REACH_FRAMES frames lost. While the person stays lost the whole
+        frame is searched on fewer frames (WHOLE_FRAME_EVERY), as a search costs up to
+        SEARCH_PEOPLE runs."""
         ex, ey = self._expected()
         reach = self.last[2] * (1.0 + self.lost / LOST_REACH_FRAMES)
+        near = crop_box((ex, ey), reach, self.width, self.height)
+        landmarks = self.finder.run(bgr, near, CROP_PIXELS)
+        b = body(landmarks) if landmarks is not None else None
+        if b is not None and math.hypot(b[0] - ex, b[1] - ey) <= reach:
+            return landmarks, b
+        if self.lost >= WHOLE_FRAME_EVERY and self.lost % WHOLE_FRAME_EVERY:
+            return None
         best = None
         for landmarks, b in find_people(self.finder, bgr, SEARCH_PEOPLE):
             d = math.hypot(b[0] - ex, b[1] - ey)
@@ -190,16 +229,18 @@ class Follower:
         """This frame's 33 x 3 landmarks of the person, or None."""
         found = None
         if self.crop is not None:
+            self.tracker = self.tracker or Detector(True, self.threads)
             landmarks = self.tracker.run(bgr, self.crop, CROP_PIXELS)
             b = body(landmarks) if landmarks is not None else None
             ex, ey = self._expected()
             if b is not None and math.hypot(b[0] - ex, b[1] - ey) < self.last[2]:
                 found = (landmarks, b)
+            elif b is not None:  # it follows someone else: the next one starts afresh
+                self.tracker.close()
+                self.tracker = None
         if found is None and (self.last is None or self.lost + 1 >= LOST_BEFORE_SEARCH):
             found = self._start(bgr) if self.last is None else self._search(bgr)
-            if found is not None:  # a fresh start for the tracker, in a crop around the person
-                self.tracker.close()
-                self.tracker = Detector(tracking=True)
+            if found is not None:  # the tracker goes on in a crop around the person
                 self.crop = None
         if found is None:
             self.lost += 1
@@ -224,7 +265,26 @@ class Follower:
 
     def close(self):
         self.finder.close()
-        self.tracker.close()
+        if self.tracker is not None:
+            self.tracker.close()
+
+
+def read_ahead(capture, first, depth: int = 4):
+    """The video's frames from `first` on, decoded a few frames ahead by a thread of their own
+    while the networks run (OpenCV lets go of the GIL as it decodes, MediaPipe as it waits)."""
+    ahead = queue.Queue(maxsize=depth)
+
+    def decode():
+        frame = first
+        while frame is not None:
+            ahead.put(frame)
+            ok, frame = capture.read()
+            frame = frame if ok else None
+        ahead.put(None)
+
+    threading.Thread(target=decode, daemon=True).start()  # left behind if the loop stops early
+    while (frame := ahead.get()) is not None:
+        yield frame
 
 
 def frame_record(landmarks):
@@ -261,20 +321,19 @@ def main(argv=None) -> int:
         return write_still(capture, frame, a.still, a.video, a.out)
     total = info["frames"]  # the container's count: often an estimate, so only for progress
     end = a.end
-    follower = Follower(a.person, info["width"], info["height"])
+    follower = Follower(a.person, info["width"], info["height"], a.threads)
     frames, indices, index = [], [], 0
     stop = end if end is not None else (total if total > 0 else None)
     wanted = len(range(a.start, stop, a.every)) if stop is not None else None
     looping = time.perf_counter()
-    while frame is not None and (end is None or index < end):
+    for frame in read_ahead(capture, frame):
+        if end is not None and index >= end:
+            break
         if index >= a.start and (index - a.start) % a.every == 0:
             frames.append(frame_record(follower.step(frame)))
             indices.append(index)
             print(json.dumps({"frame": len(frames), "frames": wanted}), flush=True)
         index += 1
-        ok, frame = capture.read()
-        if not ok:
-            frame = None
     looped = time.perf_counter() - looping
     follower.close()
     if not indices:
@@ -285,7 +344,7 @@ def main(argv=None) -> int:
     record = {"format": "grammar-detect", "version": FORMAT_VERSION, "layout": "mediapipe", "units": "pixels",
               "video": os.path.abspath(a.video), "image_size": [info["width"], info["height"]],
               "fps": info["fps"] / a.every, "video_fps": info["fps"], "rotation": info["rotation"],
-              "person": a.person, "every": a.every, "frame_indices": indices, "frames": frames,
+              "person": a.person, "every": a.every, "threads": a.threads, "frame_indices": indices, "frames": frames,
               # seconds: before the first frame (imports, the video opened, the models loaded), and
               # the frames' loop (decoding, detection, the searches)
               "seconds": {"start": round(looping - started, 3), "frames": round(looped, 3)}}

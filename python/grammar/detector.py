@@ -142,8 +142,18 @@ def _run_quick(video, out: str, *mode: str) -> None:
     _raise_for(r.returncode, r.stderr.splitlines(), video)
 
 
+def default_threads() -> int:
+    """The detector's threads when none are asked for: OMP_NUM_THREADS where it is set (the fits'
+    knob too, which grammar batch and the test suite set to 1 per process), else the cores this
+    process may use, at most 4 (measured here on 2 only: bench/detect_speed.py)."""
+    value = os.environ.get("OMP_NUM_THREADS", "")
+    if value.isdigit() and int(value) > 0:
+        return int(value)
+    return max(1, min(4, len(os.sched_getaffinity(0))))
+
+
 def detect(video, out: str | None = None, person="auto", every: int = 1, start: int = 0, end: int | None = None,
-           progress: Callable[[dict], object] | None = None, cancel=None) -> Keypoints2D:
+           progress: Callable[[dict], object] | None = None, cancel=None, threads: int | None = None) -> Keypoints2D:
     """MediaPipe's 33 landmarks for the frames [start, end) of `video`, every `every`-th, of one
     person ("auto": the largest first seen; K: the K-th from the left where K + 1 are seen), as a Keypoints2D (format "mediapipe",
     fps the video's / every, image_size the upright frame's, path the video). out: where the JSON
@@ -151,7 +161,8 @@ def detect(video, out: str | None = None, person="auto", every: int = 1, start: 
     each frame (frames None when the video does not say); cancel (anything with is_set()) stops
     it: DetectionCancelled, and `out` is left as it was. A video that cannot be read:
     KeypointFormatError naming the file; no person in any frame: KeypointFormatError too; start
-    past the video's end: ValueError."""
+    past the video's end: ValueError. threads: the networks' threads (default: default_threads());
+    more than the cores left free slows it down many times over."""
     video = os.fspath(video)
     person = _check_person(person)
     for name, value, low in (("every", every, 1), ("start", start, 0)):
@@ -159,6 +170,9 @@ def detect(video, out: str | None = None, person="auto", every: int = 1, start: 
             raise ValueError(f"{name} must be a whole number, {low} or more, got {value!r}")
     if end is not None and (isinstance(end, bool) or not isinstance(end, int) or end <= start):
         raise ValueError(f"end must be a whole number above start ({start}), got {end!r}")
+    threads = default_threads() if threads is None else threads
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a whole number, 1 or more, got {threads!r}")
     if not os.path.isfile(video):
         raise KeypointFormatError(f"{video}: no such video file")
     python = detector_python()
@@ -169,7 +183,7 @@ def detect(video, out: str | None = None, person="auto", every: int = 1, start: 
     fd, part = tempfile.mkstemp(suffix=".json.part", prefix="grammar_detect_", dir=folder)
     os.close(fd)
     try:
-        _run_worker(python, video, part, person, every, start, end, progress, cancel)
+        _run_worker(python, video, part, person, every, start, end, threads, progress, cancel)
         kp = read_keypoints(part, "mediapipe")
         kp.path = video
         if out is not None:
@@ -188,8 +202,9 @@ def _check_person(person):
     return str(person)
 
 
-def _run_worker(python, video, out, person, every, start, end, progress, cancel):
-    args = [python, WORKER, video, out, "--person", person, "--every", str(every), "--start", str(start)]
+def _run_worker(python, video, out, person, every, start, end, threads, progress, cancel):
+    args = [python, WORKER, video, out, "--person", person, "--every", str(every), "--start", str(start),
+            "--threads", str(threads)]
     if end is not None:
         args += ["--end", str(end)]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_child_env(python))

@@ -1,5 +1,5 @@
 """grammar detect on real video (scripts/fetch_videos.sh's sports2d demo), offline: the output
-format, following one person, a phone-style rotation flag, a video without anyone, a corrupt file
+format, following one person, its thread count, a phone-style rotation flag, a video without anyone, a corrupt file
 and cancel. The detector's environment comes from scripts/install_detector.sh; without it these
 tests skip, except in CI, where they fail."""
 from __future__ import annotations
@@ -106,6 +106,17 @@ def test_demo_follows_the_man_through_his_jump(detector, tmp_path):
     # The file reads back as any MediaPipe JSON would.
     again = grammar.read_keypoints(out, "mediapipe")
     np.testing.assert_array_equal(again.confidence, kp.confidence)
+
+
+def test_threads_change_the_speed_not_the_keypoints(detector, tmp_path):
+    # XNNPACK splits each layer's outputs among the threads; every output is summed as before.
+    one, two = (grammar.detect(DEMO, end=40, threads=t, out=str(tmp_path / f"{t}.json")) for t in (1, 2))
+    assert json.loads((tmp_path / "2.json").read_text())["threads"] == 2
+    assert (one.confidence > 0).any(axis=1).sum() > 30  # frames with the person
+    np.testing.assert_array_equal(one.confidence > 0, two.confidence > 0)
+    np.testing.assert_allclose(one.points, two.points, atol=0.5)  # pixels; identical here
+    with pytest.raises(ValueError, match="threads"):
+        grammar.detect(DEMO, threads=0)
 
 
 def test_person_one_is_the_woman_walking_by(detector):
