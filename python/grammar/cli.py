@@ -325,7 +325,7 @@ def parser() -> argparse.ArgumentParser:
     dt.add_argument("--start", type=int, default=0, help="first frame")
     dt.add_argument("--end", type=int, default=None, help="frame to stop before (default: the end)")
     dt.add_argument("--threads", type=int, default=None,
-                    help="the networks' threads (default: OMP_NUM_THREADS, else the cores, at most 4)")
+                    help="the networks' threads (default: OMP_NUM_THREADS, else the cores, at most 2)")
     dt.add_argument("--quiet", action="store_true", help="no progress on stderr")
     dt.set_defaults(func=_cmd_detect)
     b = sub.add_parser("batch", help="many takes at once on Dask").add_subparsers(dest="batch_command", required=True)

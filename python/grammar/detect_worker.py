@@ -41,6 +41,7 @@ SEARCH_PIXELS = 0        # a whole-frame search sees the whole frame (shrinking 
 LOST_REACH_FRAMES = 30   # the search's reach grows by a body height every this many frames lost
 SEARCH_PEOPLE = 3        # people a whole-frame search looks for
 WHOLE_FRAME_EVERY = 4    # after this many frames lost, the whole frame is searched every this many
+NEAR_PEOPLE = 2          # people a search of the crop around where the person is expected looks for
 VISIBLE = 0.5            # a landmark counts towards the body's box when its visibility is above this
 
 
@@ -101,15 +102,22 @@ def pose_solution(threads: int, **options):
     from mediapipe.calculators.tensor import inference_calculator_pb2
     from mediapipe.python.solutions import pose
 
+    set_on = []
+
     class ThreadedPose(pose.Pose):
         def _modify_calculator_options(self, config, params):
             super()._modify_calculator_options(config, params)
             for node in config.node:
-                if node.calculator.startswith("InferenceCalculator"):
+                if node.calculator.startswith("InferenceCalculator") and not node.node_options:
                     ext = node.options.Extensions[inference_calculator_pb2.InferenceCalculatorOptions.ext]
                     ext.delegate.xnnpack.num_threads = threads
+                    set_on.append(node.name)
 
-    return ThreadedPose(**options)
+    solution = ThreadedPose(**options)
+    if len(set_on) != 2:  # another mediapipe than requirements-detect.txt's: say so, do not run slowly
+        fail(1, f"mediapipe's Pose graph has {len(set_on)} inference nodes to set threads on, not 2 "
+                f"(install requirements-detect.txt's mediapipe)")
+    return solution
 
 
 class Detector:
@@ -152,26 +160,40 @@ def body(landmarks):
     return (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), max(hi[0] - lo[0], hi[1] - lo[1], 1.0))
 
 
-def find_people(finder: Detector, bgr, count: int) -> list:
-    """Up to `count` people, each found with those before it painted out, largest first."""
-    image = bgr.copy()
+def find_people(finder: Detector, bgr, count: int, box=None, longest: int = SEARCH_PIXELS) -> list:
+    """Up to `count` people in bgr[box] (the whole frame when box is None), each found with those
+    before it painted out, largest first; landmarks and boxes in the frame's pixels."""
+    x0, y0 = (0, 0) if box is None else box[:2]
+    image = (bgr if box is None else bgr[box[1]:box[3], box[0]:box[2]]).copy()
     found = []
     for _ in range(count):
-        landmarks = finder.run(image, longest=SEARCH_PIXELS)
+        landmarks = finder.run(image, longest=longest)
         b = body(landmarks) if landmarks is not None else None
         if b is None:
             break
-        found.append((landmarks, b))
         cx, cy, size = b
-        x0, y0 = int(max(0, cx - 0.6 * size)), int(max(0, cy - 0.6 * size))
-        image[y0:int(cy + 0.6 * size), x0:int(cx + 0.6 * size)] = 127
+        image[int(max(0, cy - 0.6 * size)):int(cy + 0.6 * size), int(max(0, cx - 0.6 * size)):int(cx + 0.6 * size)] = 127
+        found.append((landmarks + [x0, y0, 0.0], (cx + x0, cy + y0, size)))
     return sorted(found, key=lambda f: -f[1][2])
 
 
+def nearest(people, x, y, reach):
+    """The (landmarks, box) of `people` nearest to (x, y) within `reach` pixels, or None."""
+    best = None
+    for landmarks, b in people:
+        d = math.hypot(b[0] - x, b[1] - y)
+        if d <= reach and (best is None or d < best[0]):
+            best = (d, landmarks, b)
+    return None if best is None else best[1:]
+
+
 def crop_box(centre, size, width, height):
-    side = 2.0 * size
-    x0, y0 = int(max(0, centre[0] - side / 2)), int(max(0, centre[1] - side / 2))
-    return (x0, y0, int(min(width, centre[0] + side / 2)), int(min(height, centre[1] + side / 2)))
+    """The square of side 2 x size around centre, cut to the frame; its centre is first moved into
+    the frame, so that the box is never empty (a prediction can run past the edge)."""
+    cx, cy = min(max(centre[0], 0.0), width - 1.0), min(max(centre[1], 0.0), height - 1.0)
+    half = max(1.0, size)
+    x0, y0 = int(max(0, cx - half)), int(max(0, cy - half))
+    return (x0, y0, max(x0 + 1, int(min(width, cx + half))), max(y0 + 1, int(min(height, cy + half))))
 
 
 class Follower:
@@ -203,27 +225,19 @@ class Follower:
         return cx + n * self.velocity[0], cy + n * self.velocity[1]
 
     def _search(self, bgr):
-        """The person found again: first in a crop around where they are expected (one run, and
-        they look larger there than in the whole frame), then among the whole frame's candidates
-        the one nearest to where they are expected, within one body height, a reach that grows by
-        a height for every LOST_REACH_FRAMES frames lost. While the person stays lost the whole
-        frame is searched on fewer frames (WHOLE_FRAME_EVERY), as a search costs up to
-        SEARCH_PEOPLE runs."""
+        """The person found again: the candidate nearest to where they are expected (the last
+        place moved on at the last speed), within one body height, a reach that grows by a height
+        for every LOST_REACH_FRAMES frames lost. First among up to NEAR_PEOPLE in a crop around
+        there (they look larger there than in the whole frame, and a run that finds nobody is
+        cheap), then among the whole frame's SEARCH_PEOPLE, which while the person stays lost is
+        searched only every WHOLE_FRAME_EVERY frames."""
         ex, ey = self._expected()
         reach = self.last[2] * (1.0 + self.lost / LOST_REACH_FRAMES)
         near = crop_box((ex, ey), reach, self.width, self.height)
-        landmarks = self.finder.run(bgr, near, CROP_PIXELS)
-        b = body(landmarks) if landmarks is not None else None
-        if b is not None and math.hypot(b[0] - ex, b[1] - ey) <= reach:
-            return landmarks, b
-        if self.lost >= WHOLE_FRAME_EVERY and self.lost % WHOLE_FRAME_EVERY:
-            return None
-        best = None
-        for landmarks, b in find_people(self.finder, bgr, SEARCH_PEOPLE):
-            d = math.hypot(b[0] - ex, b[1] - ey)
-            if d <= reach and (best is None or d < best[0]):
-                best = (d, landmarks, b)
-        return None if best is None else best[1:]
+        found = nearest(find_people(self.finder, bgr, NEAR_PEOPLE, near, CROP_PIXELS), ex, ey, reach)
+        if found is not None or (self.lost >= WHOLE_FRAME_EVERY and self.lost % WHOLE_FRAME_EVERY):
+            return found
+        return nearest(find_people(self.finder, bgr, SEARCH_PEOPLE), ex, ey, reach)
 
     def step(self, bgr):
         """This frame's 33 x 3 landmarks of the person, or None."""
@@ -235,9 +249,9 @@ class Follower:
             ex, ey = self._expected()
             if b is not None and math.hypot(b[0] - ex, b[1] - ey) < self.last[2]:
                 found = (landmarks, b)
-            elif b is not None:  # it follows someone else: the next one starts afresh
+            elif b is not None:  # it follows someone else: the next one starts afresh, where found
                 self.tracker.close()
-                self.tracker = None
+                self.tracker, self.crop = None, None
         if found is None and (self.last is None or self.lost + 1 >= LOST_BEFORE_SEARCH):
             found = self._start(bgr) if self.last is None else self._search(bgr)
             if found is not None:  # the tracker goes on in a crop around the person
@@ -272,19 +286,25 @@ class Follower:
 def read_ahead(capture, first, depth: int = 4):
     """The video's frames from `first` on, decoded a few frames ahead by a thread of their own
     while the networks run (OpenCV lets go of the GIL as it decodes, MediaPipe as it waits)."""
-    ahead = queue.Queue(maxsize=depth)
+    ahead, failed = queue.Queue(maxsize=depth), []
 
     def decode():
         frame = first
-        while frame is not None:
-            ahead.put(frame)
-            ok, frame = capture.read()
-            frame = frame if ok else None
-        ahead.put(None)
+        try:
+            while frame is not None:
+                ahead.put(frame)
+                ok, frame = capture.read()
+                frame = frame if ok else None
+        except Exception as e:  # noqa: BLE001 (handed to the main thread)
+            failed.append(e)
+        finally:
+            ahead.put(None)
 
     threading.Thread(target=decode, daemon=True).start()  # left behind if the loop stops early
     while (frame := ahead.get()) is not None:
         yield frame
+    if failed:
+        raise failed[0]
 
 
 def frame_record(landmarks):

@@ -145,11 +145,12 @@ def _run_quick(video, out: str, *mode: str) -> None:
 def default_threads() -> int:
     """The detector's threads when none are asked for: OMP_NUM_THREADS where it is set (the fits'
     knob too, which grammar batch and the test suite set to 1 per process), else the cores this
-    process may use, at most 4 (measured here on 2 only: bench/detect_speed.py)."""
+    process may use, at most 2: the count measured (bench/detect_speed.py, on 2 cores), and more
+    threads than free cores slow it down many times over."""
     value = os.environ.get("OMP_NUM_THREADS", "")
     if value.isdigit() and int(value) > 0:
         return int(value)
-    return max(1, min(4, len(os.sched_getaffinity(0))))
+    return max(1, min(2, len(os.sched_getaffinity(0))))
 
 
 def detect(video, out: str | None = None, person="auto", every: int = 1, start: int = 0, end: int | None = None,

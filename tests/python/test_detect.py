@@ -119,6 +119,16 @@ def test_threads_change_the_speed_not_the_keypoints(detector, tmp_path):
         grammar.detect(DEMO, threads=0)
 
 
+def test_crops_stay_inside_the_frame_when_the_prediction_runs_past_it():
+    # A lost runner's expected place moves on at the last speed, past the frame's edges.
+    from grammar import detect_worker
+    for centre in [(5000, 300), (-5000, 300), (600, 9000), (600, -9000), (-1e6, 1e6), (640, 360)]:
+        x0, y0, x1, y1 = detect_worker.crop_box(centre, 200, 1280, 720)
+        assert 0 <= x0 < x1 <= 1280 and 0 <= y0 < y1 <= 720, centre
+        assert x1 - x0 >= 200 and y1 - y0 >= 200, centre  # a body height each way, where the frame allows
+    assert detect_worker.crop_box((640, 360), 0.0, 1280, 720)[2:] > (0, 0)
+
+
 def test_person_one_is_the_woman_walking_by(detector):
     # --person 1: the second from the left where two people are first seen (the man on the box is
     # the first); she walks right to left along the grass until she leaves the picture.

@@ -71,8 +71,10 @@ def import_graph(package_dir: pathlib.Path, package: str) -> dict[str, set[str]]
 
 
 def dependency_order(graph: dict[str, set[str]]) -> list[str]:
-    """The modules, each after everything it imports; graphlib.CycleError names a cycle."""
-    return list(graphlib.TopologicalSorter(graph).static_order())
+    """The modules, each after everything it imports; graphlib.CycleError names a cycle. The same
+    order in every process (pytest-xdist's workers must collect the same tests): sorted input,
+    as set order changes with each interpreter's string hashing."""
+    return list(graphlib.TopologicalSorter({m: sorted(d) for m, d in sorted(graph.items())}).static_order())
 
 
 GRAPH = import_graph(PACKAGE_DIR, "grammar")
