@@ -114,7 +114,9 @@ def test_threads_change_the_speed_not_the_keypoints(detector, tmp_path):
     assert json.loads((tmp_path / "2.json").read_text())["threads"] == 2
     assert (one.confidence > 0).any(axis=1).sum() > 30  # frames with the person
     np.testing.assert_array_equal(one.confidence > 0, two.confidence > 0)
-    np.testing.assert_allclose(one.points, two.points, atol=0.5)  # pixels; identical here
+    # Identical here (the JSON rounds to 0.01 px); half a pixel leaves room for another CPU's
+    # XNNPACK kernels, and is far below a joint's size in these 1768 x 994 frames.
+    np.testing.assert_allclose(one.points, two.points, atol=0.5)
     with pytest.raises(ValueError, match="threads"):
         grammar.detect(DEMO, threads=0)
 
@@ -126,7 +128,8 @@ def test_crops_stay_inside_the_frame_when_the_prediction_runs_past_it():
         x0, y0, x1, y1 = detect_worker.crop_box(centre, 200, 1280, 720)
         assert 0 <= x0 < x1 <= 1280 and 0 <= y0 < y1 <= 720, centre
         assert x1 - x0 >= 200 and y1 - y0 >= 200, centre  # a body height each way, where the frame allows
-    assert detect_worker.crop_box((640, 360), 0.0, 1280, 720)[2:] > (0, 0)
+    x0, y0, x1, y1 = detect_worker.crop_box((640, 360), 0.0, 1280, 720)  # a body of no size
+    assert x1 > x0 and y1 > y0
 
 
 def test_person_one_is_the_woman_walking_by(detector):
