@@ -6,7 +6,7 @@
 # compiled once into grammar_common and shared by both; they are built with GRAMMAR_SCALAR_FREE,
 # which makes nn.h refuse to be included, so a source that starts to need it must move to
 # GRAMMAR_SCALAR_SOURCES.
-set(GRAMMAR_SCALAR_SOURCES fit.cpp fit2d.cpp model.cpp nn.cpp rollout_check.cpp rollout_objective.cpp train.cpp)
+set(GRAMMAR_SCALAR_SOURCES fit.cpp fit2d.cpp lifter.cpp model.cpp nn.cpp rollout_check.cpp rollout_objective.cpp train.cpp)
 list(TRANSFORM GRAMMAR_SCALAR_SOURCES PREPEND ${CMAKE_CURRENT_SOURCE_DIR}/src/)
 file(GLOB GRAMMAR_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 set(GRAMMAR_COMMON_SOURCES ${GRAMMAR_SOURCES})

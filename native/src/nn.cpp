@@ -1,5 +1,6 @@
 #include "grammar/nn.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "grammar/errors.h"
@@ -70,6 +71,45 @@ void Dense::input_gradient(const Matrix& dy, Matrix* dx) const {
 void Dense::backward(const Matrix& x, const Matrix& dy, Matrix* dx) {
   accumulate_gradients(x, dy);
   if (dx) input_gradient(dy, dx);
+}
+
+// ---- TemporalConv ----
+
+TemporalConv::TemporalConv(int inputs, int outputs, int dilation, const std::string& name)
+    : dense(3 * inputs, outputs, name), dilation_(dilation) {
+  if (dilation <= 0)
+    throw InvalidArgument("temporal convolution " + name + ": expected a positive dilation, got " +
+                          std::to_string(dilation));
+}
+
+Eigen::Index TemporalConv::tap(Eigen::Index c, int k, int frames, int dilation) {
+  const Eigen::Index start = c / frames * frames, t = c - start;
+  const Eigen::Index s = std::clamp<Eigen::Index>(t + (k - 1) * dilation, 0, frames - 1);
+  return start + s;
+}
+
+Matrix TemporalConv::forward(const Matrix& x, int frames, Cache* cache) const {
+  const Eigen::Index n = x.rows(), columns = x.cols();
+  GRAMMAR_ASSERT(3 * n == dense.inputs() && frames > 0 && columns % frames == 0);
+  Matrix gathered(3 * n, columns);
+#pragma omp parallel for schedule(static) if (columns >= 1024)
+  for (Eigen::Index c = 0; c < columns; ++c)
+    for (int k = 0; k < 3; ++k) gathered.block(k * n, c, n, 1) = x.col(tap(c, k, frames, dilation_));
+  Matrix y = dense.forward(gathered);
+  if (cache) cache->gathered = std::move(gathered);
+  return y;
+}
+
+void TemporalConv::backward(const Cache& cache, const Matrix& dy, int frames, Matrix* dx) {
+  dense.accumulate_gradients(cache.gathered, dy);
+  if (!dx) return;
+  Matrix dgathered;
+  dense.input_gradient(dy, &dgathered);
+  const Eigen::Index n = dgathered.rows() / 3, columns = dgathered.cols();
+  dx->setZero(n, columns);
+  // Serial: taps of different columns land on the same column at a clip's ends.
+  for (Eigen::Index c = 0; c < columns; ++c)
+    for (int k = 0; k < 3; ++k) dx->col(tap(c, k, frames, dilation_)) += dgathered.block(k * n, c, n, 1);
 }
 
 // ---- LayerNorm ----

@@ -92,6 +92,25 @@ TEST(Mlp, GradientsMatchFiniteDifferencesWithSkipInput) {
   expect_gradient(&s, ds, loss, "mlp skip input");
 }
 
+// Two sequences of 4 frames with dilation 2: columns near both ends read repeated edge frames,
+// so the backward pass's scatter-add of several taps onto one column is exercised.
+TEST(TemporalConv, GradientsMatchFiniteDifferences) {
+  std::mt19937 rng(6);
+  TemporalConv conv(3, 4, 2, "c");
+  conv.init(rng);
+  conv.dense.bias.value = random_matrix(4, 1, rng);
+  Matrix x = random_matrix(3, 8, rng);
+  const Matrix w = random_matrix(4, 8, rng);
+  TemporalConv::Cache cache;
+  conv.forward(x, 4, &cache);
+  Matrix dx;
+  conv.backward(cache, w, 4, &dx);
+  auto loss = [&] { return weighted_sum(conv.forward(x, 4, nullptr), w); };
+  expect_gradient(&conv.dense.weight.value, conv.dense.weight.grad, loss, "temporal conv weight");
+  expect_gradient(&conv.dense.bias.value, conv.dense.bias.grad, loss, "temporal conv bias");
+  expect_gradient(&x, dx, loss, "temporal conv input");
+}
+
 // The checker itself: a gradient with one entry off by 1% of its scale must fail it.
 TEST(GradientCheck, CatchesAWrongEntry) {
   std::mt19937 rng(5);

@@ -79,6 +79,33 @@ class Dense {
   Parameter weight, bias;
 };
 
+// A convolution over time of kernel 3 and dilation d: a Dense layer over each column's
+// concatenated inputs [x(t - d); x(t); x(t + d)]. A batch holds sequences of `frames` columns each,
+// one after another; beyond a sequence's ends its first and last columns repeat (edge padding), so
+// a clip's ends see no made-up zeros.
+class TemporalConv {
+ public:
+  TemporalConv() = default;
+  TemporalConv(int inputs, int outputs, int dilation, const std::string& name);
+  void init(std::mt19937& rng, Scalar gain = 1) { dense.init(rng, gain); }
+  struct Cache {
+    Matrix gathered;  // 3 inputs x columns: the Dense layer's input
+  };
+  // x: inputs x (frames * sequences). cache may be null for inference.
+  Matrix forward(const Matrix& x, int frames, Cache* cache) const;
+  // Accumulates the parameters' gradients; writes dL/dx when dx is not null.
+  void backward(const Cache& cache, const Matrix& dy, int frames, Matrix* dx);
+  int dilation() const { return dilation_; }
+  ParameterList parameters() { return dense.parameters(); }
+
+  Dense dense;
+
+ private:
+  // The column that tap k (0, 1, 2: t - d, t, t + d) of column c reads.
+  static Eigen::Index tap(Eigen::Index c, int k, int frames, int dilation);
+  int dilation_ = 1;
+};
+
 // Per-sample normalisation over the features (GroupNorm with one group), then gain and bias.
 class LayerNorm {
  public:
