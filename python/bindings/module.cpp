@@ -17,6 +17,7 @@ void wrap_augment(py::module_& m);
 void wrap_fit(py::module_& m);
 void wrap_init2d(py::module_& m);
 void wrap_fit2d(py::module_& m);
+void wrap_lifter(py::module_& m);
 
 PYBIND11_MODULE(_native, m) {
   m.doc() = "Native core of GraMMaR for Blender (see the grammar package for documentation).";
@@ -34,4 +35,5 @@ PYBIND11_MODULE(_native, m) {
   wrap_fit(m);
   wrap_init2d(m);
   wrap_fit2d(m);
+  wrap_lifter(m);
 }

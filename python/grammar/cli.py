@@ -54,6 +54,18 @@ def _cmd_data_convert(args) -> int:
     return 0
 
 
+def _cmd_train_lifter(args) -> int:
+    from . import lifter
+    _native.set_num_threads(args.threads or 1)
+    if not os.path.exists(args.data):
+        raise ValueError(f"{args.data}: no such data set; run `grammar data build` first")
+    s = lifter.train_lifter(args.data, args.out, epochs=args.epochs, seed=args.seed, resume=args.resume,
+                            max_clips=args.max_clips, command="grammar " + shlex.join(args.argv))
+    print(f"{args.out}: {s['epochs']} epochs in {s['elapsed'] / 60:.1f} min, best validation loss "
+          f"{s['best_validation']:.3f}")
+    return 0
+
+
 def _cmd_train(args) -> int:
     from . import train
     if args.threads:
@@ -274,6 +286,17 @@ def parser() -> argparse.ArgumentParser:
                    help="the recipe's parts, comma-separated: mirror, skeleton (body proportions and rig), speed, "
                         "noise (conditioning noise), cmu (CMU clips weighted up); 'all' (default) or 'none'")
     t.set_defaults(func=_cmd_train)
+    tl = sub.add_parser("train-lifter", help="train the 2D-to-3D lifter on the data set's training split, seen "
+                                            "by random cameras as detectors see it")
+    tl.add_argument("--data", default="build/data/motion_v1.grmd", help="data set file (grammar data build)")
+    tl.add_argument("--out", required=True, help="weight file to write (.grmw); .ckpt and .csv next to it")
+    tl.add_argument("--epochs", type=int, default=30)
+    tl.add_argument("--seed", type=int, default=1)
+    tl.add_argument("--resume", action="store_true", help="continue from OUT's checkpoint if there is one")
+    tl.add_argument("--threads", type=int, default=1, help="threads of the network (default 1; one more draws "
+                                                           "the next epoch's data)")
+    tl.add_argument("--max-clips", type=int, default=None, help="use only the first N clips of each split")
+    tl.set_defaults(func=_cmd_train_lifter)
     s = sub.add_parser("sample", help="generate motion by sampling a model's conditional priors")
     s.add_argument("model", help="weight file (.grmw)")
     s.add_argument("--out", required=True, help=".npz to write")

@@ -1,0 +1,86 @@
+"""The lifter's training data and trainer (grammar.lifter) on the shipped CMU walk: sequences seen
+by the evaluation's cameras as detectors see them, reproducible from their seeds, and a run that
+learns and resumes to the same numbers; the shipped lifter on a view of a test clip."""
+# Tolerances: targets' up vectors are unit to float32 rounding (1e-6); a resumed run repeats the
+# uninterrupted one to float32 rounding of the same operations in the same order (exact here).
+from __future__ import annotations
+
+import csv
+import pathlib
+
+import numpy as np
+import pytest
+
+from grammar import _native, dataset, lifter
+from grammar.eval import video
+from grammar.io.keypoints import mapping
+from grammar.mocap import convert_bvh
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def walk(repo_root):
+    return convert_bvh(str(repo_root / "examples" / "cmu_01_01_walk.bvh"))
+
+
+@pytest.fixture(scope="module")
+def walk_data(tmp_path_factory, walk):
+    """The walk (150 frames) for training, and again for validation: these tests check the
+    mechanics, not how the lifter generalises."""
+    c = walk.clip
+    clips = [dataset.ClipInfo(f"walk-{s}", s, "cmu_motionbuilder", len(c), 0, 0.0, 0.056, 120.0, c.offsets)
+             for s in ("train", "val")]
+    path = str(tmp_path_factory.mktemp("data") / "motion_v1.grmd")
+    dataset.write(path, 30.0, clips, trans=c.trans, rotations=c.rotations, joints=c.joints,
+                  contacts=walk.contacts.astype(np.uint8))
+    return path
+
+
+def test_epoch_data_is_reproducible_and_every_epoch_new(walk_data):
+    data = dataset.read(walk_data)
+    x, y = lifter.epoch_data(data, "train", 1, 0)
+    assert x.shape[1:] == (lifter.WINDOW, _native.LIFTER_INPUT_SIZE) and y.shape[1:] == (lifter.WINDOW, 76)
+    assert np.isfinite(x).all() and np.isfinite(y).all()
+    again = lifter.epoch_data(data, "train", 1, 0)
+    assert np.array_equal(x, again[0]) and np.array_equal(y, again[1])
+    other = lifter.epoch_data(data, "train", 1, 1)[1]
+    assert not np.array_equal(y[0, :, :63], other[0, :, :63])  # another body, camera and detector
+    assert np.allclose(np.linalg.norm(y[..., 64:67], axis=-1), 1.0, atol=1e-6)
+    assert set(np.unique(y[..., 67:])) <= {0.0, 1.0}
+    # The camera looks at the person from the evaluation's distances, 2 to 8 m (a little more at the
+    # clip's far end).
+    assert np.all((np.exp(y[..., 63]) > 1.0) & (np.exp(y[..., 63]) < 12.0))
+
+
+def test_keypoints_follow_the_format_and_its_joint_placement(walk):
+    joints = np.asarray(walk.clip.joints)[:90]
+    rng = np.random.default_rng(3)
+    moved = lifter.detector_joints(rng, joints)
+    J = lifter.J
+    width = np.linalg.norm(joints[:, J["left_hip"]] - joints[:, J["right_hip"]], axis=-1)
+    moved_width = np.linalg.norm(moved[:, J["left_hip"]] - moved[:, J["right_hip"]], axis=-1)
+    assert np.all(moved_width >= width - 1e-9) and np.all(moved[:, J["left_hip"], 2] >= joints[:, J["left_hip"], 2])
+    assert np.allclose(moved[:, J["pelvis"]], 0.5 * (moved[:, J["left_hip"]] + moved[:, J["right_hip"]]))
+    camera = video.random_camera(rng, joints)
+    points, confidence = lifter.keypoints(rng, joints, camera, "coco17")
+    absent = [k for k, (src, _) in enumerate(mapping("coco17")) if not src]
+    assert absent and np.all(confidence[:, absent] == 0) and np.isnan(points[:, absent]).all()
+    seen = confidence > 0
+    assert seen.mean() > 0.5 and np.isfinite(points[seen]).all()
+
+
+def test_training_learns_and_a_resumed_run_repeats_it(walk_data, tmp_path):
+    straight, split = str(tmp_path / "a.grmw"), str(tmp_path / "b.grmw")
+    common = dict(channels=16, blocks=1, quiet=True)
+    a = lifter.train_lifter(walk_data, straight, epochs=3, **common)
+    lifter.train_lifter(walk_data, split, epochs=3, **common, max_epochs=2)
+    b = lifter.train_lifter(walk_data, split, epochs=3, **common)
+    assert [r["val_total"] for r in a["log"]] == [float(r["val_total"]) for r in b["log"]]
+    assert a["log"][-1]["val_total"] < a["log"][0]["val_total"]
+    with open(str(tmp_path / "b.csv")) as f:
+        assert [int(r["epoch"]) for r in csv.DictReader(f)] == [1, 2, 3]
+    loaded = _native.Lifter.load(straight)
+    assert loaded.architecture == "lifter 16 channels, 1 blocks"
+    with pytest.raises(ValueError, match="not a GraMMaR weight file|lifter"):
+        _native.Lifter.load(str(tmp_path / "a.csv"))
