@@ -43,16 +43,17 @@ Vec3 perpendicular(const Vec3& n) {
 
 }  // namespace
 
-Plane estimate_ground_2d(const MotionClip& clip) {
+Plane estimate_ground_2d(const MotionClip& clip, const LiftedTrack* lifted) {
   const int T = clip.num_frames();
   if (T < 1) throw InvalidArgument("ground estimate: the motion has no frames");
+  if (lifted) lifted->validate(T);
   const MotionClip s = smooth_motion(clip, 3.0);
-  // Up: the mean direction from the ankles' midpoint to the pelvis (legs stay nearer the vertical
-  // than the spine does: bowing, leaning, carrying).
+  // Up: the lifter's, else the mean direction from the ankles' midpoint to the pelvis (legs stay
+  // nearer the vertical than the spine does: bowing, leaning, carrying).
   Vec3 up = Vec3::Zero();
   for (int t = 0; t < T; ++t)
     up += (joint(s, t, kPelvis) - 0.5 * (joint(s, t, kLeftAnkle) + joint(s, t, kRightAnkle))).normalized();
-  up.normalize();
+  up = lifted ? lifted_up(*lifted) : Vec3(up.normalized());
 
   // Resting toes: per frame the lower toe, kept where it moves slower than most of them do.
   std::vector<Vec3> toes;
@@ -69,6 +70,13 @@ Plane estimate_ground_2d(const MotionClip& clip) {
   std::vector<Vec3> rest;
   for (int t = 0; t < T; ++t)
     if (speeds[t] <= slow) rest.push_back(toes[t]);
+  if (lifted) {  // the toes the lifter sees resting, where there are enough of them
+    std::vector<Vec3> touching;
+    for (int t = 0; t < T; ++t)
+      for (const auto& [joint_index, contact] : {std::pair{kLeftFoot, 5}, std::pair{kRightFoot, 6}})
+        if (lifted->contacts(t, contact) > 0.5) touching.push_back(joint(s, t, joint_index));
+    if (touching.size() >= 3) rest = std::move(touching);
+  }
 
   // n = normalise(up + alpha e1 + beta e2) and n.p + d = 0 through the resting toes by least
   // squares with a ridge on (alpha, beta): the up direction is worth 5 degrees against 3 cm of
@@ -141,7 +149,7 @@ Plane ground_in_camera(const Camera& c) {
 
 Fit2DResult fit_keypoints2d(const MotionModel* model, const PosePrior& prior, const RowMatrix& points,
                             const RowMatrix& confidence, const Eigen::VectorXd& weights, const Mat3& K,
-                            const Fit2DOptions& options, const FitCallback& callback) {
+                            const Fit2DOptions& options, const FitCallback& callback, const LiftedTrack* lifted) {
   const auto start = Clock::now();
   options.fit.validate();
   fit_internal::check_model(model, prior);
@@ -154,12 +162,12 @@ Fit2DResult fit_keypoints2d(const MotionModel* model, const PosePrior& prior, co
     report.batch = solve;
     report.batches = solves;
     return !callback || callback(report);
-  });
+  }, lifted);
   result.timings.initialiser = std::chrono::duration<double>(Clock::now() - start).count();
   result.cancelled = result.init.cancelled;
   const int T = static_cast<int>(points.rows());
 
-  out.initial_ground_camera = estimate_ground_2d(result.init.clip);
+  out.initial_ground_camera = estimate_ground_2d(result.init.clip, lifted);
   const Eigen::Isometry3d to_world =
       ground_world(out.initial_ground_camera, result.init.clip.trans.row(0).transpose());
   fit_internal::WindowData data;

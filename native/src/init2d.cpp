@@ -45,6 +45,24 @@ struct ReprojectionResidual {
   }
 };
 
+// One joint's offset from the pelvis against the lifted one (lifted.h), in the camera's frame:
+// blocks as ReprojectionResidual's, `scale` pixels per metre, so that the term weighs as a
+// keypoint would.
+struct LiftedResidual {
+  int joint;
+  std::vector<int> chain;
+  const double* offsets;
+  Vec3 target;  // m
+  double scale;
+  template <typename T>
+  bool operator()(T const* const* blocks, T* residuals) const {
+    T p[3];
+    chain_position(blocks, chain, offsets, joint, p);
+    for (int k = 0; k < 3; ++k) residuals[k] = (p[k] - blocks[0][k] - T(target[k])) * scale;
+    return true;
+  }
+};
+
 bool seen(const RowMatrix& confidence, int t, int j) { return confidence(t, j) > 0; }
 
 Eigen::Vector2d pixel(const RowMatrix& points, int t, int j) { return points.block<1, 2>(t, 2 * j).transpose(); }
@@ -59,7 +77,7 @@ Mat3 upright(bool facing_camera) {
 }
 
 std::vector<FramePose> starting_poses_2d(const RowMatrix& points, const RowMatrix& confidence, const Mat3& K,
-                                         const Offsets& offsets) {
+                                         const Offsets& offsets, const LiftedTrack* lifted) {
   const int T = static_cast<int>(points.rows());
   const JointPositions rest = forward_kinematics(Vec3::Zero(), JointRotations::Zero(), offsets).positions;
   const double torso = (0.5 * (rest.row(kLeftShoulder) + rest.row(kRightShoulder)) -
@@ -83,7 +101,7 @@ std::vector<FramePose> starting_poses_2d(const RowMatrix& points, const RowMatri
     f.trans[1] = (root(1) - K(1, 2)) * z / K(1, 1);
     f.trans[2] = z;
     const bool facing = pixel(points, t, kLeftShoulder)(0) > pixel(points, t, kRightShoulder)(0);
-    const Vec3 aa = log_so3(upright(facing));
+    const Vec3 aa = log_so3(lifted ? lifted_root_rotation(*lifted, t, offsets) : upright(facing));
     for (int k = 0; k < 3; ++k) f.root[k] = aa(k);
     known[t] = true;
   }
@@ -114,7 +132,27 @@ struct RootData {
   const Mat3& K;
   const double* bones;
   double pixel_sigma;
+  const LiftedTrack* lifted = nullptr;  // with its scale to the skeleton, weight and sigma (m)
+  double lifted_scale = 1.0, lifted_weight = 0.0, lifted_sigma = 0.15;
 };
+
+// The lifted pose's terms on frame t's joints (none without a lifted track): each joint's offset
+// from the pelvis toward the lifted one scaled to the skeleton, Geman-McClure of lifted_sigma,
+// pixel-equivalent at the frame's depth.
+void add_lifted_terms(ceres::Problem* problem, const RootData& d, int t, const std::vector<int>& joints,
+                      FramePose* f) {
+  if (!d.lifted || !(d.lifted_weight > 0)) return;
+  const double per_metre = 0.5 * (d.K(0, 0) + d.K(1, 1)) / std::max(0.5, f->trans[2]);
+  for (int j : joints) {
+    if (j == kPelvis) continue;
+    const std::vector<int> chain = ancestors(j);
+    const Vec3 target = d.lifted_scale * d.lifted->joints.block<1, 3>(t, 3 * j).transpose();
+    problem->AddResidualBlock(
+        dynamic_cost(new LiftedResidual{j, chain, d.bones, target, per_metre}, 2 + static_cast<int>(chain.size()), 3),
+        new ceres::ScaledLoss(new GemanMcClure(d.lifted_sigma * per_metre), d.lifted_weight, ceres::TAKE_OWNERSHIP),
+        chain_blocks(*f, chain));
+  }
+}
 
 // Frame t's root (trans and orientation) fitted to its torso keypoints from f, the body held.
 // False, with f unchanged, when fewer than 4 torso keypoints are usable.
@@ -135,6 +173,7 @@ bool fit_torso(const RootData& d, int t, FramePose* f, double* cost) {
     ++terms;
   }
   if (terms < 4) return false;
+  add_lifted_terms(&problem, d, t, std::vector<int>(std::begin(torso), std::end(torso)), f);
   for (int b = 0; b < kNumBodyJoints; ++b)
     if (problem.HasParameterBlock(f->body + 3 * b)) problem.SetParameterBlockConstant(f->body + 3 * b);
   ceres::Solver::Options options;
@@ -177,12 +216,11 @@ std::vector<int> cheapest_path(const std::vector<std::vector<FramePose>>& fits,
   return path;
 }
 
-void fit_roots(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights, const Mat3& K,
-               const double* bones, double pixel_sigma, std::vector<FramePose>* poses) {
-  constexpr int kHeadings = 4;
+void fit_roots(const RootData& data, std::vector<FramePose>* poses) {
+  // With a lifted track the heading is the lifter's, which starting_poses_2d put in: one start.
+  const int kHeadings = data.lifted ? 1 : 4;
   constexpr double kTurnCost = 500.0;  // per rad^2 between frames (a half-turn: about 5000 px^2)
   constexpr double kMoveCost = 500.0;  // per m^2 between frames
-  const RootData data{points, confidence, weights, K, bones, pixel_sigma};
   const int T = static_cast<int>(poses->size());
   std::vector<std::vector<FramePose>> fits(T);
   std::vector<std::vector<double>> costs(T);
@@ -195,7 +233,7 @@ void fit_roots(const RowMatrix& points, const RowMatrix& confidence, const Eigen
         const size_t best = std::min_element(costs[t - 1].begin(), costs[t - 1].end()) - costs[t - 1].begin();
         f = fits[t - 1][best];
         std::copy(std::begin((*poses)[t].body), std::end((*poses)[t].body), f.body);
-      } else {
+      } else if (!data.lifted) {
         const Vec3 aa = log_so3(exp_so3(Vec3(0.0, -0.5 * M_PI * start, 0.0)) * upright(true));
         for (int k = 0; k < 3; ++k) f.root[k] = aa(k);
       }
@@ -242,6 +280,9 @@ void check_input_2d(const RowMatrix& points, const RowMatrix& confidence, const 
   if (!(o.pixel_sigma > 0 && o.refine_sigma >= 0 && o.translation_smoothness > 0 && o.rotation_smoothness > 0 && o.chunk_frames >= 3 &&
         o.height >= 0))
     throw InvalidArgument("2D initialiser options: sigmas must be positive, the height not negative, chunks >= 3");
+  if (!(o.lifted_weight >= 0 && o.lifted_sigma > 0))
+    throw InvalidArgument("2D initialiser options: lifted_weight must be >= 0 and lifted_sigma > 0, got " +
+                          std::to_string(o.lifted_weight) + " and " + std::to_string(o.lifted_sigma));
   if (o.max_iterations < 0)
     throw InvalidArgument("2D initialiser options: max_iterations must be >= 0, got " + std::to_string(o.max_iterations));
 }
@@ -276,6 +317,12 @@ bool solve_chunk(const RootData& d, const PosePrior& prior, const Init2DOptions&
       problem.AddResidualBlock(cost, new ceres::ScaledLoss(new GemanMcClure(d.pixel_sigma), w, ceres::TAKE_OWNERSHIP),
                                chain_blocks((*poses)[t], chain));
     }
+    static const std::vector<int> all = [] {
+      std::vector<int> j(kNumJoints);
+      for (int k = 0; k < kNumJoints; ++k) j[k] = k;
+      return j;
+    }();
+    add_lifted_terms(&problem, d, t, all, &(*poses)[t]);
     std::vector<double*> body;
     for (int j = 0; j < kNumBodyJoints; ++j) body.push_back((*poses)[t].body + 3 * j);
     if (o.pose_prior_weight > 0) problem.AddResidualBlock(new PosePriorResidual(prior, o.pose_prior_weight), nullptr, body);
@@ -306,16 +353,28 @@ bool solve_chunk(const RootData& d, const PosePrior& prior, const Init2DOptions&
 
 InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights,
                           const Mat3& K, double fps, const PosePrior& prior, const Init2DOptions& o,
-                          const InitCallback& callback) {
+                          const InitCallback& callback, const LiftedTrack* lifted) {
   check_input_2d(points, confidence, weights, K, fps, o);
+  if (lifted) lifted->validate(static_cast<int>(points.rows()));
   const int T = static_cast<int>(points.rows());
   const RowMatrix conf = usable_confidence(points, confidence);
   Offsets offsets = mean_skeleton(prior);
   if (o.height > 0) offsets *= o.height / skeleton_height(offsets);
   double bones[kBones];
   to_bones(offsets, bones);
-  std::vector<FramePose> poses = starting_poses_2d(points, conf, K, offsets);
-  fit_roots(points, conf, weights, K, bones, o.pixel_sigma, &poses);
+  std::vector<FramePose> poses = starting_poses_2d(points, conf, K, offsets, lifted);
+  // The lifted pose, scaled to the skeleton, joins every solve.
+  auto data = [&](double sigma) {
+    RootData d{points, conf, weights, K, bones, sigma};
+    if (lifted) {
+      d.lifted = lifted;
+      d.lifted_scale = lifted_scale(*lifted, offsets);
+      d.lifted_weight = o.lifted_weight;
+      d.lifted_sigma = o.lifted_sigma;
+    }
+    return d;
+  };
+  fit_roots(data(o.pixel_sigma), &poses);
 
   InitResult result;
   const int chunks = (T + o.chunk_frames - 1) / o.chunk_frames;
@@ -325,8 +384,7 @@ InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, 
   if (o.refine_sigma > 0 && o.refine_sigma < o.pixel_sigma) sigmas.push_back(o.refine_sigma);
   for (int begin = 0; begin < T && !result.cancelled; begin += o.chunk_frames)
     for (const double sigma : sigmas) {
-      const RootData data{points, conf, weights, K, bones, sigma};
-      if (!solve_chunk(data, prior, o, begin, std::min(T, begin + o.chunk_frames), chunks, callback, &poses, &result)) {
+      if (!solve_chunk(data(sigma), prior, o, begin, std::min(T, begin + o.chunk_frames), chunks, callback, &poses, &result)) {
         result.cancelled = true;
         break;
       }

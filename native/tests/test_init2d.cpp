@@ -218,6 +218,48 @@ MotionClip in_camera(const MotionClip& clip, const Camera& cam) {
   return c;
 }
 
+// What a perfect lifter would give for the view: the true root-relative joints and up direction in
+// the camera, the true depths and contacts.
+LiftedTrack true_lifted(const MotionClip& truth, const Camera& cam) {
+  const int T = truth.num_frames();
+  const MotionClip c = in_camera(truth, cam);
+  LiftedTrack l{RowMatrix(T, 66), Eigen::VectorXd(T), RowMatrix(T, 3), contact_labels(truth)};
+  for (int t = 0; t < T; ++t) {
+    for (int j = 0; j < kNumJoints; ++j) l.joints.block<1, 3>(t, 3 * j) = c.joints.block<1, 3>(t, 3 * j) - c.joints.block<1, 3>(t, 0);
+    l.depth(t) = c.trans(t, 2);
+    l.up.row(t) = (cam.R * Vec3::UnitZ()).transpose();
+  }
+  return l;
+}
+
+// The lifter's pose settles what pixels cannot: which way each limb points in depth. With a true
+// lifted track the initialiser's pose comes out more than twice as near the truth, and the first
+// ground follows the lifter's up direction.
+TEST(Initialiser2D, ALiftedTrackSettlesTheDepthsAndTheGround) {
+  REQUIRE_WALK();
+  const MotionClip truth = on_mean_skeleton(slice(walk()->clip, 100, 190));
+  const Camera cam = test_camera(truth);
+  const View v = view(truth, cam, 3.0, 4);
+  Init2DOptions o = jumping();
+  o.height = skeleton_height(truth.offsets);
+  const LiftedTrack lifted = true_lifted(truth, cam);
+  const InitResult plain = fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), o);
+  const InitResult guided =
+      fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), o, {}, &lifted);
+  const double before = centred_error(plain.clip.joints, v.camera_joints);
+  const double after = centred_error(guided.clip.joints, v.camera_joints);
+  std::printf("pelvis-centred joint error: %.1f mm without the lifted track, %.1f mm with it\n", 1e3 * before,
+              1e3 * after);
+  EXPECT_LT(after, 0.5 * before);
+  const Plane g = estimate_ground_2d(guided.clip, &lifted);
+  EXPECT_LT(std::acos(std::min(1.0, g.head<3>().dot(cam.R * Vec3::UnitZ()))) * 180 / M_PI, 1.0);
+  LiftedTrack short_track = lifted;
+  short_track.joints.conservativeResize(80, 66);
+  EXPECT_THROW(fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), o, {},
+                              &short_track),
+               InvalidArgument);
+}
+
 TEST(Ground2D, FindsTheFloorUnderTheTrueMotionInTheCamerasFrame) {
   REQUIRE_WALK();
   const MotionClip truth = slice(walk()->clip, 100, 250);

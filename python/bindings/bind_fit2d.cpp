@@ -39,21 +39,30 @@ void wrap_fit2d(py::module_& m) {
   m.def("keypoint_fit_weights", []() { return weights_dict(keypoint_fit_weights()); },
         "The rollout fit's default weights for 2D keypoints (DESIGN.md's), as a dict.");
 
-  m.def("estimate_ground_2d", [](const MotionClip& clip) { return plane_array(estimate_ground_2d(clip)); },
-        py::arg("clip"),
-        "The first ground estimate under a motion fitted in a camera's frame: (nx, ny, nz, d), n up.");
+  m.def(
+      "estimate_ground_2d",
+      [](const MotionClip& clip, const py::object& lifted) {
+        const std::optional<LiftedTrack> l = lifted_from(lifted, clip.num_frames());
+        return plane_array(estimate_ground_2d(clip, l ? &*l : nullptr));
+      },
+      py::arg("clip"), py::arg("lifted") = py::none(),
+      "The first ground estimate under a motion fitted in a camera's frame: (nx, ny, nz, d), n up; with the\n"
+      "lifter's track of its frames (grammar.lifter.lift), from the lifter's up and contacts.");
 
   m.def(
       "fit_keypoints2d",
       [](MotionModel* model, const PosePrior& prior, const Array& points, const Array& confidence,
-         const Eigen::VectorXd& weights, const Mat3& K, const py::dict& options, const py::object& callback) {
+         const Eigen::VectorXd& weights, const Mat3& K, const py::dict& options, const py::object& callback,
+         const py::object& lifted) {
         RowMatrix p, c;
         keypoints_arguments(points, confidence, "fit_keypoints2d", &p, &c);
         const Fit2DOptions o = fit2d_options_from(options);
+        const std::optional<LiftedTrack> l = lifted_from(lifted, static_cast<int>(p.rows()));
         PythonProgress progress(callback);
         const Fit2DResult r = progress.run([&] {
           return fit_keypoints2d(model, prior, p, c, weights, K, o,
-                                 [&](const FitReport& report) { return progress(report, report_dict); });
+                                 [&](const FitReport& report) { return progress(report, report_dict); },
+                                 l ? &*l : nullptr);
         });
         py::dict d = fit_result_dict(r.fit);
         d["camera_K"] = r.camera.K;
@@ -64,11 +73,12 @@ void wrap_fit2d(py::module_& m) {
         return d;
       },
       py::arg("model").none(true), py::arg("prior"), py::arg("points"), py::arg("confidence"), py::arg("weights"),
-      py::arg("K"), py::arg("options") = py::dict(), py::arg("callback") = py::none(),
+      py::arg("K"), py::arg("options") = py::dict(), py::arg("callback") = py::none(), py::arg("lifted") = py::none(),
       "The whole fit of 2D keypoints at 30 Hz with the ground unknown (grammar.fit_keypoints2d is the\n"
       "friendly front end). options: FitOptions' fields (weights over keypoint_fit_weights()), init2d={...},\n"
       "optimise_ground. Returns dict(clip, contacts, init_clip (world, ground z = 0), timings, cancelled,\n"
       "windows, fallbacks, window_kept, window_reason, window_error_ratio, camera_K, camera_R, camera_t\n"
-      "(world to camera), ground_camera, initial_ground_camera). callback as fit_joints3d's. Raises\n"
+      "(world to camera), ground_camera, initial_ground_camera). callback as fit_joints3d's. lifted: the\n"
+      "lifter's track of the keypoints (grammar.lifter.lift) for the initialiser and first ground, or None. Raises\n"
       "ValueError for a model that fails check_rollout. Releases the GIL.");
 }

@@ -14,6 +14,7 @@ FitResult and its file are grammar.io.results'; the readers of tracks and keypoi
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Callable
 
 import numpy as np
@@ -318,7 +319,8 @@ def intrinsics_matrix(intrinsics=None, image_size=None) -> np.ndarray:
 def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_size=None,
                     height: float | None = None, prior: str = "grammar", options: dict | None = None,
                     progress: Callable[[dict], object] | None = None, cancel=None, quality: str = "standard",
-                    optimise_ground: bool = True, confidence=None, weights=None, seed: int | None = 0) -> FitResult:
+                    optimise_ground: bool = True, confidence=None, weights=None, seed: int | None = 0,
+                    lifter: str | None = "auto") -> FitResult:
     """Fits 3D motion, the ground plane and the camera's pose to a 2D keypoint track from a static
     camera (the ground unknown).
 
@@ -331,7 +333,10 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     estimate of the ground. The result is in a world with the ground at z = 0 and the camera
     looking along +y; camera_K, camera_R, camera_t place the camera, ground_camera and
     initial_ground_camera are the fitted and the first ground in the camera's frame. seed as
-    fit_joints3d's (recorded). Raises ValueError."""
+    fit_joints3d's (recorded). lifter: the 2D-to-3D lifter whose pose and up direction guide the
+    initialiser and the first ground estimate: "auto" (the shipped models/lifter.grmw, or none with
+    a warning where it is missing), a weight file's path, or None / "none" (off); the result's
+    `lifter` records which. Raises ValueError."""
     seed = _check_seed(seed)
     if isinstance(keypoints, Keypoints2D):
         points, conf, w = check_keypoints2d(keypoints.points, keypoints.confidence, keypoints.weights)
@@ -357,11 +362,35 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     resampled = abs(fps - FIT_RATE) > 1e-9 and T_in >= 2
     if resampled:
         points, conf = _resample_keypoints(points, conf, fps)
-    r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel))
+    lifter_path = _lifter_path(lifter)
+    lifted = _lift(lifter_path, points, conf, K) if lifter_path else None
+    r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel), lifted)
     return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior, seed=seed,
+                   lifter=lifter_path or "none",
                    camera_K=np.asarray(r["camera_K"]), camera_R=np.asarray(r["camera_R"]),
                    camera_t=np.asarray(r["camera_t"]).reshape(3), ground_camera=np.asarray(r["ground_camera"]),
                    initial_ground_camera=np.asarray(r["initial_ground_camera"]))
+
+
+def _lifter_path(lifter) -> str | None:
+    """The lifter weight file a 2D fit uses (fit_keypoints2d's `lifter`), or None."""
+    if lifter is None or lifter == "none":
+        return None
+    if lifter == "auto":
+        path = os.path.join(models_dir(), "lifter.grmw")
+        if os.path.exists(path):
+            return path
+        warnings.warn(f"no lifter at {path}: the 2D initialiser runs without its 3D pose and the first "
+                      "ground comes from the legs' direction", RuntimeWarning, stacklevel=3)
+        return None
+    if not os.path.exists(str(lifter)):
+        raise ValueError(f"lifter {lifter!r}: no such weight file (expected 'auto', 'none' or a .grmw path)")
+    return str(lifter)
+
+
+def _lift(path: str, points: np.ndarray, confidence: np.ndarray, K: np.ndarray) -> dict:
+    from . import lifter
+    return lifter.lift(points, confidence, K, path)
 
 
 def fit_video(video, person="auto", start: int = 0, end: int | None = None, every: int = 1,

@@ -48,14 +48,18 @@ struct Fit2DResult {
 // was fitted in a camera's frame: n is the body's mean up direction corrected by a least-squares
 // plane through the toes where they rest, the offset puts those toes at the training data's toe
 // clearance (2 cm). Where the toes span only a line (a straight walk) the up direction decides
-// the tilt about it. Throws InvalidArgument for a clip of no frames.
-Plane estimate_ground_2d(const MotionClip& clip);
+// the tilt about it. With a lifted track of the clip's frames (lifted.h), the up direction is the
+// lifter's (lifted_up) and the resting toes those it sees in contact (at least 3 of them, else
+// the slow ones). Throws InvalidArgument for a clip of no frames or a lifted track of others.
+Plane estimate_ground_2d(const MotionClip& clip, const LiftedTrack* lifted = nullptr);
 
 // points: T x 44 pixels (NaN where none), confidence: T x 22, weights: 22 per joint (0 for
 // none), at 30 Hz; K the intrinsics. model null returns the initialiser's motion on the first
-// ground estimate. Throws InvalidArgument for bad input (see fit_initial_2d).
+// ground estimate. lifted: the lifter's track of the keypoints (lifted.h) for the initialiser
+// and the first ground estimate, or null. Throws InvalidArgument for bad input (see fit_initial_2d).
 Fit2DResult fit_keypoints2d(const MotionModel* model, const PosePrior& prior, const RowMatrix& points,
                             const RowMatrix& confidence, const Eigen::VectorXd& weights, const Mat3& K,
-                            const Fit2DOptions& options = {}, const FitCallback& callback = nullptr);
+                            const Fit2DOptions& options = {}, const FitCallback& callback = nullptr,
+                            const LiftedTrack* lifted = nullptr);
 
 }  // namespace grammar

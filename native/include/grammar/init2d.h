@@ -12,6 +12,7 @@
 #pragma once
 
 #include "grammar/init.h"
+#include "grammar/lifted.h"
 
 namespace grammar {
 
@@ -27,13 +28,19 @@ struct Init2DOptions {
   double height = 0.0;                   // m: the person's height; 0 keeps the mean skeleton's
   int max_iterations = 30;               // Levenberg-Marquardt iterations per chunk
   int chunk_frames = 300;                // longer tracks are solved in chunks of this many frames
+  // With a lifted track (lifted.h): each joint's offset from the pelvis is pulled toward the lifted
+  // one, scaled to the skeleton (lifted_scale), under Geman-McClure of lifted_sigma; the term
+  // counts in pixels at the frame's depth (a joint 1 cm off weighs as a keypoint f / z cm off),
+  // times lifted_weight. The lifter's root orientation is then the only heading tried.
+  double lifted_weight = 1.0;            // against one keypoint's reprojection (0: the lifted pose unused)
+  double lifted_sigma = 0.15;            // m
 };
 
 // points: T x 44 (22 joints x (u, v) pixels, NaN where none); confidence: T x 22 in [0, 1];
-// weights: 22 (per joint, 0 for none). The result's clip is in the camera's frame, on the
+// weights: 22 (per joint, 0 for none); lifted: the lifter's track of the same T frames, or null. The result's clip is in the camera's frame, on the
 // scaled mean skeleton. Throws InvalidArgument for wrong shapes, a bad K or no usable frame.
 InitResult fit_initial_2d(const RowMatrix& points, const RowMatrix& confidence, const Eigen::VectorXd& weights,
                           const Mat3& K, double fps, const PosePrior& prior, const Init2DOptions& options = {},
-                          const InitCallback& callback = {});
+                          const InitCallback& callback = {}, const LiftedTrack* lifted = nullptr);
 
 }  // namespace grammar

@@ -18,6 +18,7 @@
 #include <utility>
 #include <vector>
 
+#include "grammar/lifted.h"
 #include "grammar/motion.h"
 #include "grammar/nn.h"
 #include "grammar/skeleton.h"
@@ -51,14 +52,6 @@ struct LifterConfig {
   std::string describe() const;
   // Throws InvalidArgument naming the field and value out of range (channels 1..4096, blocks 0..6).
   void validate() const;
-};
-
-// A lifted track, T frames, in the camera's frame (OpenCV axes).
-struct LiftedTrack {
-  RowMatrix joints;    // T x 66: root-relative joints (row t's first three are 0)
-  Eigen::VectorXd depth;  // T: the root's depth, m
-  RowMatrix up;        // T x 3: unit up direction
-  RowMatrix contacts;  // T x 9: probabilities, kContactJoints order
 };
 
 struct LifterLossWeights {

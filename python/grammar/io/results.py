@@ -96,7 +96,9 @@ class FitResult:
     camera, OpenCV axes: x right, y down, z forward), `joints_camera` (T x 22 x 3 in its frame), and
     the ground in the camera's frame, fitted (ground_camera) and the initialiser's first estimate
     (initial_ground_camera), each (nx, ny, nz, d). seed: the seed the fit was given (the fit is
-    deterministic: it is a record, `grammar fit --seed`), None for files without one."""
+    deterministic: it is a record, `grammar fit --seed`), None for files without one.
+    lifter: for 2D keypoints, the lifter weight file whose 3D pose and up direction the
+    initialiser and the first ground estimate used, or "none"; None for 3D fits and older files."""
     trans: np.ndarray
     root_orient: np.ndarray
     pose_body: np.ndarray
@@ -123,6 +125,7 @@ class FitResult:
     window_iterations: np.ndarray | None = None
     window_initial_cost: np.ndarray | None = None
     window_final_cost: np.ndarray | None = None
+    lifter: str | None = None
     batch_key: str | None = None  # grammar.batch's content key of the input and options (its reruns skip)
 
     @property
@@ -216,7 +219,8 @@ class FitResult:
                    fps=float(fps), prior=prior, initial=initial, timings={},
                    cancelled=bool(data["cancelled"]) if "cancelled" in data else False, **camera,
                    **_window_records(data), **_solver_records(data), seed=_seed(data),
-                   batch_key=str(data["batch_key"]) if "batch_key" in data else None)
+                   batch_key=str(data["batch_key"]) if "batch_key" in data else None,
+                   lifter=str(data["lifter"]) if "lifter" in data else None)
 
     def save(self, path: str) -> None:
         """Writes the result as .npz with DESIGN.md's fields, atomically (grammar.atomic)."""
@@ -231,6 +235,8 @@ class FitResult:
             camera["seed"] = np.int64(self.seed)
         if self.batch_key is not None:
             camera["batch_key"] = np.array(str(self.batch_key))
+        if self.lifter is not None:
+            camera["lifter"] = np.array(str(self.lifter))
         if self.window_kept is not None:
             camera.update(window_kept=np.asarray(self.window_kept, dtype=bool),
                           window_reason=np.array(list(self.window_reason), dtype=np.str_))

@@ -1,0 +1,37 @@
+// A track lifted to 3D by the lifter (lifter.h), and what the 2D fit reads from it: the body's
+// size, each frame's root orientation and the up direction. Free of the networks (no nn.h), so
+// the initialiser and the ground estimate can take it.
+#pragma once
+
+#include <Eigen/Core>
+
+#include "grammar/motion.h"
+#include "grammar/skeleton.h"
+
+namespace grammar {
+
+// A lifted track, T frames, in the camera's frame (OpenCV axes).
+struct LiftedTrack {
+  RowMatrix joints;       // T x 66: root-relative joints, m (each row's first three are 0)
+  Eigen::VectorXd depth;  // T: the root's depth, m
+  RowMatrix up;           // T x 3: unit up direction (gravity reversed)
+  RowMatrix contacts;     // T x 9: probabilities, kContactJoints order
+  int frames() const { return static_cast<int>(joints.rows()); }
+  // Throws InvalidArgument naming the field whose shape does not hold T frames, or whose values are
+  // not finite.
+  void validate(int T) const;
+};
+
+// How much larger `offsets`' skeleton is than the lifted body: the median over frames and limb
+// bones of the ratio of their lengths (1 when no bone is usable).
+double lifted_scale(const LiftedTrack& lifted, const Offsets& offsets);
+
+// Frame t's root orientation (pelvis to camera) that best carries the rest pose's torso joints
+// (hips, spine, neck, collars, shoulders, head) onto the lifted ones (Kabsch).
+Mat3 lifted_root_rotation(const LiftedTrack& lifted, int t, const Offsets& offsets);
+
+// The up direction over the track: the mean of the frames' up vectors, then again without those
+// more than 3 median deviations (at least 2 degrees) off it.
+Vec3 lifted_up(const LiftedTrack& lifted);
+
+}  // namespace grammar
