@@ -6,8 +6,9 @@ to +20 degrees, roll up to 10 degrees, 2 to 8 m from the person, focal length 80
 detector-like noise: Gaussian 3 to 8 px (per clip), 5% outliers (20 to 150 px off), 3% of the
 keypoints and 2% of the frames dropped, confidences 0.6 to 1 (outliers 0.3 to 0.9), and the
 OpenPose BODY_25 joint weights (keypoints.mapping: no spine or collars, hips and toes at half
-weight). Rows: the 2D initialiser (on its first ground estimate), the HuMoR baseline and GraMMaR,
-all through grammar.fit_keypoints2d with the same seed. Metrics, per clip then averaged:
+weight). Rows: the 2D initialiser (on its first ground estimate) without the lifter and with it
+(the shipped models/lifter.grmw), the HuMoR baseline and GraMMaR, all through
+grammar.fit_keypoints2d with the same seed. Metrics, per clip then averaged:
 
   normal     angle between the fitted ground normal and the true one, in the camera (degrees);
              mean, median and worst 1% over the clips
@@ -32,9 +33,9 @@ from . import metrics
 from .harness import benchmark
 
 WIDTH, HEIGHT = 1920, 1080
-ROWS = ("truth", "initialiser", "humor", "grammar")
-NAMES = dict(truth="ground truth", initialiser="initialiser (2D fit + first ground estimate)",
-             humor="HuMoR baseline", grammar="GraMMaR")
+ROWS = ("truth", "initialiser_no_lifter", "initialiser", "humor", "grammar")
+NAMES = dict(truth="ground truth", initialiser_no_lifter="initialiser without the lifter",
+             initialiser="initialiser (2D fit + first ground estimate)", humor="HuMoR baseline", grammar="GraMMaR")
 
 
 def look_rotation(forward: np.ndarray, pitch: float, roll: float) -> np.ndarray:
@@ -136,6 +137,13 @@ def _fit_one(args) -> dict:
             out["rows"]["initialiser"] = row_metrics(r.initial, truth, labels, g0[:3], true_normal, float(g0[3]),
                                                      camera["height"])
             out["seconds"]["initialiser"] = r.timings["initialiser"]
+            out["lifter"] = r.lifter
+    # The ablation: the initialiser as it was before the lifter (prior "none" runs it alone).
+    r = api.fit_keypoints2d(points, intrinsics=camera["K"], prior="none", options=options, confidence=confidence,
+                            weights=weights, lifter=None)
+    g0 = r.initial_ground_camera
+    out["rows"]["initialiser_no_lifter"] = row_metrics(r.initial, truth, labels, g0[:3], true_normal, float(g0[3]),
+                                                       camera["height"])
     return out
 
 
@@ -155,6 +163,7 @@ def summarise(per_clip: list[dict]) -> dict:
     out = dict(clips=len(per_clip), overall=rows_of(per_clip), hardest=dict(clips=len(hardest), **rows_of(hardest)))
     out["seconds_per_clip"] = {k: float(np.mean([c["seconds"][k] for c in per_clip])) for k in per_clip[0]["seconds"]}
     out["fallbacks"] = {k: int(sum(c["fallbacks"][k] for c in per_clip)) for k in per_clip[0]["fallbacks"]}
+    out["lifter"] = sorted({str(c.get("lifter")) for c in per_clip})
     return out
 
 
@@ -178,7 +187,8 @@ def markdown(s: dict) -> str:
     lines += ["", "Seconds per clip: " + ", ".join(f"{k} {v:.1f}" for k, v in sec.items()) +
               " (each fit includes its own initialiser).",
               "Windows that kept the initialiser's motion: " +
-              ", ".join(f"{k} {v}" for k, v in s["fallbacks"].items()) + "."]
+              ", ".join(f"{k} {v}" for k, v in s["fallbacks"].items()) + ".",
+              "Lifter: " + ", ".join(s.get("lifter", ["not recorded"])) + "."]
     return "\n".join(lines) + "\n"
 
 
