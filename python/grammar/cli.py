@@ -248,6 +248,9 @@ def _cmd_fit(args) -> int:
           f"(initialiser {t.get('initialiser', 0):.1f} s)")
     # What became of the prior, even with --quiet: a fallback changes what the file holds.
     print(f"fit: {result.prior_summary()}", file=sys.stderr)
+    if result.lifter is not None:
+        print(f"fit: 2D initialiser and first ground {'without a lifter' if result.lifter == 'none' else 'lifted by ' + result.lifter}",
+              file=sys.stderr)
     return 0
 
 

@@ -238,7 +238,43 @@ def train_lifter(data_path: str, out: str, epochs: int = 30, seed: int = 1, chan
                 print(f"epoch {epoch + 1}/{epochs}  train {row['train_total']:.3f}  val {val.total:.3f}  joints "
                       f"{row['val_joint_mm']:.1f} mm  up {row['val_up_deg']:.2f} deg  depth {depth_pct:.1f}%  "
                       f"{len(x)} sequences  {seconds:.0f} s" + ("  best" if val.total <= best else ""), flush=True)
+    if len(rows) >= epochs and os.path.exists(out):
+        from .atomic import atomic_write as write
+        card = model_card(out, rows)
+        write(stem + ".md", lambda f: f.write(card), mode="w")
     return dict(out=out, epochs=epochs, best_validation=best, elapsed=elapsed, log=rows)
+
+
+def model_card(path: str, rows: list) -> str:
+    """The model card of a trained lifter: what it is, how it was trained, its validation numbers
+    and the data's licences."""
+    from .model_report import LICENCE
+    meta = _native.read_weight_file(path)["metadata"]
+    net = _native.Lifter.load(path)
+    best = next(r for r in rows if int(r["epoch"]) == int(meta["epoch"]))
+    f = lambda r, k, d=1: f"{float(r[k]):.{d}f}"  # noqa: E731
+    return "\n".join([
+        f"# Model card: `{os.path.basename(path)}`", "",
+        f"{meta['architecture']}: {net.parameter_count:,} parameters, receptive field {net.receptive_field} frames "
+        f"(centred); weight file format v{_native.WEIGHT_FILE_VERSION}, kind `{_native.LIFTER_FILE_KIND}`.", "",
+        "The 2D-to-3D lifter of this project (native/include/grammar/lifter.h, docs/MODEL.md \"Lifter\"): from a "
+        "static camera's SMPL-22 keypoint track (normalised by the focal length, with confidences and a missing "
+        "mask) to each frame's root-relative 3D joints in the camera, the root's depth, the up direction in the "
+        "camera and the 9 contact joints' probabilities. The 2D initialiser and the first ground estimate use it.", "",
+        "## Training", "",
+        f"- Command: `{meta.get('command', '?')}`",
+        f"- Seed {meta.get('seed')}, code commit {meta.get('commit')}, {len(rows)} epochs in "
+        f"{float(rows[-1]['elapsed']) / 60:.0f} min on one core (a second draws the next epoch's data)",
+        f"- Data: {meta.get('recipe')}",
+        f"- Sequences of {meta.get('window')} frames at 30 Hz, {rows[-1]['sequences']} in the last epoch; Adam, "
+        "cosine decay of the learning rate from 1e-3 to 5e-5",
+        f"- The weights are those of epoch {meta['epoch']}, the lowest validation loss", "",
+        "## Validation (the validation split, one random camera per sequence, no augmentation)", "",
+        "| root-relative joint error mm | up direction error ° | root depth error % | loss |",
+        "|---|---|---|---|",
+        f"| {f(best, 'val_joint_mm')} | {f(best, 'val_up_deg', 2)} | {f(best, 'val_depth_pct')} | "
+        f"{f(best, 'val_total', 3)} |", "",
+        LICENCE]) + "\n"
 
 
 def _write_rows(f, rows: list) -> None:
