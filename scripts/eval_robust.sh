@@ -18,6 +18,7 @@ models=$out/models
 mkdir -p "$models"
 cp models/pose_prior.grmw "$models/"
 cp build/robust/grammar.grmw build/robust/humor.grmw "$models/"
+# No lifter in $models: the rows compare with RESULTS.md's, which predate it.
 step() {  # step NAME OUTPUT COMMAND...: runs COMMAND unless OUTPUT exists
   local name=$1 output=$2; shift 2
   if [ -e "$output" ]; then echo "eval_robust: $name: done before ($output)"; return; fi

@@ -113,6 +113,11 @@ std::vector<FramePose> starting_poses_2d(const RowMatrix& points, const RowMatri
     if (known[t]) last = t;
     else if (last >= 0) poses[t] = poses[last];
   for (int t = 0; t < first - known.begin(); ++t) poses[t] = poses[first - known.begin()];
+  if (lifted)  // the lifter gives every frame its orientation, seen or not
+    for (int t = 0; t < T; ++t) {
+      const Vec3 aa = log_so3(lifted_root_rotation(*lifted, t, offsets));
+      for (int k = 0; k < 3; ++k) poses[t].root[k] = aa(k);
+    }
   return poses;
 }
 

@@ -26,16 +26,17 @@ constexpr int kTorso[] = {kLeftHip,    kRightHip,    kSpine1, kSpine2,       kSp
 }  // namespace
 
 void LiftedTrack::validate(int T) const {
-  auto check = [&](const char* field, Eigen::Index rows, Eigen::Index cols, Eigen::Index want, bool finite) {
+  auto check = [&](const char* field, Eigen::Index rows, Eigen::Index cols, Eigen::Index want, bool valid,
+                   const char* values) {
     if (rows != T || cols != want)
       throw InvalidArgument(std::string("lifted track: ") + field + " must be " + std::to_string(T) + " x " +
                             std::to_string(want) + ", got " + std::to_string(rows) + " x " + std::to_string(cols));
-    if (!finite) throw InvalidArgument(std::string("lifted track: ") + field + " holds NaN or infinite values");
+    if (!valid) throw InvalidArgument(std::string("lifted track: ") + field + " must hold " + values);
   };
-  check("joints", joints.rows(), joints.cols(), 3 * kNumJoints, joints.allFinite());
-  check("depth", depth.rows(), 1, 1, depth.allFinite() && (depth.array() > 0).all());
-  check("up", up.rows(), up.cols(), 3, up.allFinite());
-  check("contacts", contacts.rows(), contacts.cols(), kNumContactJoints, contacts.allFinite());
+  check("joints", joints.rows(), joints.cols(), 3 * kNumJoints, joints.allFinite(), "finite numbers");
+  check("depth", depth.rows(), 1, 1, depth.allFinite() && (depth.array() > 0).all(), "positive numbers (m)");
+  check("up", up.rows(), up.cols(), 3, up.allFinite(), "finite numbers");
+  check("contacts", contacts.rows(), contacts.cols(), kNumContactJoints, contacts.allFinite(), "finite numbers");
 }
 
 double lifted_scale(const LiftedTrack& lifted, const Offsets& offsets) {

@@ -354,6 +354,13 @@ std::vector<std::pair<std::string, std::string>> LifterTrainer::resume(const std
                                  lifter_.config().describe() + "'");
   nn::ParameterList src = loaded.parameters();
   for (size_t k = 0; k < params_.size(); ++k) {
+    for (const char* moment : {"adam.m.", "adam.v."}) {
+      const std::string name = moment + params_[k]->name;
+      if (!f.has_tensor(name)) throw FileError(path, 0, "missing tensor '" + name + "'");
+      const Eigen::MatrixXf& m = f.tensor(name);
+      if (m.rows() != params_[k]->value.rows() || m.cols() != params_[k]->value.cols())
+        throw FileError(path, 0, "tensor '" + name + "': expected the shape of " + params_[k]->name);
+    }
     params_[k]->value = src[k]->value;
     adam_->first_moments()[k] = f.tensor("adam.m." + params_[k]->name).cast<Scalar>();
     adam_->second_moments()[k] = f.tensor("adam.v." + params_[k]->name).cast<Scalar>();

@@ -170,6 +170,10 @@ TEST(LifterTrainer, LearnsAndResumesToTheSameStep) {
   resumed.step(input, target, frames);
   EXPECT_EQ(trainer.evaluate(input, target, frames).total, resumed.evaluate(input, target, frames).total);
   EXPECT_THROW(LifterTrainer(Lifter(LifterConfig{16, 1}), {}).resume(path), FileError);
+  WeightFile f = read_weight_file(path);  // a checkpoint that lost a moment tensor
+  f.tensors.pop_back();
+  write_weight_file(path, f);
+  EXPECT_THROW(LifterTrainer(Lifter(LifterConfig{32, 1}), {}).resume(path), FileError);
   fs::remove(path);
 }
 

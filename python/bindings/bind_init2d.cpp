@@ -46,7 +46,12 @@ std::optional<LiftedTrack> py_convert::lifted_from(const py::object& lifted, int
   const py::dict d = option_dict(lifted, "lifted", "lifted");
   auto field = [&](const char* key) {
     if (!d.contains(key)) throw InvalidArgument(std::string("lifted: missing '") + key + "' (joints, depth, up, contacts)");
-    return Array::ensure(d[key]);
+    Array a = Array::ensure(d[key]);
+    if (!a) {
+      PyErr_Clear();
+      throw InvalidArgument(std::string("lifted '") + key + "': cannot be read as an array of numbers");
+    }
+    return a;
   };
   LiftedTrack l;
   const Array joints = field("joints"), depth = field("depth"), up = field("up"), contacts = field("contacts");

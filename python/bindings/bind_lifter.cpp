@@ -96,6 +96,7 @@ void wrap_lifter(py::module_& m) {
       .def(
           "lift",
           [](const Lifter& l, const FloatArray& input) {
+            if (input.ndim() != 2) throw InvalidArgument("Lifter.lift: expected one track, T x 90, got " + shape_string(input));
             const nn::Matrix x = columns(input, kLifterInputSize, "Lifter.lift: input");
             LiftedTrack t;
             {

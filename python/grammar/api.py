@@ -363,7 +363,7 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     if resampled:
         points, conf = _resample_keypoints(points, conf, fps)
     lifter_path = _lifter_path(lifter)
-    lifted = _lift(lifter_path, points, conf, K) if lifter_path else None
+    lifted = _lift(lifter_path, points, conf, K, w) if lifter_path else None
     r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel), lifted)
     return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior, seed=seed,
                    lifter=lifter_path or "none",
@@ -388,9 +388,9 @@ def _lifter_path(lifter) -> str | None:
     return str(lifter)
 
 
-def _lift(path: str, points: np.ndarray, confidence: np.ndarray, K: np.ndarray) -> dict:
+def _lift(path: str, points: np.ndarray, confidence: np.ndarray, K: np.ndarray, weights: np.ndarray) -> dict:
     from . import lifter
-    return lifter.lift(points, confidence, K, path)
+    return lifter.lift(points, confidence, K, path, weights=weights)
 
 
 def fit_video(video, person="auto", start: int = 0, end: int | None = None, every: int = 1,

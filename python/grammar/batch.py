@@ -166,6 +166,8 @@ def item_key(item: Item) -> str:
     h.update(json.dumps([item.format, item.options, __version__], sort_keys=True, default=str).encode())
     prior = item.options.get("prior", "grammar")
     weights = ["pose_prior.grmw"] + ([f"{prior}.grmw"] if prior != "none" else [])
+    if item.format != "joints3d":
+        weights.append("lifter.grmw")  # the 2D fit's initialiser and first ground read it
     for name in weights:
         path = os.path.join(api.models_dir(), name)
         if os.path.exists(path):

@@ -7,7 +7,8 @@ cut into WINDOW-frame sequences, and each sequence is seen by a random static ca
 `grammar eval video`'s ranges (eval/video.random_camera) as a detector would see it (keypoints):
 a keypoint format drawn from FORMATS with its own joint placement (FORMAT_OFFSETS), Gaussian noise,
 outliers, missing joints and frames. The seeds are SeedSequences of (SEED_OFFSET, seed, epoch,
-index), never the plain integers the evaluation draws its cameras from.
+clip, VIEWS) and (SEED_OFFSET, seed, epoch, 0, SHUFFLE): five words, none zero at the end, which no
+plain integer below 2^128 (what the evaluation draws its cameras from) gives.
 
     >>> from grammar import lifter
     >>> lifter.train_lifter("build/data/motion_v1.grmd", "models/lifter.grmw", epochs=30)
@@ -29,6 +30,7 @@ WINDOW = 90          # frames per training sequence (the evaluation's clip lengt
 STRIDE = 45          # frames between the starts of a clip's sequences
 BATCH = 16           # sequences per update
 SEED_OFFSET = 10**6  # the first word of every training SeedSequence
+VIEWS, SHUFFLE = 1, 2  # their last word: a clip's views, an epoch's order
 FORMATS = ("openpose", "coco17", "mediapipe")
 # Augmentation of the motion (augment.h): the prior's recipe, but with the body's size varied too,
 # since the lifter must see people of every height.
@@ -131,7 +133,7 @@ def epoch_data(data: dataset.MotionDataset, split: str, seed: int, epoch: int, a
     inputs, targets = [], []
     for i, c in train._clips_of(data, split, max_clips):
         copies = SOURCE_WEIGHTS.get(c.rig, 1.0) if augment else 1.0
-        rng = np.random.default_rng([SEED_OFFSET, seed, epoch, i])
+        rng = np.random.default_rng([SEED_OFFSET, seed, epoch, i, VIEWS])
         n = int(copies) + (rng.random() < copies - int(copies))
         for copy in range(n):
             clip = dataset.motion_clip(data, i)
@@ -170,14 +172,61 @@ def _learning_rate(base: float, progress: float) -> float:
     return base / 20 + (base - base / 20) * 0.5 * (1 + np.cos(np.pi * min(1.0, progress)))
 
 
+def _resumed(trainer, checkpoint: str, log_path: str, meta: dict) -> tuple:
+    """(epochs done, best validation loss, seconds trained, log rows) of a checkpoint, checked to be
+    of the same run (seed and epochs: the learning rate's schedule depends on them)."""
+    saved = trainer.resume(checkpoint)
+    for key in ("seed", "epochs"):
+        if saved.get(key) != meta[key]:
+            raise ValueError(f"{checkpoint}: the checkpoint is of a run with {key} {saved.get(key)}, this one has "
+                             f"{meta[key]}; give the same, or another --out")
+    done = int(saved["epoch"])
+    rows = []
+    if os.path.exists(log_path):
+        with open(log_path) as f:
+            rows = [r for r in csv.DictReader(f) if int(r["epoch"]) <= done]
+    return done, float(saved["best"]), float(saved["elapsed"]), rows
+
+
+def _train_epoch(trainer, x: np.ndarray, y: np.ndarray, seed: int, epoch: int, epochs: int, base_lr: float):
+    """One epoch's updates in its shuffled order: (mean loss, mean joint error in m)."""
+    order = np.random.default_rng([SEED_OFFSET, seed, epoch, 0, SHUFFLE]).permutation(len(x))
+    batches = range(0, len(order), BATCH)  # the last one may be smaller
+    sums = np.zeros(2)
+    for k, b in enumerate(batches):
+        trainer.set_learning_rate(_learning_rate(base_lr, (epoch + k / len(batches)) / epochs))
+        idx = order[b:b + BATCH]
+        loss = trainer.step(x[idx], y[idx])
+        sums += (loss.total, loss.joint_error)
+    return sums / len(batches)
+
+
+def _validate(trainer, x: np.ndarray, y: np.ndarray, chunk: int = 64) -> dict:
+    """The validation loss and, from the outputs (chunk sequences at a time), the up direction's
+    mean angle error and the root depth's mean relative error."""
+    val = trainer.evaluate(x, y)
+    net = trainer.lifter
+    up, depth = [], []
+    for c in range(0, len(x), chunk):
+        out = net.forward(x[c:c + chunk])
+        up.append(up_error_deg(out, y[c:c + chunk]) * len(out))
+        depth.append(float(np.abs(np.expm1(out[..., 63] - y[c:c + chunk, :, 63])).mean()) * len(out))
+    return dict(val_total=val.total, val_joints=val.joints, val_depth=val.depth, val_up=val.up,
+                val_contacts=val.contacts, val_joint_mm=1000 * val.joint_error, val_up_deg=sum(up) / len(x),
+                val_depth_pct=100 * sum(depth) / len(x))
+
+
 def train_lifter(data_path: str, out: str, epochs: int = 30, seed: int = 1, channels: int = 256, blocks: int = 3,
                  learning_rate: float = 1e-3, resume: bool = True, max_clips: int | None = None,
                  command: str = "", quiet: bool = False, max_epochs: int | None = None) -> dict:
     """Trains a lifter on the data set's training split (module text), keeping the weights of the
-    lowest validation loss at `out`; OUT.ckpt (after every epoch) resumes it, OUT.csv logs it.
-    max_epochs stops this run after that many epochs (a session's share of a longer run)."""
+    lowest validation loss at `out`; OUT.ckpt (after every epoch) resumes it, OUT.csv logs it, and
+    OUT.md is its model card once every epoch is done. max_epochs stops this run after that many
+    epochs (a session's share of a longer run). Returns dict(out, epochs, best_validation, elapsed,
+    log, trained: the epochs this call trained)."""
     from concurrent.futures import ThreadPoolExecutor
     from .atomic import atomic_write
+    say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
     stem = out[:-5] if out.endswith(".grmw") else out
     checkpoint, log_path = stem + ".ckpt", stem + ".csv"
     data = dataset.read(data_path)
@@ -191,58 +240,45 @@ def train_lifter(data_path: str, out: str, epochs: int = 30, seed: int = 1, chan
                 command=command, commit=train._git_commit())
     done, best, elapsed, rows = 0, float("inf"), 0.0, []
     if resume and os.path.exists(checkpoint):
-        saved = trainer.resume(checkpoint)
-        done, best, elapsed = int(saved["epoch"]), float(saved["best"]), float(saved["elapsed"])
-        if os.path.exists(log_path):
-            with open(log_path) as f:
-                rows = [r for r in csv.DictReader(f) if int(r["epoch"]) <= done]
-        if not quiet:
-            print(f"resumed {checkpoint} after epoch {done} of {epochs}", flush=True)
-    with ThreadPoolExecutor(1) as pool:
-        draw = lambda e: pool.submit(epoch_data, data, "train", seed, e, True, max_clips)  # noqa: E731
-        upcoming = draw(done) if done < epochs else None
-        last = epochs if max_epochs is None else min(epochs, done + max_epochs)
+        done, best, elapsed, rows = _resumed(trainer, checkpoint, log_path, meta)
+        say(f"resumed {checkpoint} after epoch {done} of {epochs}")
+    last = epochs if max_epochs is None else min(epochs, done + max_epochs)
+    pool = ThreadPoolExecutor(1)
+    draw = lambda e: pool.submit(epoch_data, data, "train", seed, e, True, max_clips) if e < last else None  # noqa: E731
+    upcoming, trained = draw(done), []
+    try:
         for epoch in range(done, last):
             t0 = time.time()
             x, y = upcoming.result()
-            upcoming = draw(epoch + 1) if epoch + 1 < last else None  # drawn while this one trains
-            order = np.random.default_rng([SEED_OFFSET, seed, epoch, 1]).permutation(len(x))
-            batches = range(0, len(order), BATCH)  # the last one may be smaller
-            sums = np.zeros(2)
-            for k, b in enumerate(batches):
-                trainer.set_learning_rate(_learning_rate(learning_rate, (epoch + k / len(batches)) / epochs))
-                idx = order[b:b + BATCH]
-                loss = trainer.step(x[idx], y[idx])
-                sums += (loss.total, loss.joint_error)
-            val = trainer.evaluate(val_x, val_y)
-            outputs = trainer.lifter.forward(val_x)
-            depth_pct = float(np.abs(np.expm1(outputs[..., 63] - val_y[..., 63])).mean() * 100)
+            upcoming = draw(epoch + 1)  # drawn while this one trains
+            train_loss, train_joint = _train_epoch(trainer, x, y, seed, epoch, epochs, learning_rate)
+            row = dict(epoch=epoch + 1, learning_rate=_learning_rate(learning_rate, (epoch + 1) / epochs),
+                       sequences=len(x), train_total=train_loss, train_joint_mm=1000 * train_joint,
+                       **_validate(trainer, val_x, val_y))
             seconds = time.time() - t0
             elapsed += seconds
-            row = dict(epoch=epoch + 1, seconds=round(seconds, 1), elapsed=round(elapsed, 1),
-                       learning_rate=_learning_rate(learning_rate, (epoch + 1) / epochs), sequences=len(x),
-                       train_total=sums[0] / len(batches), train_joint_mm=1000 * sums[1] / len(batches),
-                       val_total=val.total, val_joints=val.joints, val_depth=val.depth, val_up=val.up,
-                       val_contacts=val.contacts, val_joint_mm=1000 * val.joint_error,
-                       val_up_deg=up_error_deg(outputs, val_y), val_depth_pct=depth_pct)
+            row.update(seconds=round(seconds, 1), elapsed=round(elapsed, 1))
             rows.append(row)
-            if val.total < best:
-                best = val.total
+            improved = row["val_total"] < best
+            if improved:
+                best = row["val_total"]
                 trainer.lifter.save(out, dict(meta, epoch=str(epoch + 1), validation_loss=f"{best:.6f}",
                                               validation_joint_mm=f"{row['val_joint_mm']:.1f}",
                                               validation_up_deg=f"{row['val_up_deg']:.2f}"))
+            # The log first: a checkpoint never runs ahead of it (a resumed run drops rows past it).
+            atomic_write(log_path, lambda f: _write_rows(f, rows), mode="w")
             trainer.save_checkpoint(checkpoint, dict(meta, epoch=str(epoch + 1), best=repr(best),
                                                      elapsed=repr(elapsed)))
-            atomic_write(log_path, lambda f: _write_rows(f, rows), mode="w")
-            if not quiet:
-                print(f"epoch {epoch + 1}/{epochs}  train {row['train_total']:.3f}  val {val.total:.3f}  joints "
-                      f"{row['val_joint_mm']:.1f} mm  up {row['val_up_deg']:.2f} deg  depth {depth_pct:.1f}%  "
-                      f"{len(x)} sequences  {seconds:.0f} s" + ("  best" if val.total <= best else ""), flush=True)
+            trained.append(epoch + 1)
+            say(f"epoch {epoch + 1}/{epochs}  train {train_loss:.3f}  val {row['val_total']:.3f}  joints "
+                f"{row['val_joint_mm']:.1f} mm  up {row['val_up_deg']:.2f} deg  depth {row['val_depth_pct']:.1f}%  "
+                f"{len(x)} sequences  {seconds:.0f} s" + ("  best" if improved else ""))
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)  # an interrupted run does not wait for the next epoch's data
     if len(rows) >= epochs and os.path.exists(out):
-        from .atomic import atomic_write as write
         card = model_card(out, rows)
-        write(stem + ".md", lambda f: f.write(card), mode="w")
-    return dict(out=out, epochs=epochs, best_validation=best, elapsed=elapsed, log=rows)
+        atomic_write(stem + ".md", lambda f: f.write(card), mode="w")
+    return dict(out=out, epochs=epochs, best_validation=best, elapsed=elapsed, log=rows, trained=trained)
 
 
 def model_card(path: str, rows: list) -> str:
@@ -296,7 +332,13 @@ def load(path: str | None = None):
     return _LOADED[path]
 
 
-def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path: str | None = None) -> dict:
-    """A keypoint track (T x 22 x 2 pixels, T x 22 confidences) lifted by the shipped lifter: dict
-    of joints T x 22 x 3 (root-relative, camera frame, m), depth T (m), up T x 3, contacts T x 9."""
+def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path: str | None = None,
+         weights: np.ndarray | None = None) -> dict:
+    """A keypoint track (T x 22 x 2 pixels, T x 22 confidences) lifted by the shipped lifter (or
+    the one at `path`): dict of joints T x 22 x 3 (root-relative, camera frame, m), depth T (m),
+    up T x 3, contacts T x 9. weights (22, as grammar.read_keypoints gives them): joints of weight 0
+    have no detector counterpart and are shown to the lifter as missing, as in its training."""
+    confidence = np.asarray(confidence, float)
+    if weights is not None:
+        confidence = np.where(np.asarray(weights, float)[None, :] > 0, confidence, 0.0)
     return load(path).lift(_native.lifter_input(points, confidence, np.asarray(K, float)))

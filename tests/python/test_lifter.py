@@ -1,6 +1,6 @@
 """The lifter's training data and trainer (grammar.lifter) on the shipped CMU walk: sequences seen
 by the evaluation's cameras as detectors see them, reproducible from their seeds, and a run that
-learns and resumes to the same numbers; the shipped lifter on a view of a test clip."""
+learns and resumes to the same numbers."""
 # Tolerances: targets' up vectors are unit to float32 rounding (1e-6); a resumed run repeats the
 # uninterrupted one to float32 rounding of the same operations in the same order (exact here).
 from __future__ import annotations
@@ -74,13 +74,30 @@ def test_training_learns_and_a_resumed_run_repeats_it(walk_data, tmp_path):
     straight, split = str(tmp_path / "a.grmw"), str(tmp_path / "b.grmw")
     common = dict(channels=16, blocks=1, quiet=True)
     a = lifter.train_lifter(walk_data, straight, epochs=3, **common)
-    lifter.train_lifter(walk_data, split, epochs=3, **common, max_epochs=2)
+    assert lifter.train_lifter(walk_data, split, epochs=3, **common, max_epochs=2)["trained"] == [1, 2]
     b = lifter.train_lifter(walk_data, split, epochs=3, **common)
+    assert b["trained"] == [3]  # the first two came from the checkpoint
     assert [r["val_total"] for r in a["log"]] == [float(r["val_total"]) for r in b["log"]]
     assert a["log"][-1]["val_total"] < a["log"][0]["val_total"]
     with open(str(tmp_path / "b.csv")) as f:
         assert [int(r["epoch"]) for r in csv.DictReader(f)] == [1, 2, 3]
+    with pytest.raises(ValueError, match="with epochs 3, this one has 4"):
+        lifter.train_lifter(walk_data, split, epochs=4, **common)
     loaded = _native.Lifter.load(straight)
     assert loaded.architecture == "lifter 16 channels, 1 blocks"
     with pytest.raises(ValueError, match="not a GraMMaR weight file|lifter"):
         _native.Lifter.load(str(tmp_path / "a.csv"))
+
+
+def test_a_bad_lifted_track_is_refused_with_a_clear_error(walk):
+    clip = walk.clip
+    T = len(clip)
+    good = dict(joints=np.zeros((T, 22, 3)), depth=np.full(T, 3.0), up=np.tile([0.0, -1.0, 0.0], (T, 1)),
+                contacts=np.zeros((T, 9)))
+    assert np.isfinite(_native.estimate_ground_2d(clip, lifted=good)).all()
+    for change, message in ((dict(up=None), "missing 'up'"), (dict(depth="deep"), "cannot be read as an array"),
+                            (dict(contacts=np.zeros((T, 8))), "T x 9"), (dict(joints=np.zeros((T - 1, 22, 3))), "T x 22 x 3"),
+                            (dict(depth=np.zeros(T)), "depth must hold positive numbers")):
+        bad = {k: v for k, v in dict(good, **change).items() if v is not None}
+        with pytest.raises(ValueError, match=message):
+            _native.estimate_ground_2d(clip, lifted=bad)
