@@ -55,11 +55,11 @@ def _cmd_data_convert(args) -> int:
 
 
 def _cmd_train_lifter(args) -> int:
-    from . import lifter
+    from . import lifter_train
     _native.set_num_threads(args.threads or 1)
     if not os.path.exists(args.data):
         raise ValueError(f"{args.data}: no such data set; run `grammar data build` first")
-    s = lifter.train_lifter(args.data, args.out, epochs=args.epochs, seed=args.seed, resume=args.resume,
+    s = lifter_train.train_lifter(args.data, args.out, epochs=args.epochs, seed=args.seed, resume=args.resume,
                             max_clips=args.max_clips, command="grammar " + shlex.join(args.argv))
     print(f"{args.out}: {s['epochs']} epochs in {s['elapsed'] / 60:.1f} min, best validation loss "
           f"{s['best_validation']:.3f}")

@@ -11,7 +11,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from grammar import _native, dataset, lifter
+from grammar import _native, dataset, lifter_train as lifter
 from grammar.eval import video
 from grammar.io.keypoints import mapping
 from grammar.mocap import convert_bvh
