@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Evaluates the models scripts/train_robust.sh trains (build/robust/), once it has finished, against
-# the shipped ones, for issue 14's tables (docs/MODEL.md, docs/RESULTS.md): the per-source rollout
-# losses, `grammar eval noisy --every 4` (as RESULTS.md's shipped rows), the model report and
+# the shipped ones, for issue 14's tables (docs/MODEL.md, docs/RESULTS.md), quickest first: the
+# per-source rollout losses, 4 samples of 5 s at temperature 0.5 from CMU 01_01's start,
+# `grammar eval noisy --every 4` (as RESULTS.md's shipped rows), the model report and
 # `grammar eval video --every 16`. Each step writes under build/robust_eval/ and is skipped when its
 # output exists, so a run cut short by the end of a session resumes where it stopped.
 # GRAMMAR=PATH picks the grammar command (default: the one on PATH).
@@ -28,6 +29,9 @@ step() {  # step NAME OUTPUT COMMAND...: runs COMMAND unless OUTPUT exists
 step sources "$out/sources.json" env PYTHONPATH=python GRAMMAR_MODELS=models OMP_NUM_THREADS=1 "$PY" -m grammar.source_report \
   "GraMMaR shipped=models/grammar.grmw" "GraMMaR robust=$models/grammar.grmw" "HuMoR shipped=models/humor.grmw" \
   "HuMoR robust=$models/humor.grmw" --json "$out/sources.json"
+[ -f "$out/cmu_01_01.npz" ] || env PYTHONPATH=python "$PY" -m grammar.cli data convert examples/cmu_01_01_walk.bvh --out "$out/cmu_01_01.npz"
+step samples "$out/samples_cmu_01_01.json" env PYTHONPATH=python "$PY" -m grammar.eval.evaluate models/grammar.grmw \
+  "$models/grammar.grmw" models/humor.grmw "$models/humor.grmw" --start "$out/cmu_01_01.npz" --json "$out/samples_cmu_01_01.json"
 step noisy "$out/noisy.json" env GRAMMAR_MODELS="$models" "$GRAMMAR" eval noisy --every 4 --out "$out/noisy"
 step report "$out/model_metrics.json" env PYTHONPATH=python "$PY" -m grammar.model_report "$models/grammar.grmw" \
   "$models/humor.grmw" --json "$out/model_metrics.json"

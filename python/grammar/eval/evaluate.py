@@ -151,6 +151,33 @@ def long_horizon(model, s: _native.TransitionSet, steps: int = 150, n: int = 256
     return out
 
 
+def start_samples(model_path: str, start: str, count: int = 4, temperature: float = 0.5, steps: int = 150,
+                  seed: int = 0) -> dict:
+    """`count` motions of `steps` steps (5 s) sampled at `temperature` from one start's second frame
+    (a result file, e.g. CMU 01_01 by `grammar data convert`), on its skeleton. A sample is plausible
+    when it stays upright (head 30 cm above the pelvis in 95% of the frames; CMU 01_01's own first
+    5 s are in every frame), never sinks (lowest joint above -5 cm) and ends on the floor (lowest
+    joint below 15 cm in some frame of the last second)."""
+    from .. import rollout as ro
+    model = _native.MotionModel.load(model_path)
+    clip = ro._start_clip(start)
+    if abs(clip.fps - 30.0) > 1e-6:
+        clip = _native.resample(clip, 30.0)
+    x0, g0 = ro.initial_states(clip, [1] * count)
+    offsets = np.repeat(np.asarray(clip.offsets)[None], count, axis=0)
+    r = ro.rollout(model, x0, g0, steps, seed=seed, temperature=temperature, offsets=offsets)
+    J = r.joints
+    lowest = J[..., 2].min(axis=2)
+    upright = (J[:, :, 15, 2] - J[:, :, 0, 2] > 0.3).mean(axis=1) >= 0.95
+    sinks = lowest.min(axis=1) < -0.05
+    grounded = lowest[:, -30:].min(axis=1) < 0.15
+    plausible = upright & ~sinks & grounded
+    return dict(model=model_path, start=start, temperature=temperature, seconds=steps / 30, samples=count,
+                plausible=int(plausible.sum()), upright=upright.tolist(), sinks=sinks.tolist(),
+                grounded=grounded.tolist(), pelvis_min=J[:, :, 0, 2].min(axis=1).tolist(),
+                pelvis_max=J[:, :, 0, 2].max(axis=1).tolist())
+
+
 def evaluate(model_path: str, val: _native.TransitionSet, seed: int = 0) -> dict:
     model = _native.MotionModel.load(model_path)
     return dict(model=model_path, description=model.description, parameters=model.parameter_count,
@@ -165,9 +192,14 @@ def main(argv=None) -> int:
     p.add_argument("--split", default="val")
     p.add_argument("--json", default=None)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--start", default=None,
+                   help="a result file: sample 4 motions of 5 s at temperature 0.5 from it instead (start_samples)")
     a = p.parse_args(argv)
-    s = train.load_split(dataset.read(a.data), a.split)
-    results = [evaluate(m, s, a.seed) for m in a.models]
+    if a.start:
+        results = [start_samples(m, a.start, seed=a.seed) for m in a.models]
+    else:
+        s = train.load_split(dataset.read(a.data), a.split)
+        results = [evaluate(m, s, a.seed) for m in a.models]
     text = json.dumps(results, indent=1, default=float)
     if a.json:
         atomic_write(a.json, lambda f: f.write(text), mode="w")
