@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdlib>
 
 #include "grammar/errors.h"
 
@@ -252,19 +251,9 @@ WeightFile Lifter::to_weight_file(const std::vector<std::pair<std::string, std::
 Lifter Lifter::from_weight_file(const WeightFile& file, const std::string& source) {
   if (file.kind != kLifterFileKind)
     throw FileError(source, 0, "expected a " + std::string(kLifterFileKind) + " file, got kind '" + file.kind + "'");
-  auto integer = [&](const char* key, int lo, int hi) {
-    if (!file.has_meta(key)) throw FileError(source, 0, std::string("missing architecture key '") + key + "'");
-    const std::string& s = file.meta(key);
-    char* end = nullptr;
-    const long v = std::strtol(s.c_str(), &end, 10);
-    if (s.empty() || *end != '\0' || v < lo || v > hi)
-      throw FileError(source, 0, std::string("architecture key '") + key + "': expected an integer in [" +
-                                     std::to_string(lo) + ", " + std::to_string(hi) + "], got '" + s + "'");
-    return static_cast<int>(v);
-  };
   LifterConfig c;
-  c.channels = integer("channels", 1, 4096);
-  c.blocks = integer("blocks", 0, 6);
+  c.channels = file.architecture_integer("channels", 1, 4096, source);
+  c.blocks = file.architecture_integer("blocks", 0, 6, source);
   // Refused before anything is allocated: keys that ask for more numbers than the tensors hold.
   std::int64_t stored = 0;
   for (const auto& [name, m] : file.tensors) stored += static_cast<std::int64_t>(m.size());
@@ -274,15 +263,7 @@ Lifter Lifter::from_weight_file(const WeightFile& file, const std::string& sourc
                                    " weights, but the file's tensors hold only " + std::to_string(stored) +
                                    " numbers: the keys do not match the tensors");
   Lifter lifter(c);
-  for (nn::Parameter* p : lifter.parameters()) {
-    if (!file.has_tensor(p->name)) throw FileError(source, 0, "missing tensor '" + p->name + "'");
-    const Eigen::MatrixXf& m = file.tensor(p->name);
-    if (m.rows() != p->value.rows() || m.cols() != p->value.cols())
-      throw FileError(source, 0, "tensor '" + p->name + "': expected " + std::to_string(p->value.rows()) + " x " +
-                                     std::to_string(p->value.cols()) + ", got " + std::to_string(m.rows()) + " x " +
-                                     std::to_string(m.cols()));
-    p->value = m.cast<Scalar>();
-  }
+  file.read_parameters(lifter.parameters(), source);
   return lifter;
 }
 

@@ -713,16 +713,7 @@ WeightFile MotionModel::to_weight_file(const std::vector<std::pair<std::string, 
 MotionModel MotionModel::from_weight_file(const WeightFile& file, const std::string& source) {
   if (file.kind != kModelFileKind)
     throw FileError(source, 0, "expected a " + std::string(kModelFileKind) + " file, got kind '" + file.kind + "'");
-  auto integer = [&](const char* key, int lo, int hi) {
-    if (!file.has_meta(key)) throw FileError(source, 0, std::string("missing architecture key '") + key + "'");
-    const std::string& s = file.meta(key);
-    char* end = nullptr;
-    const long v = std::strtol(s.c_str(), &end, 10);
-    if (s.empty() || *end != '\0' || v < lo || v > hi)
-      throw FileError(source, 0, std::string("architecture key '") + key + "': expected an integer in [" +
-                                     std::to_string(lo) + ", " + std::to_string(hi) + "], got '" + s + "'");
-    return static_cast<int>(v);
-  };
+  auto integer = [&](const char* key, int lo, int hi) { return file.architecture_integer(key, lo, hi, source); };
   ModelConfig c;
   c.interaction = integer("interaction", 0, 1) == 1;
   c.hidden = integer("hidden", 1, 8192);
@@ -768,15 +759,7 @@ MotionModel MotionModel::from_weight_file(const WeightFile& file, const std::str
                                    " weights, but the file's tensors hold only " + std::to_string(stored) +
                                    " numbers: the keys do not match the tensors");
   MotionModel model(c, n);
-  for (nn::Parameter* p : model.parameters()) {
-    if (!file.has_tensor(p->name)) throw FileError(source, 0, "missing tensor '" + p->name + "'");
-    const Eigen::MatrixXf& m = file.tensor(p->name);
-    if (m.rows() != p->value.rows() || m.cols() != p->value.cols())
-      throw FileError(source, 0, "tensor '" + p->name + "': expected " + std::to_string(p->value.rows()) + " x " +
-                                     std::to_string(p->value.cols()) + ", got " + std::to_string(m.rows()) + " x " +
-                                     std::to_string(m.cols()));
-    p->value = m.cast<Scalar>();
-  }
+  file.read_parameters(model.parameters(), source);
   return model;
 }
 

@@ -5,6 +5,7 @@
 #include <cerrno>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <string_view>
@@ -316,6 +317,19 @@ const std::string& WeightFile::meta(const std::string& key) const {
     if (k == key) return v;
   throw InvalidArgument("the " + shown(kind) + " weight file has no metadata key " + shown(key) + " (it has " +
                         names_list(metadata) + ")");
+}
+
+void throw_file_error(const std::string& source, const std::string& what) { throw FileError(source, 0, what); }
+
+int WeightFile::architecture_integer(const std::string& key, int lo, int hi, const std::string& source) const {
+  if (!has_meta(key)) throw FileError(source, 0, "missing architecture key '" + key + "'");
+  const std::string& s = meta(key);
+  char* end = nullptr;
+  const long v = std::strtol(s.c_str(), &end, 10);
+  if (s.empty() || *end != '\0' || v < lo || v > hi)
+    throw FileError(source, 0, "architecture key '" + key + "': expected an integer in [" + std::to_string(lo) + ", " +
+                                   std::to_string(hi) + "], got '" + s + "'");
+  return static_cast<int>(v);
 }
 
 bool WeightFile::has_meta(const std::string& key) const {

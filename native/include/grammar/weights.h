@@ -24,6 +24,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <string>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -33,6 +34,9 @@ namespace grammar {
 
 constexpr std::uint32_t kWeightFileVersion = 1;
 constexpr std::uint32_t kMaxWeightStringBytes = 16u << 20;  // kind, keys, values, names
+
+// Throws FileError(source, 0, what): for the template below, which cannot include errors.h here.
+[[noreturn]] void throw_file_error(const std::string& source, const std::string& what);
 
 struct WeightFile {
   std::string kind;  // what the weights are for, e.g. "grammar-cvae"; non-empty
@@ -44,7 +48,28 @@ struct WeightFile {
   bool has_meta(const std::string& key) const;
   const Eigen::MatrixXf& tensor(const std::string& name) const;
   bool has_tensor(const std::string& name) const;
+
+  // An architecture key: the metadata value of `key` as an integer in [lo, hi]. Throws FileError
+  // naming `source`, the key and the value when it is missing, not an integer or out of range.
+  int architecture_integer(const std::string& key, int lo, int hi, const std::string& source) const;
+  // Each parameter's value (p->name, p->value: nn::Parameter of either scalar) from the tensor of its
+  // name. Throws FileError naming `source` for a missing tensor or one of another shape.
+  template <class Parameters>
+  void read_parameters(const Parameters& params, const std::string& source) const;
 };
+
+template <class Parameters>
+void WeightFile::read_parameters(const Parameters& params, const std::string& source) const {
+  for (auto* p : params) {
+    if (!has_tensor(p->name)) throw_file_error(source, "missing tensor '" + p->name + "'");
+    const Eigen::MatrixXf& m = tensor(p->name);
+    if (m.rows() != p->value.rows() || m.cols() != p->value.cols())
+      throw_file_error(source, "tensor '" + p->name + "': expected " + std::to_string(p->value.rows()) + " x " +
+                                   std::to_string(p->value.cols()) + ", got " + std::to_string(m.rows()) + " x " +
+                                   std::to_string(m.cols()));
+    p->value = m.cast<typename std::decay_t<decltype(p->value)>::Scalar>();
+  }
+}
 
 // Writes atomically (to path + ".tmp", flushed to disk, then renamed over path), so a crash never
 // leaves a half-written file at path. Throws InvalidArgument for an empty kind, empty or duplicate
