@@ -139,6 +139,8 @@ def write(result, name: str, frame_start: int, context=None, video: str = "", so
         collection["grammar_windows"] = result.windows
         collection["grammar_prior_kept"] = result.prior_kept
         collection["grammar_prior_summary"] = result.prior_summary()
+    if result.lifter is not None:  # a 2D fit: which lifter guided its initialiser ("none": none)
+        collection["grammar_lifter"] = result.lifter
     for obj in context.view_layer.objects:
         obj.select_set(False)
     armature = collection.objects[f"{name}_armature"] if f"{name}_armature" in collection.objects else None
@@ -157,11 +159,18 @@ def body_mesh(path: str, result):
 
 
 def prior_report(collection) -> tuple[str, bool]:
-    """(the prior's summary line, whether some window fell back to the initialiser's motion) of a
-    result written by write(); ("", False) where the result has no window records."""
-    if "grammar_prior_summary" not in collection:
-        return "", False
-    return str(collection["grammar_prior_summary"]), collection["grammar_prior_kept"] < collection["grammar_windows"]
+    """(the prior's summary line, whether the user should be warned) of a result written by
+    write(): warned when some window fell back to the initialiser's motion, or when a 2D fit ran
+    without a lifter (the ground is then less sure); ("", False) where the result records neither."""
+    parts, warn = [], False
+    if "grammar_prior_summary" in collection:
+        parts.append(str(collection["grammar_prior_summary"]))
+        warn = collection["grammar_prior_kept"] < collection["grammar_windows"]
+    if collection.get("grammar_lifter") == "none":
+        parts.append("the 2D initialiser ran without a lifter (models/lifter.grmw is missing), so the ground and the "
+                     "legs' depths are less sure")
+        warn = True
+    return "; ".join(parts), warn
 
 
 def reconstruct(filepath: str, *, prior: str = "grammar", ground: str = "known", quality: str = "standard",

@@ -67,3 +67,14 @@ def test_a_model_with_garbage_weights_is_an_error_naming_the_file(empty_scene, g
     with pytest.raises(RuntimeError, match=r"grammar\.grmw: motion model refused: .*the weights are broken"):
         bpy.ops.grammar.reconstruct(filepath=short, quality="DRAFT")
     assert "short" not in bpy.data.collections
+
+
+def test_a_2d_fit_without_a_lifter_is_a_warning(empty_scene, addon):
+    collection = bpy.data.collections.new("take")
+    collection["grammar_windows"], collection["grammar_prior_kept"] = 2, 2
+    collection["grammar_prior_summary"] = "prior kept on 2 of 2 windows"
+    collection["grammar_lifter"] = "/models/lifter.grmw"
+    assert addon.api.prior_report(collection) == ("prior kept on 2 of 2 windows", False)
+    collection["grammar_lifter"] = "none"
+    summary, warn = addon.api.prior_report(collection)
+    assert warn and summary.startswith("prior kept on 2 of 2 windows; the 2D initialiser ran without a lifter")
