@@ -1,6 +1,8 @@
 """What the benchmarks on the test split share: their clips (90-frame pieces of the test clips at
 30 Hz) and their command line (`grammar eval NAME`: arguments, clips fitted in parallel on
-grammar.batch's Dask engine with progress, PREFIX.json and PREFIX.md written)."""
+grammar.batch's Dask engine with progress, PREFIX.json and PREFIX.md written). Each clip's result
+is appended to PREFIX.partial.jsonl as it comes: a run stopped part-way and started again with the
+same settings fits only the clips left."""
 from __future__ import annotations
 
 import argparse
@@ -60,21 +62,54 @@ def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=
     options = {k: v for k, v in (("iterations", a.iterations), ("window", a.window), ("overlap", a.overlap))
                if v is not None}
     jobs = [(piece, a.seed + k, options) for k, piece in enumerate(pieces)]
+    settings = dict(benchmark=name, data=os.path.abspath(a.data), every=a.every, max_clips=a.max_clips, seed=a.seed,
+                    options=options, models=os.environ.get("GRAMMAR_MODELS", ""))
+    per_clip = _finished(a.out, settings)
+    if per_clip:
+        print(f"eval {name}: {len(per_clip)} of {len(jobs)} clips done before ({a.out}.partial.jsonl)",
+              file=sys.stderr, flush=True)
     t0 = time.time()
-    per_clip = []
-    clips = batch.map_in_order(fit_one, jobs, scheduler=a.scheduler, workers=max(1, a.workers))
-    for k, r in enumerate(clips):
-        per_clip.append(r)
-        if describe or (k + 1) % 10 == 0 or k + 1 == len(jobs):
-            el = time.time() - t0
-            print(f"eval {name}: {k + 1}/{len(jobs)} clips, {el:.0f} s, eta "
-                  f"{el / (k + 1) * (len(jobs) - k - 1):.0f} s" + (f" | {describe(r)}" if describe else ""),
-                  file=sys.stderr, flush=True)
+    done = len(per_clip)
+    clips = batch.map_in_order(fit_one, jobs[done:], scheduler=a.scheduler, workers=max(1, a.workers))
+    with open(a.out + ".partial.jsonl", "a") as log:
+        for k, r in enumerate(clips, done):
+            per_clip.append(r)
+            log.write(json.dumps(r) + "\n")
+            log.flush()
+            if describe or (k + 1) % 10 == 0 or k + 1 == len(jobs):
+                el = time.time() - t0
+                print(f"eval {name}: {k + 1}/{len(jobs)} clips, {el:.0f} s, eta "
+                      f"{el / (k + 1 - done) * (len(jobs) - k - 1):.0f} s" + (f" | {describe(r)}" if describe else ""),
+                      file=sys.stderr, flush=True)
     s = summarise(per_clip)
     s["command"] = f"grammar eval {name} " + " ".join(sys.argv[1:] if argv is None else argv)
     s["seconds"] = time.time() - t0
     write_results(a.out, dict(summary=s, clips=per_clip), markdown(s))
+    os.remove(a.out + ".partial.jsonl")
     return 0
+
+
+def _finished(prefix: str, settings: dict) -> list[dict]:
+    """The clip results an interrupted run of the same settings left in PREFIX.partial.jsonl (its
+    first line holds the settings), in order, up to a line cut short; the file is started anew
+    with them, so a run of other settings starts from none."""
+    path = prefix + ".partial.jsonl"
+    decoded = []
+    if os.path.exists(path):
+        with open(path) as f:
+            for line in f:
+                try:
+                    decoded.append(json.loads(line))
+                except json.JSONDecodeError:  # the line being written when the run stopped
+                    break
+    results = decoded[1:] if decoded and decoded[0] == settings else []
+    _rewrite(path, settings, results)
+    return results
+
+
+def _rewrite(path: str, settings: dict, results: list[dict]) -> None:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    atomic_write(path, lambda f: f.write("".join(json.dumps(x) + "\n" for x in [settings] + results)), mode="w")
 
 
 def write_results(prefix: str, record: dict, md: str) -> None:
