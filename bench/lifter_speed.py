@@ -52,7 +52,6 @@ def main() -> int:
         s = best_of(lambda: net.lift(x))
         print(f"lift {T:6d} frames: {s * 1e3:8.1f} ms, {T / s:8.0f} frames/s, {2 * macs * T / s / 1e9:5.1f} GFLOP/s")
     # Baseline: the 2D initialiser's time per frame on a 90-frame view (prior "none": the initialiser alone).
-    from grammar import dataset  # noqa: F401  (the data set is not needed: a synthetic walk)
     from grammar.eval import video
     from grammar.mocap import convert_bvh
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -51,9 +51,13 @@ Plane estimate_ground_2d(const MotionClip& clip, const LiftedTrack* lifted) {
   // Up: the lifter's, else the mean direction from the ankles' midpoint to the pelvis (legs stay
   // nearer the vertical than the spine does: bowing, leaning, carrying).
   Vec3 up = Vec3::Zero();
-  for (int t = 0; t < T; ++t)
-    up += (joint(s, t, kPelvis) - 0.5 * (joint(s, t, kLeftAnkle) + joint(s, t, kRightAnkle))).normalized();
-  up = lifted ? lifted_up(*lifted) : Vec3(up.normalized());
+  if (lifted) {
+    up = lifted_up(*lifted);
+  } else {
+    for (int t = 0; t < T; ++t)
+      up += (joint(s, t, kPelvis) - 0.5 * (joint(s, t, kLeftAnkle) + joint(s, t, kRightAnkle))).normalized();
+    up.normalize();
+  }
 
   // Resting toes: per frame the lower toe, kept where it moves slower than most of them do.
   std::vector<Vec3> toes;

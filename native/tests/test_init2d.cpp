@@ -8,6 +8,10 @@
 // average (noise 3 px plus the prior's pull); outliers cost at most 5 cm, and the robust loss
 // beats least squares by 2 cm; gaps cost at most 3 cm where the person is seen; the ground
 // normal within 2 degrees and the camera height within 3 cm (the feet's resting height spread).
+// With a true lifted track: the pose error at most half that without it (measured 5.8 against
+// 103 mm: a wrong limb depth costs decimetres, the lifted term only the skeleton's mismatch), and
+// the ground within 1 degree (the up direction given is exact; only the resting toes' ridge fit,
+// weighted 5 degrees per 3 cm of scatter, can tilt it).
 #include "grammar/init2d.h"
 #include "grammar/fit2d.h"
 
