@@ -285,13 +285,16 @@ class Follower:
 
 def read_ahead(capture, first, depth: int = 4):
     """The video's frames from `first` on, decoded a few frames ahead by a thread of their own
-    while the networks run (OpenCV lets go of the GIL as it decodes, MediaPipe as it waits)."""
-    ahead, failed = queue.Queue(maxsize=depth), []
+    while the networks run (OpenCV lets go of the GIL as it decodes, MediaPipe as it waits).
+    Closing the generator (the loop stopping early) stops the thread and waits for it: a thread
+    still inside OpenCV when the interpreter exits is killed by an unwind that OpenCV's C++
+    swallows, and the process aborts ("FATAL: exception not rethrown") after its work is done."""
+    ahead, failed, stop = queue.Queue(maxsize=depth), [], threading.Event()
 
     def decode():
         frame = first
         try:
-            while frame is not None:
+            while frame is not None and not stop.is_set():
                 ahead.put(frame)
                 ok, frame = capture.read()
                 frame = frame if ok else None
@@ -300,9 +303,19 @@ def read_ahead(capture, first, depth: int = 4):
         finally:
             ahead.put(None)
 
-    threading.Thread(target=decode, daemon=True).start()  # left behind if the loop stops early
-    while (frame := ahead.get()) is not None:
-        yield frame
+    thread = threading.Thread(target=decode, daemon=True)
+    thread.start()
+    try:
+        while (frame := ahead.get()) is not None:
+            yield frame
+    finally:
+        stop.set()
+        while thread.is_alive():  # empties the queue so that a put waiting for room returns
+            try:
+                ahead.get(timeout=0.05)
+            except queue.Empty:
+                pass
+        thread.join()
     if failed:
         raise failed[0]
 
@@ -346,7 +359,8 @@ def main(argv=None) -> int:
     stop = end if end is not None else (total if total > 0 else None)
     wanted = len(range(a.start, stop, a.every)) if stop is not None else None
     looping = time.perf_counter()
-    for frame in read_ahead(capture, frame):
+    frames_in = read_ahead(capture, frame)
+    for frame in frames_in:
         if end is not None and index >= end:
             break
         if index >= a.start and (index - a.start) % a.every == 0:
@@ -354,6 +368,7 @@ def main(argv=None) -> int:
             indices.append(index)
             print(json.dumps({"frame": len(frames), "frames": wanted}), flush=True)
         index += 1
+    frames_in.close()  # the decoding thread ends before the interpreter does
     looped = time.perf_counter() - looping
     follower.close()
     if not indices:

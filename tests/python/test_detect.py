@@ -132,6 +132,30 @@ def test_crops_stay_inside_the_frame_when_the_prediction_runs_past_it():
     assert x1 > x0 and y1 > y0
 
 
+def test_a_loop_stopped_early_stops_the_decoding_thread():
+    # --end stops the frame loop before the video ends; a decoder thread left inside OpenCV when the
+    # worker's interpreter exits aborts the process after its work is done (seen in CI).
+    import time
+    from grammar import detect_worker
+
+    class EndlessVideo:
+        reads = 0
+
+        def read(self):
+            time.sleep(0.002)
+            self.reads += 1
+            return True, self.reads
+
+    video, before = EndlessVideo(), set(threading.enumerate())
+    frames = detect_worker.read_ahead(video, 0, depth=2)
+    assert [next(frames) for _ in range(3)] == [0, 1, 2]
+    frames.close()
+    assert set(threading.enumerate()) <= before
+    reads = video.reads
+    time.sleep(0.05)
+    assert video.reads == reads  # nothing decodes after the close
+
+
 def test_person_one_is_the_woman_walking_by(detector):
     # --person 1: the second from the left where two people are first seen (the man on the box is
     # the first); she walks right to left along the grass until she leaves the picture.
