@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <limits>
+#include <numeric>
 #include <string>
 #include <vector>
 
@@ -83,8 +84,11 @@ Plane estimate_ground_2d(const MotionClip& clip, const LiftedTrack* lifted) {
   }
 
   // n = normalise(up + alpha e1 + beta e2) and n.p + d = 0 through the resting toes by least
-  // squares with a ridge on (alpha, beta): the up direction is worth 5 degrees against 3 cm of
-  // scatter in the toes. Three reweighted passes drop toes more than 3 MADs (at least 3 cm) off.
+  // squares with a ridge on (alpha, beta). The lifter's up is worth 5 degrees against 3 cm of
+  // RMS scatter in the toes, however many there are: the toes' depths come from the initialiser,
+  // whose errors grow with distance and so tilt the plane. The legs' direction, a weaker guess, is
+  // worth that against the toes' sum. Three reweighted passes drop toes more than 3 MADs (at least
+  // 3 cm) off.
   const Vec3 e1 = perpendicular(up), e2 = up.cross(e1);
   const double ridge = std::pow(0.03 / (5.0 * M_PI / 180.0), 2);
   std::vector<double> weight(rest.size(), 1.0);
@@ -98,8 +102,9 @@ Plane estimate_ground_2d(const MotionClip& clip, const LiftedTrack* lifted) {
       A += weight[i] * row * row.transpose();
       rhs -= weight[i] * row * up.dot(rest[i]);
     }
-    A(0, 0) += ridge;
-    A(1, 1) += ridge;
+    const double up_weight = lifted ? ridge * std::accumulate(weight.begin(), weight.end(), 0.0) : ridge;
+    A(0, 0) += up_weight;
+    A(1, 1) += up_weight;
     const Eigen::Vector3d x = A.ldlt().solve(rhs);
     const double length = (up + x(0) * e1 + x(1) * e2).norm();
     n = (up + x(0) * e1 + x(1) * e2) / length;

@@ -264,6 +264,28 @@ TEST(Initialiser2D, ALiftedTrackSettlesTheDepthsAndTheGround) {
                InvalidArgument);
 }
 
+// The initialiser's depths wobble from frame to frame (the monocular scale): here each frame is
+// moved along its ray by up to 10%, toes and all. The toes alone then tilt the plane; the lifter's
+// up (here the true one) holds it, at 5 degrees against 3 cm of RMS scatter however many toes rest.
+TEST(Ground2D, TheLiftersUpHoldsAgainstToesWhoseDepthsWobble) {
+  REQUIRE_WALK();
+  const MotionClip truth = slice(walk()->clip, 100, 250);
+  const Camera cam = test_camera(truth);
+  MotionClip seen = in_camera(truth, cam);
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> wobble(0.9, 1.1);
+  for (int t = 0; t < seen.num_frames(); ++t) seen.trans.row(t) *= wobble(rng);
+  update_joints(seen);
+  const Vec3 truth_n = cam.R * Vec3::UnitZ();
+  const auto off = [&](const Plane& g) { return std::acos(std::min(1.0, g.head<3>().dot(truth_n))) * 180 / M_PI; };
+  const LiftedTrack perfect = true_lifted(truth, cam);
+  const double lifted = off(estimate_ground_2d(seen, &perfect));
+  const double legs = off(estimate_ground_2d(seen));
+  std::printf("ground normal off by %.2f degrees with the lifter's up, %.2f with the legs'\n", lifted, legs);
+  EXPECT_LT(lifted, 1.0);
+  EXPECT_GT(legs, 2.0 * lifted);
+}
+
 TEST(Ground2D, FindsTheFloorUnderTheTrueMotionInTheCamerasFrame) {
   REQUIRE_WALK();
   const MotionClip truth = slice(walk()->clip, 100, 250);
