@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from .. import batch, dataset
+from .. import api, batch, dataset
 from ..atomic import atomic_write
 
 CLIP = 90
@@ -34,10 +34,12 @@ def test_clips(data_path: str, every: int = 1, limit: int | None = None) -> list
     return pieces[:limit] if limit else pieces
 
 
-def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=None) -> int:
+def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=None, flags=None) -> int:
     """The command line of a benchmark on the test clips (`grammar eval NAME`): its arguments, the
     clips fitted in parallel by fit_one((piece, seed, options)) with progress on stderr (plus
-    describe(clip result) where given), and PREFIX.json (summary and clips) and PREFIX.md."""
+    describe(clip result) where given), and PREFIX.json (summary and clips) and PREFIX.md.
+    flags: the benchmark's own switches, {name: help}; each one given is True in `options`
+    (fit_one takes it out before fitting)."""
     p = argparse.ArgumentParser(prog=f"grammar eval {name}", description=doc.split("\n\n")[0])
     p.add_argument("--data", default="build/data/motion_v1.grmd", help="data set (grammar data build)")
     p.add_argument("--out", default=f"build/eval_{name}", help="output prefix: PREFIX.json and PREFIX.md")
@@ -51,6 +53,8 @@ def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=
     p.add_argument("--iterations", type=int, default=None, help="L-BFGS iterations of the full stage")
     p.add_argument("--window", type=int, default=None, help="frames per rollout window (default: the fit's)")
     p.add_argument("--overlap", type=int, default=None, help="frames shared by neighbouring windows")
+    for flag, text in (flags or {}).items():
+        p.add_argument(f"--{flag}", action="store_true", help=text)
     a = p.parse_args(argv)
     if not os.path.exists(a.data):
         print(f"grammar eval {name}: {a.data} not found (run `grammar data build` first)", file=sys.stderr)
@@ -61,9 +65,10 @@ def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=
         return 2
     options = {k: v for k, v in (("iterations", a.iterations), ("window", a.window), ("overlap", a.overlap))
                if v is not None}
+    options.update({flag: True for flag in (flags or {}) if getattr(a, flag)})
     jobs = [(piece, a.seed + k, options) for k, piece in enumerate(pieces)]
     settings = dict(benchmark=name, data=os.path.abspath(a.data), every=a.every, max_clips=a.max_clips, seed=a.seed,
-                    options=options, models=os.environ.get("GRAMMAR_MODELS", ""))
+                    options=options, models=os.environ.get("GRAMMAR_MODELS", ""), weights=_weight_files())
     per_clip = _finished(a.out, settings)
     if per_clip:
         print(f"eval {name}: {len(per_clip)} of {len(jobs)} clips done before ({a.out}.partial.jsonl)",
@@ -87,6 +92,14 @@ def benchmark(argv, name: str, doc: str, fit_one, summarise, markdown, describe=
     write_results(a.out, dict(summary=s, clips=per_clip), markdown(s))
     os.remove(a.out + ".partial.jsonl")
     return 0
+
+
+def _weight_files() -> dict:
+    """{file: [size, mtime]} of the models folder's weight files: a run resumes only on the same ones."""
+    folder = api.models_dir()
+    names = sorted(n for n in os.listdir(folder) if n.endswith(".grmw")) if os.path.isdir(folder) else []
+    return {n: [os.stat(os.path.join(folder, n)).st_size, os.stat(os.path.join(folder, n)).st_mtime_ns]
+            for n in names}
 
 
 def _finished(prefix: str, settings: dict) -> list[dict]:

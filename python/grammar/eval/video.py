@@ -18,7 +18,10 @@ grammar.fit_keypoints2d with the same seed. Metrics, per clip then averaged:
   accel      mean |a| of joint accelerations (mm / frame^2; the truth's row for reference)
   skating    mean horizontal toe speed where the labels say the toe touches the floor (cm/s)
 
-The hardest 20% of clips are those where the initialiser's ground normal is furthest off.
+The hardest 20% of clips are those where the initialiser's ground normal is furthest off. Each
+prior's "kept" is the share of clips where no rollout window fell back to the initialiser.
+--height gives every fit the person's true height (the truth's skeleton), which fixes the monocular
+scale; without it each fit has the default body's size.
 """
 from __future__ import annotations
 
@@ -110,27 +113,41 @@ def row_metrics(joints, truth, labels, normal=None, true_normal=None, height=Non
     return m
 
 
+def true_height(joints: np.ndarray) -> float:
+    """The person's height (skeleton_height) of a clip's SMPL-22 joints: the template skeleton with
+    each bone at its median length over the frames."""
+    parents = np.asarray(_native.PARENTS)
+    template = np.asarray(_native.template_offsets(), float)
+    offsets = np.zeros_like(template)
+    for j in range(1, len(parents)):
+        length = np.median(np.linalg.norm(joints[:, j] - joints[:, parents[j]], axis=1))
+        offsets[j] = template[j] / np.linalg.norm(template[j]) * length
+    return float(_native.skeleton_height(offsets))
+
+
 def _fit_one(args) -> dict:
     piece, seed, options = args
+    options = dict(options)
+    height_given = options.pop("height", False)
     _native.set_num_threads(1)
     rng = np.random.default_rng(seed)
     truth, labels = piece["joints"], piece["contacts"]
     camera = random_camera(rng, truth)
     points, confidence, weights, sigma = detector_track(rng, truth, camera)
     true_normal = camera["R"] @ np.array([0.0, 0.0, 1.0])
-    out = dict(name=piece["name"], seed=seed, pixel_sigma=sigma, rows={}, seconds={}, fallbacks={},
+    height = true_height(truth) if height_given else None
+    out = dict(name=piece["name"], seed=seed, height=height, pixel_sigma=sigma, rows={}, seconds={}, fallbacks={},
                camera={k: (float(v) if np.isscalar(v) else np.asarray(v).tolist()) for k, v in camera.items()})
     out["rows"]["truth"] = row_metrics(truth, truth, labels)
     for prior in ("humor", "grammar"):
         api.load_prior(prior)  # loaded (and checked) once per process, outside the fit's time
         t0 = time.time()
         r = api.fit_keypoints2d(points, intrinsics=camera["K"], prior=prior, options=options, confidence=confidence,
-                                weights=weights)
+                                weights=weights, height=height)
         out["seconds"][prior] = time.time() - t0
         out["fallbacks"][prior] = r.timings["fallbacks"]
-        height = float(-(r.camera_R.T @ r.camera_t)[2])
         out["rows"][prior] = row_metrics(r.joints, truth, labels, r.camera_R @ [0.0, 0.0, 1.0], true_normal,
-                                         height, camera["height"])
+                                         float(-(r.camera_R.T @ r.camera_t)[2]), camera["height"])
         if prior == "grammar":
             g0 = r.initial_ground_camera
             # The initialiser's camera height: the first ground estimate's distance from the lens.
@@ -140,7 +157,7 @@ def _fit_one(args) -> dict:
             out["lifter"] = r.lifter
     # The ablation: the initialiser as it was before the lifter (prior "none" runs it alone).
     r = api.fit_keypoints2d(points, intrinsics=camera["K"], prior="none", options=options, confidence=confidence,
-                            weights=weights, lifter=None)
+                            weights=weights, lifter=None, height=height)
     g0 = r.initial_ground_camera
     out["rows"]["initialiser_no_lifter"] = row_metrics(r.initial, truth, labels, g0[:3], true_normal, float(g0[3]),
                                                        camera["height"])
@@ -163,6 +180,7 @@ def summarise(per_clip: list[dict]) -> dict:
     out = dict(clips=len(per_clip), overall=rows_of(per_clip), hardest=dict(clips=len(hardest), **rows_of(hardest)))
     out["seconds_per_clip"] = {k: float(np.mean([c["seconds"][k] for c in per_clip])) for k in per_clip[0]["seconds"]}
     out["fallbacks"] = {k: int(sum(c["fallbacks"][k] for c in per_clip)) for k in per_clip[0]["fallbacks"]}
+    out["kept"] = {k: float(np.mean([c["fallbacks"][k] == 0 for c in per_clip])) for k in per_clip[0]["fallbacks"]}
     out["lifter"] = sorted({str(c.get("lifter")) for c in per_clip})
     return out
 
@@ -187,7 +205,8 @@ def markdown(s: dict) -> str:
     lines += ["", "Seconds per clip: " + ", ".join(f"{k} {v:.1f}" for k, v in sec.items()) +
               " (each fit includes its own initialiser).",
               "Windows that kept the initialiser's motion: " +
-              ", ".join(f"{k} {v}" for k, v in s["fallbacks"].items()) + ".",
+              ", ".join(f"{k} {v}" for k, v in s["fallbacks"].items()) + "; clips with every rollout kept: " +
+              ", ".join(f"{k} {100 * v:.0f}%" for k, v in s.get("kept", {}).items()) + ".",
               "Lifter: " + ", ".join(s.get("lifter", ["not recorded"])) + "."]
     return "\n".join(lines) + "\n"
 
@@ -198,7 +217,8 @@ def _describe(r: dict) -> str:
 
 
 def main(argv=None) -> int:
-    return benchmark(argv, "video", __doc__, _fit_one, summarise, markdown, describe=_describe)
+    return benchmark(argv, "video", __doc__, _fit_one, summarise, markdown, describe=_describe,
+                     flags=dict(height="give each fit the person's true height (the truth's skeleton)"))
 
 
 if __name__ == "__main__":
