@@ -1,8 +1,12 @@
 """The benchmarks' partial results (grammar.eval.harness): a run stopped part-way keeps the clips
-it finished, up to the line it was writing, for a run of the same settings, and none for others."""
+it finished, up to the line it was writing, for a run of the same settings, and none for others;
+and the video benchmark's true height (--height)."""
 from __future__ import annotations
 
 import json
+
+import numpy as np
+import pytest
 
 from grammar.eval import harness
 
@@ -19,3 +23,18 @@ def test_an_interrupted_run_keeps_its_finished_clips_for_the_same_settings(tmp_p
         assert [json.loads(line) for line in f] == [settings] + clips
     assert harness._finished(prefix, dict(settings, seed=1)) == []
     assert harness._finished(prefix, settings) == []  # the other run started the file anew
+
+
+def test_the_video_benchmarks_true_height_is_the_skeletons(repo_root):
+    # A walk on the template skeleton made 10% larger: its joints give back that skeleton's height,
+    # whatever the pose (bone lengths do not change with it).
+    from grammar import _native
+    from grammar.eval import video
+    from grammar.mocap import convert_bvh
+    walk = convert_bvh(str(repo_root / "examples" / "cmu_01_01_walk.bvh")).clip
+    offsets = 1.1 * np.asarray(_native.template_offsets())
+    clip = _native.MotionClip(30.0, offsets, np.asarray(walk.trans), np.asarray(walk.rotations))
+    assert video.true_height(np.asarray(clip.joints)) == pytest.approx(_native.skeleton_height(offsets), abs=1e-9)
+    # The capture's own skeleton: its bones point a little elsewhere than the template's in the rest
+    # pose (measured 1.566 against 1.530 m; a 2.3% error in the scale the benchmark gives).
+    assert video.true_height(np.asarray(walk.joints)) == pytest.approx(_native.skeleton_height(walk.offsets), rel=0.05)
