@@ -137,11 +137,20 @@ def model_config(variant: str, size: str) -> dict:
 
 
 def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=os.path.dirname(__file__), timeout=5).stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+    """The project checkout's commit, for model cards: the working folder's (a run from the
+    repository with the package installed), else the package's own folder's; "unknown" where
+    neither is in this project's git repository (an installed package may sit inside another
+    one, pyenv's for one)."""
+    for folder in (os.getcwd(), os.path.dirname(os.path.abspath(__file__))):
+        try:
+            git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True, cwd=folder,  # noqa: E731
+                                            timeout=5).stdout.strip()
+            top = git("rev-parse", "--show-toplevel")
+            if top and os.path.isdir(os.path.join(top, "native", "include", "grammar")):
+                return git("rev-parse", "--short", "HEAD") or "unknown"
+        except (OSError, subprocess.SubprocessError):
+            pass
+    return "unknown"
 
 
 def _fmt_time(s: float) -> str:
