@@ -141,6 +141,9 @@ def write(result, name: str, frame_start: int, context=None, video: str = "", so
         collection["grammar_prior_summary"] = result.prior_summary()
     if result.lifter is not None:  # a 2D fit: which lifter guided its initialiser ("none": none)
         collection["grammar_lifter"] = result.lifter
+    if getattr(result, "focal", None) is not None:  # where the camera's focal length came from
+        collection["grammar_focal"] = result.focal
+        collection["grammar_focal_px"] = float(result.camera_K[0, 0])
     for obj in context.view_layer.objects:
         obj.select_set(False)
     armature = collection.objects[f"{name}_armature"] if f"{name}_armature" in collection.objects else None
@@ -161,7 +164,8 @@ def body_mesh(path: str, result):
 def prior_report(collection) -> tuple[str, bool]:
     """(the prior's summary line, whether the user should be warned) of a result written by
     write(): warned when some window fell back to the initialiser's motion, or when a 2D fit ran
-    without a lifter (the ground is then less sure); ("", False) where the result records neither."""
+    without a lifter (the ground is then less sure); a focal length the lifter chose is said, not
+    warned about. ("", False) where the result records none of these."""
     parts, warn = [], False
     if "grammar_prior_summary" in collection:
         parts.append(str(collection["grammar_prior_summary"]))
@@ -170,6 +174,9 @@ def prior_report(collection) -> tuple[str, bool]:
         parts.append("the 2D initialiser ran without a lifter (models/lifter.grmw is missing), so the ground and the "
                      "legs' depths are less sure")
         warn = True
+    if collection.get("grammar_focal") == "lifter":
+        parts.append(f"focal length {collection['grammar_focal_px']:.0f} px, chosen by the lifter (set the focal "
+                     "length if you know it)")
     return "; ".join(parts), warn
 
 

@@ -336,7 +336,10 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     fit_joints3d's (recorded). lifter: the 2D-to-3D lifter whose pose and up direction guide the
     initialiser and the first ground estimate: "auto" (the shipped models/lifter.grmw, or none with
     a warning where it is missing), a weight file's path, or None / "none" (off); the result's
-    `lifter` records which. Raises ValueError."""
+    `lifter` records which. Without intrinsics and with a lifter, the focal length is the one of
+    grammar.lifter.FOCAL_FACTORS (times the image's larger side) under which the lifted track
+    reprojects best (grammar.lifter.choose_focal); the result's `focal` says where camera_K's came
+    from ("given", "lifter" or "image size"). Raises ValueError."""
     seed = _check_seed(seed)
     if isinstance(keypoints, Keypoints2D):
         points, conf, w = check_keypoints2d(keypoints.points, keypoints.confidence, keypoints.weights)
@@ -363,10 +366,14 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     if resampled:
         points, conf = _resample_keypoints(points, conf, fps)
     lifter_path = _lifter_path(lifter)
+    focal = "given" if intrinsics is not None else "image size"
+    if intrinsics is None and lifter_path:
+        from . import lifter as lifter_module
+        K, focal = lifter_module.choose_focal(points, conf, check_image_size(image_size), lifter_path, w)["K"], "lifter"
     lifted = _lift(lifter_path, points, conf, K, w) if lifter_path else None
     r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel), lifted)
     return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior, seed=seed,
-                   lifter=lifter_path or "none",
+                   lifter=lifter_path or "none", focal=focal,
                    camera_K=np.asarray(r["camera_K"]), camera_R=np.asarray(r["camera_R"]),
                    camera_t=np.asarray(r["camera_t"]).reshape(3), ground_camera=np.asarray(r["ground_camera"]),
                    initial_ground_camera=np.asarray(r["initial_ground_camera"]))

@@ -25,12 +25,124 @@ def load(path: str):
 
 
 def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path: str,
-         weights: np.ndarray | None = None) -> dict:
+         weights: np.ndarray | None = None, upright: bool = True) -> dict:
     """A keypoint track (T x 22 x 2 pixels, T x 22 confidences) lifted by the lifter at `path`:
     dict of joints T x 22 x 3 (root-relative, camera frame, m), depth T (m), up T x 3, contacts
-    T x 9. weights (22, as grammar.read_keypoints gives them): joints of weight 0
-    have no detector counterpart and are shown to the lifter as missing, as in its training."""
+    T x 9, and roll (degrees: how far the keypoints were turned, see upright). weights (22, as
+    grammar.read_keypoints gives them): joints of weight 0 have no detector counterpart and are
+    shown to the lifter as missing, as in its training. upright: where the body's axis leans in
+    the picture by more than TRAINED_ROLL_DEG, the keypoints are first turned about the principal
+    point by the excess, and the lifted joints and up direction turned back (a turn of the camera
+    about its optical axis, exact for square pixels): the lifter was trained on cameras rolled by
+    at most that much, and a camera mounted on a slant is rolled by far more. Within the range the
+    keypoints are left as they are: there the lean tells the lifter about the camera (turning every
+    track upright made the up direction 0.7 degrees worse on validation views)."""
     confidence = np.asarray(confidence, float)
     if weights is not None:
         confidence = np.where(np.asarray(weights, float)[None, :] > 0, confidence, 0.0)
-    return load(path).lift(_native.lifter_input(points, confidence, np.asarray(K, float)))
+    lean = body_roll(points, confidence, K) if upright else 0.0
+    roll = np.sign(lean) * max(0.0, abs(lean) - np.radians(TRAINED_ROLL_DEG))
+    turned = _turn(points, K, -roll)
+    out = load(path).lift(_native.lifter_input(turned, confidence, np.asarray(K, float)))
+    out = {k: np.asarray(v) for k, v in out.items()}
+    if roll:
+        c, s = np.cos(roll), np.sin(roll)
+        Q = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # the turn back, about the optical axis
+        out["joints"] = out["joints"] @ Q.T
+        out["up"] = out["up"] @ Q.T
+    out["roll"] = float(np.degrees(roll))
+    return out
+
+
+TRAINED_ROLL_DEG = 10.0  # the training cameras' largest roll (eval/video.random_camera)
+_HIPS, _ANKLES, _SHOULDERS = (1, 2), (7, 8), (16, 17)
+
+
+def body_roll(points: np.ndarray, confidence: np.ndarray, K: np.ndarray) -> float:
+    """The angle (radians, clockwise in the picture) of the body's axis from the image's vertical:
+    the median over frames of the direction from the ankles' midpoint to the hips' (the legs stay
+    nearer the vertical than the spine does), else from the hips' to the shoulders', in normalised
+    camera coordinates; 0 where fewer than 10 frames show either."""
+    p = _normalised(points, K)
+    seen = np.asarray(confidence) > 0
+    for low, high in ((_ANKLES, _HIPS), (_HIPS, _SHOULDERS)):
+        ok = seen[:, low].all(axis=1) & seen[:, high].all(axis=1)
+        if ok.sum() >= 10:
+            axis = p[ok][:, high].mean(axis=1) - p[ok][:, low].mean(axis=1)
+            return float(np.median(np.arctan2(axis[:, 0], -axis[:, 1])))
+    return 0.0
+
+
+def _normalised(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    return (np.asarray(points, float) - K[:2, 2]) / K[[0, 1], [0, 1]]
+
+
+def _turn(points: np.ndarray, K: np.ndarray, angle: float) -> np.ndarray:
+    """Pixels turned by `angle` (radians, clockwise in the picture) about the principal point."""
+    if not angle:
+        return np.asarray(points, float)
+    c, s = np.cos(angle), np.sin(angle)
+    n = _normalised(points, K) @ np.array([[c, s], [-s, c]])
+    return n * K[[0, 1], [0, 1]] + K[:2, 2]
+
+
+# Candidate focal lengths where none is given, times the image's larger side: from a wide phone
+# lens (0.45: 96 degrees across) to a short telephoto (1.4: 39 degrees), each a third longer
+# than the one before. The default without a lifter is 1.0 (grammar._native.default_intrinsics).
+FOCAL_FACTORS = (0.45, 0.6, 0.8, 1.05, 1.4)
+FOCAL_SCORED_FRAMES = 600  # the focal length is scored on at most this many frames, the middle ones
+
+
+def reprojection_score(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, lifted: dict,
+                       weights: np.ndarray | None = None) -> float:
+    """How well a lifted track, each frame moved by its best translation, reprojects onto its
+    keypoints through K: the median over frames of the median joint's reprojection error, as a
+    share of the person's height in the picture. The lifter's pose depends on the focal length it
+    is told; under the wrong one its perspective does not match the picture's."""
+    X = np.asarray(lifted["joints"], float)
+    seen = np.asarray(confidence) > 0
+    if weights is not None:
+        seen &= np.asarray(weights)[None, :] > 0
+    x = (points[..., 0] - K[0, 2]) / K[0, 0]
+    y = (points[..., 1] - K[1, 2]) / K[1, 1]
+    errors = []
+    for t in np.flatnonzero(seen.sum(axis=1) >= 6):
+        m = seen[t]
+        n = int(m.sum())
+        # x (Z + tz) = X + tx and y (Z + tz) = Y + ty: linear in the translation (tx, ty, tz)
+        A = np.zeros((2 * n, 3))
+        A[0::2, 0], A[0::2, 2] = -1.0, x[t, m]
+        A[1::2, 1], A[1::2, 2] = -1.0, y[t, m]
+        b = np.empty(2 * n)
+        b[0::2] = X[t, m, 0] - x[t, m] * X[t, m, 2]
+        b[1::2] = X[t, m, 1] - y[t, m] * X[t, m, 2]
+        P = X[t, m] + np.linalg.lstsq(A, b, rcond=None)[0]
+        if (P[:, 2] <= 0).any():
+            errors.append(np.inf)
+            continue
+        uv = P[:, :2] / P[:, 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
+        size = max(np.ptp(points[t, m, 1]), np.ptp(points[t, m, 0]), 1.0)
+        errors.append(np.median(np.linalg.norm(uv - points[t, m], axis=1)) / size)
+    return float(np.median(errors)) if errors else np.inf
+
+
+def choose_focal(points: np.ndarray, confidence: np.ndarray, image_size, path: str,
+                 weights: np.ndarray | None = None, factors=FOCAL_FACTORS) -> dict:
+    """The focal length, among `factors` times the image's larger side, under which the lifter's
+    track reprojects best onto the keypoints (reprojection_score), for a camera whose intrinsics
+    are unknown (the principal point at the image's centre). Scored on the middle
+    FOCAL_SCORED_FRAMES frames. Returns dict(focal px, K, candidates px, scores)."""
+    width, height = (float(v) for v in image_size)
+    T = len(points)
+    first = max(0, (T - FOCAL_SCORED_FRAMES) // 2)
+    span = slice(first, first + FOCAL_SCORED_FRAMES)
+    p, c = np.asarray(points, float)[span], np.asarray(confidence, float)[span]
+    candidates = [f * max(width, height) for f in factors]
+    scores = []
+    for f in candidates:
+        K = np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
+        scores.append(reprojection_score(p, c, K, lift(p, c, K, path, weights), weights))
+    best = int(np.argmin(scores))
+    f = candidates[best]
+    return dict(focal=f, K=np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]]),
+                candidates=candidates, scores=scores)

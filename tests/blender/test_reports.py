@@ -78,3 +78,15 @@ def test_a_2d_fit_without_a_lifter_is_a_warning(empty_scene, addon):
     collection["grammar_lifter"] = "none"
     summary, warn = addon.api.prior_report(collection)
     assert warn and summary.startswith("prior kept on 2 of 2 windows; the 2D initialiser ran without a lifter")
+
+
+def test_a_focal_length_the_lifter_chose_is_reported(empty_scene, addon):
+    collection = bpy.data.collections.new("take")
+    collection["grammar_windows"], collection["grammar_prior_kept"] = 2, 2
+    collection["grammar_prior_summary"] = "prior kept on 2 of 2 windows"
+    collection["grammar_focal"], collection["grammar_focal_px"] = "given", 1400.0
+    assert addon.api.prior_report(collection) == ("prior kept on 2 of 2 windows", False)
+    collection["grammar_focal"] = "lifter"
+    summary, warn = addon.api.prior_report(collection)
+    assert not warn and summary.endswith("focal length 1400 px, chosen by the lifter (set the focal length if you "
+                                         "know it)")

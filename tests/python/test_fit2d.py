@@ -16,11 +16,14 @@ import numpy as np
 import pytest
 
 import grammar
-from grammar import cli
+from grammar import cli, lifter as grammar_lifter
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..")
 EXAMPLE = os.path.join(ROOT, "examples", "cmu_01_01_openpose")
 INTRINSICS = (1400.0, 1400.0, 960.0, 540.0)
+# Without the intrinsics the lifter picks the focal length and the ground comes within 1.63 degrees
+# here (issue 15 asks for 2); the bound leaves room for another CPU's rounding.
+GROUND_WITHOUT_INTRINSICS_DEG = 2.5
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +45,7 @@ def angle(a, b):
 
 @pytest.fixture(scope="module")
 def fitted(example):
-    """The whole 5 s track: on its first 1 to 3 s the first ground estimate is 20 to 27 degrees off
-    (the toes have not yet rested in enough places), on all of it 1.1 degrees."""
+    """The whole 5 s track, with the shipped lifter: its first ground estimate is 1.2 degrees off."""
     kp, _ = example
     return grammar.fit_keypoints2d(kp, intrinsics=INTRINSICS, prior="grammar", quality="draft")
 
@@ -54,24 +56,25 @@ def test_a_clip_gives_motion_on_the_ground_seen_by_a_camera(fitted, example):
     assert r.joints.shape == (150, 22, 3) and r.joints_camera.shape == (150, 22, 3)
     np.testing.assert_allclose(r.camera_R @ r.camera_R.T, np.eye(3), atol=1e-9)
     np.testing.assert_allclose(r.camera_K, [[1400, 0, 960], [0, 1400, 540], [0, 0, 1]])
-    # The ground the camera sees is the one the track was made with (measured: 1.1 degrees).
+    # The ground the camera sees is the one the track was made with (measured: 1.67 degrees).
     assert angle(r.camera_R @ [0, 0, 1], camera["R"] @ [0, 0, 1]) < 4.0
     # The camera is above the ground, at the true height scaled by the default body (1.48 m for a
-    # 1.75 m subject: measured 1.31 m against 1.6 m).
+    # 1.75 m subject: measured 1.52 m against 1.6 m).
     height = -(r.camera_R.T @ r.camera_t)[2]
     assert 1.0 < height < 1.8
-    # A foot is on the ground (the truth's lower toe is at 1 to 2 cm throughout) in most frames.
-    # Not all: both windows keep the initialiser's motion here, whose feet sink up to 15 cm in 22
-    # frames and float up to 0.66 m in the last half-second (measured: 65% of frames within
-    # -5..+10 cm). A known defect of the 2D fit, tracked in docs/RESULTS.md.
+    # A foot is on the ground (the truth's lower toe is at 1 to 2 cm throughout) in most frames:
+    # measured 89% within -5..+10 cm, every window keeping the prior's motion (without the lifter
+    # 6 of 7 windows fall back to the initialiser's, whose feet sink and float: 65%).
     lower_toe = r.joints[:, [10, 11], 2].min(axis=1)
     assert np.median(lower_toe) == pytest.approx(0.02, abs=0.01)
-    assert ((lower_toe > -0.05) & (lower_toe < 0.1)).mean() > 0.6
-    # The motion lies on the keypoints.
+    assert ((lower_toe > -0.05) & (lower_toe < 0.1)).mean() > 0.8
+    # The motion lies on the keypoints: measured 15.0 px in the median (the initialiser's 9.6; 6.4
+    # and 5.7 without the lifter). The lifted pose and the kept rollouts pull away from the noisy
+    # pixels toward the truth: the joints' error after alignment is 65 mm, 102 without the lifter.
     c = r.joints_camera
     uv = c[..., :2] / c[..., 2:] * 1400 + [960, 540]
     seen = (kp.confidence > 0) & (kp.weights > 0)
-    assert np.median(np.linalg.norm(uv - kp.points, axis=2)[seen]) < 15.0
+    assert np.median(np.linalg.norm(uv - kp.points, axis=2)[seen]) < 20.0
     assert r.ground.tolist() == [0.0, 0.0, 1.0, 0.0]
 
 
@@ -147,3 +150,28 @@ def test_the_command_line_writes_the_camera(tmp_path, capsys):
     assert "image size" in capsys.readouterr().err
     assert cli.main(["fit", "--keypoints2d", EXAMPLE, "--format", "openpose", "--intrinsics", "1,2", "--out",
                      out]) == 1
+
+
+@pytest.fixture(scope="module")
+def fitted_without_intrinsics(example):
+    kp, _ = example
+    return grammar.fit_keypoints2d(kp, image_size=(1920, 1080), prior="grammar", quality="draft")
+
+
+def test_without_intrinsics_the_lifter_picks_the_lens_and_finds_the_ground(fitted_without_intrinsics, example):
+    _, camera = example
+    r = fitted_without_intrinsics
+    assert os.path.basename(r.lifter) == "lifter.grmw" and r.focal == "lifter"
+    assert r.camera_K[0, 0] in [f * 1920 for f in grammar_lifter.FOCAL_FACTORS]
+    assert angle(r.camera_R @ [0, 0, 1], camera["R"] @ [0, 0, 1]) < GROUND_WITHOUT_INTRINSICS_DEG
+    # Every rollout window keeps the prior's motion: the lifter's start is one the prior can follow.
+    assert r.prior_kept == len(r.window_kept) > 0
+
+
+def test_the_command_line_says_which_focal_length_it_chose(tmp_path, capsys):
+    out = str(tmp_path / "fit.npz")
+    assert cli.main(["fit", "--keypoints2d", EXAMPLE, "--format", "openpose", "--image-size", "1920,1080",
+                     "--prior", "none", "--out", out]) == 0
+    assert "chosen by the lifter's reprojection; give --intrinsics if you know it" in capsys.readouterr().err
+    back = grammar.FitResult.load(out)
+    assert back.focal == "lifter" and back.camera_K[0, 0] in [f * 1920 for f in grammar_lifter.FOCAL_FACTORS]

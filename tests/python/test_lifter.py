@@ -11,12 +11,18 @@ import pathlib
 import numpy as np
 import pytest
 
-from grammar import _native, dataset, lifter_train as lifter
+from grammar import _native, dataset, lifter as grammar_lifter, lifter_train as lifter
 from grammar.eval import video
 from grammar.io.keypoints import mapping
 from grammar.mocap import convert_bvh
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
+# The shipped lifter on the CMU walk through four cameras (measured means: 144 mm, 3.6 degrees,
+# 7.4%; per view 130 to 169 mm, 2.6 to 4.0 degrees, 3 to 11%). The joints are far from the
+# validation split's 63 mm: the walk's MotionBuilder rig has a pelvis-to-neck 36% shorter than the
+# template skeleton's, which the root-relative error counts in full. An untrained network (He initialisation)
+# on the same views: 522 to 554 mm, 51 to 66 degrees, 69 to 81%.
+LIFTED_JOINTS_M, LIFTED_UP_DEG, LIFTED_DEPTH = 0.2, 5.0, 0.15
 
 
 @pytest.fixture(scope="module")
@@ -101,3 +107,58 @@ def test_a_bad_lifted_track_is_refused_with_a_clear_error(walk):
         bad = {k: v for k, v in dict(good, **change).items() if v is not None}
         with pytest.raises(ValueError, match=message):
             _native.estimate_ground_2d(clip, lifted=bad)
+
+
+@pytest.fixture(scope="module")
+def shipped_lifter():
+    path = REPO_ROOT / "models" / "lifter.grmw"
+    assert path.exists(), f"{path}: the shipped lifter is missing (scripts/train_lifter.sh)"
+    return str(path)
+
+
+def test_the_shipped_lifter_lifts_a_walk_seen_by_a_camera_it_never_saw(walk, shipped_lifter):
+    # The CMU walk (a test-split subject) through cameras of the evaluation's ranges, from seeds that
+    # neither the training (SeedSequences) nor `grammar eval video` (seeds 0 to 335) draws.
+    joints = np.asarray(walk.clip.joints)
+    errors, ups, depths = [], [], []
+    for seed in range(5000, 5004):
+        rng = np.random.default_rng(seed)
+        camera = video.random_camera(rng, joints)
+        points, confidence, weights, _ = video.detector_track(rng, joints, camera)
+        out = grammar_lifter.lift(points, confidence, camera["K"], shipped_lifter, weights)
+        seen = joints @ camera["R"].T + camera["t"]
+        errors.append(np.linalg.norm(out["joints"] - (seen - seen[:, :1]), axis=2).mean())
+        true_up = camera["R"] @ [0.0, 0.0, 1.0]
+        ups.append(np.degrees(np.arccos(np.clip(out["up"] @ true_up, -1.0, 1.0))).mean())
+        depths.append(np.median(np.abs(out["depth"] / seen[:, 0, 2] - 1.0)))
+    assert np.mean(errors) < LIFTED_JOINTS_M and np.mean(ups) < LIFTED_UP_DEG and np.mean(depths) < LIFTED_DEPTH
+
+
+def test_a_camera_on_a_slant_is_lifted_as_one_turned_back(walk, tmp_path):
+    # The walk seen by one camera, then by the same camera turned 40 and 60 degrees about its
+    # optical axis: beyond the trained roll both are turned back to it before lifting, so their
+    # lifted joints and up directions are the same ones turned by the 20 degrees between them.
+    net = _native.Lifter(16, 1)
+    net.init(5)
+    path = str(tmp_path / "small.grmw")
+    net.save(path)
+    joints = np.asarray(walk.clip.joints)[:60]
+    rng = np.random.default_rng(11)
+    camera = video.random_camera(rng, joints)
+    points, confidence, weights, _ = video.detector_track(rng, joints, camera)
+    K = camera["K"]
+    out = {}
+    for degrees in (40.0, 60.0):
+        turned = grammar_lifter._turn(points, K, np.radians(degrees))
+        out[degrees] = grammar_lifter.lift(turned, confidence, K, path, weights)
+    assert out[60.0]["roll"] - out[40.0]["roll"] == pytest.approx(20.0, abs=1e-6)
+    a = np.radians(20.0)
+    Q = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    # float32 network outputs: equal to 1e-5 m (the inputs differ by rounding only)
+    np.testing.assert_allclose(out[60.0]["joints"], out[40.0]["joints"] @ Q.T, atol=1e-5)
+    np.testing.assert_allclose(out[60.0]["up"], out[40.0]["up"] @ Q.T, atol=1e-5)
+    np.testing.assert_allclose(out[60.0]["depth"], out[40.0]["depth"], rtol=1e-5)
+    # Within the trained roll the keypoints are lifted as they are.
+    plain = grammar_lifter.lift(points, confidence, K, path, weights)
+    assert abs(np.degrees(grammar_lifter.body_roll(points, confidence, K))) < grammar_lifter.TRAINED_ROLL_DEG
+    assert plain["roll"] == 0.0

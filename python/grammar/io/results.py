@@ -98,7 +98,10 @@ class FitResult:
     (initial_ground_camera), each (nx, ny, nz, d). seed: the seed the fit was given (the fit is
     deterministic: it is a record, `grammar fit --seed`), None for files without one.
     lifter: for 2D keypoints, the lifter weight file whose 3D pose and up direction the
-    initialiser and the first ground estimate used, or "none"; None for 3D fits and older files."""
+    initialiser and the first ground estimate used, or "none"; None for 3D fits and older files.
+    focal: for 2D keypoints, where camera_K's focal length came from: "given", "lifter" (chosen
+    among candidates by the lifter's reprojection, grammar.lifter.choose_focal) or "image size"
+    (the default, the image's larger side); None for 3D fits and older files."""
     trans: np.ndarray
     root_orient: np.ndarray
     pose_body: np.ndarray
@@ -126,6 +129,7 @@ class FitResult:
     window_initial_cost: np.ndarray | None = None
     window_final_cost: np.ndarray | None = None
     lifter: str | None = None
+    focal: str | None = None
     batch_key: str | None = None  # grammar.batch's content key of the input and options (its reruns skip)
 
     @property
@@ -220,7 +224,8 @@ class FitResult:
                    cancelled=bool(data["cancelled"]) if "cancelled" in data else False, **camera,
                    **_window_records(data), **_solver_records(data), seed=_seed(data),
                    batch_key=str(data["batch_key"]) if "batch_key" in data else None,
-                   lifter=str(data["lifter"]) if "lifter" in data else None)
+                   lifter=str(data["lifter"]) if "lifter" in data else None,
+                   focal=str(data["focal"]) if "focal" in data else None)
 
     def save(self, path: str) -> None:
         """Writes the result as .npz with DESIGN.md's fields, atomically (grammar.atomic)."""
@@ -237,6 +242,8 @@ class FitResult:
             camera["batch_key"] = np.array(str(self.batch_key))
         if self.lifter is not None:
             camera["lifter"] = np.array(str(self.lifter))
+        if self.focal is not None:
+            camera["focal"] = np.array(str(self.focal))
         if self.window_kept is not None:
             camera.update(window_kept=np.asarray(self.window_kept, dtype=bool),
                           window_reason=np.array(list(self.window_reason), dtype=np.str_))
