@@ -26,13 +26,14 @@ grammar fit --joints3d examples/output/walk_noisy_joints3d.npz --out examples/ou
 bash scripts/build_addon.sh
 BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
   --python scripts/blender_example.py -- examples/output/walk_noisy_joints3d.npz examples/output
-# The 2D example track (OpenPose BODY_25 from a known camera): fitted, then reconstructed in Blender
-# with its camera, a preview through the camera and from the side.
-grammar fit --keypoints2d examples/cmu_01_01_openpose --format openpose --intrinsics 1400,1400,960,540 \
+# The 2D example track (OpenPose BODY_25 from a camera of 1400 px focal length), knowing only the
+# image's size (the lifter picks the focal length): fitted, then reconstructed in Blender with its
+# camera, a preview through the camera and from the side (docs/video_example.png).
+grammar fit --keypoints2d examples/cmu_01_01_openpose --format openpose --image-size 1920,1080 \
   --out examples/output/walk_2d_fit.npz
 BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
   --python scripts/blender_example.py -- examples/cmu_01_01_openpose examples/output \
-  format=openpose width=1920 height=1080 focal=1400
+  format=openpose width=1920 height=1080
 # A video file (the sports2d demo, fetched by the set-up into build/videos), from video to scene in
 # headless Blender: the person detected, fitted, and the scene with the video behind the camera.
 BLENDER_USER_SCRIPTS="$(mktemp -d)" blender -b --factory-startup --python-exit-code 1 \
