@@ -155,3 +155,16 @@ def test_write_to_missing_directory_raises_file_format_error(tmp_path):
     path = tmp_path / "no-such-dir" / "w.grmw"
     with pytest.raises(grammar.FileFormatError, match="cannot write"):
         _native.write_weight_file(str(path), "k", {}, {"w": np.ones((1, 1))})
+
+
+def test_every_shipped_weight_file_is_where_the_package_looks(repo_root):
+    # The installed package finds its weights in its own models/ folder (python/CMakeLists.txt
+    # lists them); one left out of that list is missing for every user of the wheel and the add-on.
+    import filecmp
+    import os
+    shipped = sorted(p.name for p in (repo_root / "models").glob("*.grmw"))
+    assert "lifter.grmw" in shipped
+    for name in shipped:
+        found = os.path.join(grammar.models_dir(), name)
+        assert os.path.exists(found), f"{name} is not installed with the package ({grammar.models_dir()})"
+        assert filecmp.cmp(found, repo_root / "models" / name, shallow=False), f"{found} differs from models/{name}"
