@@ -369,7 +369,9 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     focal = "given" if intrinsics is not None else "image size"
     if intrinsics is None and lifter_path:
         from . import lifter as lifter_module
-        K, focal = lifter_module.choose_focal(points, conf, check_image_size(image_size), lifter_path, w)["K"], "lifter"
+        choice = lifter_module.choose_focal(points, conf, check_image_size(image_size), lifter_path, w)
+        if choice["chosen"]:
+            K, focal = choice["K"], "lifter"
     lifted = _lift(lifter_path, points, conf, K, w) if lifter_path else None
     r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel), lifted)
     return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior, seed=seed,

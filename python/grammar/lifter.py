@@ -131,7 +131,9 @@ def choose_focal(points: np.ndarray, confidence: np.ndarray, image_size, path: s
     """The focal length, among `factors` times the image's larger side, under which the lifter's
     track reprojects best onto the keypoints (reprojection_score), for a camera whose intrinsics
     are unknown (the principal point at the image's centre). Scored on the middle
-    FOCAL_SCORED_FRAMES frames. Returns dict(focal px, K, candidates px, scores)."""
+    FOCAL_SCORED_FRAMES frames. Returns dict(focal px, K, candidates px, scores, chosen); where no
+    frame shows six joints, no candidate scores and the focal length is the larger side (chosen
+    False)."""
     width, height = (float(v) for v in image_size)
     T = len(points)
     first = max(0, (T - FOCAL_SCORED_FRAMES) // 2)
@@ -142,7 +144,7 @@ def choose_focal(points: np.ndarray, confidence: np.ndarray, image_size, path: s
     for f in candidates:
         K = np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
         scores.append(reprojection_score(p, c, K, lift(p, c, K, path, weights), weights))
-    best = int(np.argmin(scores))
-    f = candidates[best]
+    chosen = bool(np.isfinite(scores).any())
+    f = candidates[int(np.argmin(scores))] if chosen else max(width, height)
     return dict(focal=f, K=np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]]),
-                candidates=candidates, scores=scores)
+                candidates=candidates, scores=scores, chosen=chosen)

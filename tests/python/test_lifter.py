@@ -162,3 +162,10 @@ def test_a_camera_on_a_slant_is_lifted_as_one_turned_back(walk, tmp_path):
     plain = grammar_lifter.lift(points, confidence, K, path, weights)
     assert abs(np.degrees(grammar_lifter.body_roll(points, confidence, K))) < grammar_lifter.TRAINED_ROLL_DEG
     assert plain["roll"] == 0.0
+
+
+def test_a_track_too_sparse_to_score_keeps_the_default_focal_length(shipped_lifter):
+    points, confidence = np.full((3, 22, 2), np.nan), np.zeros((3, 22))
+    points[:, :5], confidence[:, :5] = 500.0, 1.0  # five joints a frame: no frame can be scored
+    choice = grammar_lifter.choose_focal(points, confidence, (1920, 1080), shipped_lifter)
+    assert not choice["chosen"] and choice["focal"] == 1920.0 and np.isinf(choice["scores"]).all()
