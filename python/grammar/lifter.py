@@ -36,7 +36,7 @@ def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path: str,
     about its optical axis, exact for square pixels): the lifter was trained on cameras rolled by
     at most that much, and a camera mounted on a slant is rolled by far more. Within the range the
     keypoints are left as they are: there the lean tells the lifter about the camera (turning every
-    track upright made the up direction 0.7 degrees worse on validation views)."""
+    track upright made the up direction 0.4 degrees worse on validation views)."""
     confidence = np.asarray(confidence, float)
     if weights is not None:
         confidence = np.where(np.asarray(weights, float)[None, :] > 0, confidence, 0.0)
