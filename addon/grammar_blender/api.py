@@ -141,7 +141,7 @@ def write(result, name: str, frame_start: int, context=None, video: str = "", so
         collection["grammar_prior_summary"] = result.prior_summary()
     if result.lifter is not None:  # a 2D fit: which lifter guided its initialiser ("none": none)
         collection["grammar_lifter"] = result.lifter
-    if getattr(result, "focal", None) is not None:  # where the camera's focal length came from
+    if result.focal is not None:  # where the camera's focal length came from
         collection["grammar_focal"] = result.focal
         collection["grammar_focal_px"] = float(result.camera_K[0, 0])
     for obj in context.view_layer.objects:

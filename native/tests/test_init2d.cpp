@@ -266,7 +266,8 @@ TEST(Initialiser2D, ALiftedTrackSettlesTheDepthsAndTheGround) {
 
 // The initialiser's depths wobble from frame to frame (the monocular scale): here each frame is
 // moved along its ray by up to 10%, toes and all. The toes alone then tilt the plane; the lifter's
-// up (here the true one) holds it, at 5 degrees against 3 cm of RMS scatter however many toes rest.
+// up (here the true one) holds it, at 5 degrees against 3 cm of RMS scatter however many toes rest
+// (measured 0.38 degrees, the legs' 2.79; 2.24 when the up was weighed against the toes' sum).
 TEST(Ground2D, TheLiftersUpHoldsAgainstToesWhoseDepthsWobble) {
   REQUIRE_WALK();
   const MotionClip truth = slice(walk()->clip, 100, 250);

@@ -252,9 +252,12 @@ def _cmd_fit(args) -> int:
         print(f"fit: 2D initialiser and first ground {'without a lifter' if result.lifter == 'none' else 'lifted by ' + result.lifter}",
               file=sys.stderr)
     if result.focal is not None and result.focal != "given":
-        how = ("chosen by the lifter's reprojection" if result.focal == "lifter" else
-               "the image's larger side (" + ("no lifter to choose one" if result.lifter == "none"
-                                              else "too few keypoints for the lifter to choose one") + ")")
+        if result.focal == "lifter":
+            how = "chosen by the lifter's reprojection"
+        elif result.lifter == "none":
+            how = "the image's larger side (no lifter to choose one)"
+        else:
+            how = "the image's larger side (too few keypoints for the lifter to choose one)"
         print(f"fit: focal length {result.camera_K[0, 0]:.0f} px, {how}; give --intrinsics if you know it",
               file=sys.stderr)
     return 0

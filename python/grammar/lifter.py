@@ -103,8 +103,7 @@ def reprojection_score(points: np.ndarray, confidence: np.ndarray, K: np.ndarray
     seen = np.asarray(confidence) > 0
     if weights is not None:
         seen &= np.asarray(weights)[None, :] > 0
-    x = (points[..., 0] - K[0, 2]) / K[0, 0]
-    y = (points[..., 1] - K[1, 2]) / K[1, 1]
+    x, y = np.moveaxis(_normalised(points, K), -1, 0)
     errors = []
     for t in np.flatnonzero(seen.sum(axis=1) >= 6):
         m = seen[t]
@@ -139,12 +138,9 @@ def choose_focal(points: np.ndarray, confidence: np.ndarray, image_size, path: s
     first = max(0, (T - FOCAL_SCORED_FRAMES) // 2)
     span = slice(first, first + FOCAL_SCORED_FRAMES)
     p, c = np.asarray(points, float)[span], np.asarray(confidence, float)[span]
+    centred = lambda f: np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])  # noqa: E731
     candidates = [f * max(width, height) for f in factors]
-    scores = []
-    for f in candidates:
-        K = np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
-        scores.append(reprojection_score(p, c, K, lift(p, c, K, path, weights), weights))
+    scores = [reprojection_score(p, c, centred(f), lift(p, c, centred(f), path, weights), weights) for f in candidates]
     chosen = bool(np.isfinite(scores).any())
     f = candidates[int(np.argmin(scores))] if chosen else max(width, height)
-    return dict(focal=f, K=np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]]),
-                candidates=candidates, scores=scores, chosen=chosen)
+    return dict(focal=f, K=centred(f), candidates=candidates, scores=scores, chosen=chosen)

@@ -98,8 +98,8 @@ def _weight_files() -> dict:
     """{file: [size, mtime]} of the models folder's weight files: a run resumes only on the same ones."""
     folder = api.models_dir()
     names = sorted(n for n in os.listdir(folder) if n.endswith(".grmw")) if os.path.isdir(folder) else []
-    return {n: [os.stat(os.path.join(folder, n)).st_size, os.stat(os.path.join(folder, n)).st_mtime_ns]
-            for n in names}
+    stats = {n: os.stat(os.path.join(folder, n)) for n in names}
+    return {n: [st.st_size, st.st_mtime_ns] for n, st in stats.items()}
 
 
 def _finished(prefix: str, settings: dict) -> list[dict]:

@@ -116,12 +116,11 @@ def row_metrics(joints, truth, labels, normal=None, true_normal=None, height=Non
 def true_height(joints: np.ndarray) -> float:
     """The person's height (skeleton_height) of a clip's SMPL-22 joints: the template skeleton with
     each bone at its median length over the frames."""
-    parents = np.asarray(_native.PARENTS)
+    parents = np.asarray(_native.PARENTS)[1:]
     template = np.asarray(_native.template_offsets(), float)
+    lengths = np.median(np.linalg.norm(joints[:, 1:] - joints[:, parents], axis=2), axis=0)
     offsets = np.zeros_like(template)
-    for j in range(1, len(parents)):
-        length = np.median(np.linalg.norm(joints[:, j] - joints[:, parents[j]], axis=1))
-        offsets[j] = template[j] / np.linalg.norm(template[j]) * length
+    offsets[1:] = template[1:] / np.linalg.norm(template[1:], axis=1, keepdims=True) * lengths[:, None]
     return float(_native.skeleton_height(offsets))
 
 
