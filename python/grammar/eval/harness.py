@@ -19,12 +19,13 @@ from ..atomic import atomic_write
 CLIP = 90
 
 
-def test_clips(data_path: str, every: int = 1, limit: int | None = None) -> list[dict]:
-    """90-frame pieces of the test clips (non-overlapping), every `every`-th, at most `limit`."""
+def test_clips(data_path: str, every: int = 1, limit: int | None = None, split: str = "test") -> list[dict]:
+    """90-frame pieces of the test clips (non-overlapping), every `every`-th, at most `limit`; or of
+    another split's clips (grammar.eval.sweep tries settings on the validation split's)."""
     data = dataset.read(data_path)
     pieces = []
     for i, c in enumerate(data.clips):
-        if c.split != "test" or c.frames < CLIP:
+        if c.split != split or c.frames < CLIP:
             continue
         a = data.clip_arrays(i)
         for s in range(0, c.frames - CLIP + 1, CLIP):
