@@ -133,4 +133,14 @@ void Keypoints2DTerm::parameter_gradient(const double* q, double* dq) const {
   dq[2] = dc.z();
 }
 
+double Keypoints2DTerm::parameter_prior(const double* q) const {
+  return optimise_camera_ ? q[0] * q[0] + q[1] * q[1] : 0.0;
+}
+
+void Keypoints2DTerm::parameter_prior_gradient(const double* q, double scale, double* dq) const {
+  if (!optimise_camera_) return;
+  dq[0] += 2.0 * scale * q[0];
+  dq[1] += 2.0 * scale * q[1];
+}
+
 }  // namespace grammar

@@ -342,6 +342,7 @@ void RolloutObjective::forward(const double* params, int T) {
   for (int t = 1; t < T; ++t) rollout_step(params, t, &per);
   window_terms_ = per;
   for (const FitTerms& f : per) terms_ += f;  // total is weighted_total below, not the windows' sum
+  if (data_->num_parameters() > 0) terms_.camera_tilt = data_->parameter_prior(data_parameters(params));
   terms_.total = weighted_total(terms_);
   timings_.forward += seconds_since(start);
 }
@@ -351,7 +352,8 @@ double RolloutObjective::weighted_total(const FitTerms& t) const {
   return w.data * t.data + w.motion_prior * t.motion_prior + w.initial_prior * t.initial_prior +
          w.joint_consistency * t.joint_consistency + w.bone_length * t.bone_length +
          w.contact_velocity * t.contact_velocity + w.contact_height * t.contact_height +
-         (model_->config().interaction ? w.prior_consistency * t.prior_consistency : 0.0);
+         (model_->config().interaction ? w.prior_consistency * t.prior_consistency : 0.0) +
+         w.camera_tilt * t.camera_tilt;
 }
 
 // Gradients flowing back into step t from the steps after it, per window (column or entry b):
@@ -396,8 +398,11 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
         gradient[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters + (t - 1) * latent_ + k] =
             dz(k, b);
   }
-  if (data_->num_parameters() > 0)
-    data_->parameter_gradient(data_parameters(params), gradient + static_cast<Eigen::Index>(B) * P);
+  if (data_->num_parameters() > 0) {
+    double* dq = gradient + static_cast<Eigen::Index>(B) * P;
+    data_->parameter_gradient(data_parameters(params), dq);
+    data_->parameter_prior_gradient(data_parameters(params), weights_.camera_tilt, dq);
+  }
   timings_.backward += seconds_since(start);
 }
 

@@ -102,7 +102,10 @@ void check_objective_gradient(bool interaction, bool keypoints = false) {
   FitWeights w;
   w.motion_prior = 0.05;  // large enough to matter against the data term in this check
   w.initial_prior = 0.01;
-  if (keypoints) w.data = 1e-3;  // DESIGN.md's weight for squared pixels
+  if (keypoints) {
+    w.data = 1e-3;          // DESIGN.md's weight for squared pixels
+    w.camera_tilt = 50.0;   // the tilt prior, against the perturbed tilt's 0.05 rad
+  }
   std::unique_ptr<RolloutObjective> objective = make_objective(&model, prior, pr, w, keypoints);
   if (keypoints) {
     ASSERT_EQ(objective->data_term().num_parameters(), 3);
@@ -120,6 +123,9 @@ void check_objective_gradient(bool interaction, bool keypoints = false) {
   EXPECT_GT(terms.bone_length, 0.0);
   if (interaction) {
     EXPECT_GT(terms.prior_consistency, 0.0);
+  }
+  if (keypoints) {
+    EXPECT_GT(terms.camera_tilt, 0.0);
   }
   Eigen::VectorXd numeric(params.size());
   for (Eigen::Index k = 0; k < params.size(); ++k) {
@@ -145,6 +151,7 @@ void check_objective_gradient(bool interaction, bool keypoints = false) {
   // the differences of the objective with it, must fail by far.
   for (const auto& [name, term] : kFitWeightFields) {
     if (!interaction && term == &FitWeights::prior_consistency) continue;  // the baseline has no g
+    if (!keypoints && term == &FitWeights::camera_tilt) continue;          // 3D joints: no camera
     FitWeights without = w;
     without.*term = 0.0;
     std::unique_ptr<RolloutObjective> broken = make_objective(&model, prior, pr, without, keypoints);

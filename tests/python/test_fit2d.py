@@ -105,6 +105,21 @@ def test_the_persons_height_scales_the_scene(example):
     np.testing.assert_allclose(tall.joints_camera, s * mean.joints_camera, atol=1e-6)
 
 
+def test_the_tilt_prior_holds_the_camera_near_the_first_ground(example):
+    kp, _ = example
+    short = first(kp, 30)  # one window: still feet hold the plane weakly
+
+    def moved(tilt):
+        r = grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="grammar", quality="draft",
+                                    options={"weights": {"camera_tilt": tilt}})
+        return angle(r.camera_R @ [0, 0, 1], r.initial_ground_camera[:3])
+
+    # Free (the default), the rollout fit turns the camera 1.32 degrees from the first ground here
+    # (0.17 at 1e3); at 1e6 it stays within 0.04.
+    assert moved(0.0) > 0.6
+    assert moved(1e6) < 0.1
+
+
 def test_other_frame_rates_come_back_at_their_own(example):
     kp, _ = example
     r = grammar.fit_keypoints2d(first(kp, 24), fps=24.0, intrinsics=INTRINSICS, prior="none")

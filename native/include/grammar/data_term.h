@@ -35,6 +35,11 @@ class DataTerm {
   virtual void clear_gradient() {}
   // The gradient in the own parameters q, from the windows' shares summed in window order.
   virtual void parameter_gradient(const double* /*q*/, double* /*dq*/) const {}
+
+  // A prior on the own parameters (FitWeights::camera_tilt weighs it; 0 where there are none),
+  // and `scale` times its gradient added to dq.
+  virtual double parameter_prior(const double* /*q*/) const { return 0.0; }
+  virtual void parameter_prior_gradient(const double* /*q*/, double /*scale*/, double* /*dq*/) const {}
 };
 
 // Observed joints: per window T x 66 (NaN where missing), the squared distance |p - o|^2.
@@ -61,7 +66,9 @@ class Joints3DTerm : public DataTerm {
 // shared by all windows: with R0 and centre (cx, cy, h0) the given camera's rotation and position
 // in the world, the camera is R = R0 Rx(a) Ry(b) (tilted about the world's horizontal axes) at
 // (cx, cy, h), parameters (a, b, h) from (0, 0, h0). Its yaw and horizontal position stay: the
-// motion is free to move with them. Throws InvalidArgument for mismatched sizes or pixel_sigma <= 0.
+// motion is free to move with them. The parameter prior is the tilt a^2 + b^2 (radians): where the
+// feet hold the plane weakly (a person standing still) it keeps the camera near the first ground
+// estimate, which has the lifter's up. Throws InvalidArgument for mismatched sizes or pixel_sigma <= 0.
 class Keypoints2DTerm : public DataTerm {
  public:
   Keypoints2DTerm(const std::vector<RowMatrix>& points, const std::vector<RowMatrix>& weights, const Camera& camera,
@@ -74,6 +81,8 @@ class Keypoints2DTerm : public DataTerm {
   double gradient(int b, int t, int j, const Vec3& p, double scale, Vec3* dp) override;
   void clear_gradient() override;
   void parameter_gradient(const double* q, double* dq) const override;
+  double parameter_prior(const double* q) const override;
+  void parameter_prior_gradient(const double* q, double scale, double* dq) const override;
 
   // (0, 0, h0): the given camera.
   void initial_parameters(double* q) const override;

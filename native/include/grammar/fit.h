@@ -39,6 +39,9 @@ struct FitWeights {
   double contact_height = 1.0;     // p(contact) (height above the contact height, or below 0)^2;
                                    // p is the decoder's and gets gradients too, as in HuMoR
   double prior_consistency = 1.0;  // |g_t - g(x_t)|^2: interaction state against decoded joints
+  double camera_tilt = 0.0;        // the data term's prior on its own parameters (DataTerm::
+                                   // parameter_prior): for 2D keypoints the camera's tilt away
+                                   // from the first ground estimate, in squared radians
 };
 
 // FitWeights' fields by name: the one list that validation, the bindings and reports go through.
@@ -50,7 +53,8 @@ inline constexpr std::pair<const char*, double FitWeights::*> kFitWeightFields[]
     {"bone_length", &FitWeights::bone_length},
     {"contact_velocity", &FitWeights::contact_velocity},
     {"contact_height", &FitWeights::contact_height},
-    {"prior_consistency", &FitWeights::prior_consistency}};
+    {"prior_consistency", &FitWeights::prior_consistency},
+    {"camera_tilt", &FitWeights::camera_tilt}};
 
 struct FitOptions {
   FitWeights weights;
@@ -175,7 +179,7 @@ RolloutCheck check_rollout(const MotionModel* model, const PosePrior& prior);
 // The loss terms of one evaluation, summed over windows, before weighting.
 struct FitTerms {
   double data = 0, motion_prior = 0, initial_prior = 0, joint_consistency = 0, bone_length = 0;
-  double contact_velocity = 0, contact_height = 0, prior_consistency = 0, total = 0;
+  double contact_velocity = 0, contact_height = 0, prior_consistency = 0, camera_tilt = 0, total = 0;
   FitTerms& operator+=(const FitTerms& o);
 };
 
@@ -189,6 +193,7 @@ inline constexpr std::pair<const char*, double FitTerms::*> kFitTermFields[] = {
     {"contact_velocity", &FitTerms::contact_velocity},
     {"contact_height", &FitTerms::contact_height},
     {"prior_consistency", &FitTerms::prior_consistency},
+    {"camera_tilt", &FitTerms::camera_tilt},
     {"total", &FitTerms::total}};
 
 inline FitTerms& FitTerms::operator+=(const FitTerms& o) {

@@ -17,7 +17,12 @@ namespace grammar {
 
 // DESIGN.md's weights for 2D keypoints (HuMoR's): reprojection 1e-3 under Geman-McClure of
 // 100 px, motion prior 0.075, joint consistency 100, bone length 2000, contact velocity 100,
-// contact height 10; the initial-state prior and prior consistency scaled with the motion prior.
+// contact height 10; the initial-state prior and prior consistency scaled with the motion prior;
+// no camera tilt prior. A reprojection of 1.6e-2 with a tilt prior of 1e3 fits the benchmark's
+// views far better (the pose 26.9 mm from the truth against 39.1, the ground 2.39 degrees against
+// 3.12), but the benchmark's keypoints are the fitted skeleton's own joints: on the example walk,
+// another rig, the torso then leans 31 degrees where the truth leans 5 (docs/RESULTS.md, "The
+// fit's weights"). So it waits for a 2D fit that takes other proportions.
 FitWeights keypoint_fit_weights();
 
 struct Fit2DOptions {
