@@ -338,7 +338,8 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     a warning where it is missing), a weight file's path, or None / "none" (off); the result's
     `lifter` records which. Without intrinsics and with a lifter, the focal length is the one of
     grammar.lifter.FOCAL_FACTORS (times the image's larger side) under which the lifted track
-    reprojects best (grammar.lifter.choose_focal); the result's `focal` says where camera_K's came
+    reprojects best, weighed against a typical lens (grammar.lifter.choose_focal); the result's
+    `focal` says where camera_K's came
     from ("given", "lifter" or "image size"). Raises ValueError."""
     seed = _check_seed(seed)
     if isinstance(keypoints, Keypoints2D):

@@ -90,6 +90,14 @@ def _turn(points: np.ndarray, K: np.ndarray, angle: float) -> np.ndarray:
 # lens (0.45: 96 degrees across) to a short telephoto (1.4: 39 degrees), each a third longer
 # than the one before. The default without a lifter is 1.0 (grammar._native.default_intrinsics).
 FOCAL_FACTORS = (0.45, 0.6, 0.8, 1.05, 1.4)
+# The reprojection tells focal lengths apart only weakly, so the choice also leans toward the
+# lens most footage is shot with: a phone's main camera or a webcam, about 26 mm equivalent, or
+# 0.73 times the larger side (69 degrees across). choose_focal minimises
+# log(score) + FOCAL_PRIOR_WEIGHT * log(f / (FOCAL_TYPICAL * side))^2. On 40 validation views
+# (true lenses 0.42 to 1.04 times the side) the pick is off by e^0.20 on average with the prior
+# and e^0.23 without; always taking 0.73 is off by e^0.24 (python -m grammar.eval.focal).
+FOCAL_TYPICAL = 0.73
+FOCAL_PRIOR_WEIGHT = 0.5
 FOCAL_SCORED_FRAMES = 600  # the focal length is scored on at most this many frames, the middle ones
 
 
@@ -128,11 +136,11 @@ def reprojection_score(points: np.ndarray, confidence: np.ndarray, K: np.ndarray
 def choose_focal(points: np.ndarray, confidence: np.ndarray, image_size, path: str,
                  weights: np.ndarray | None = None, factors=FOCAL_FACTORS) -> dict:
     """The focal length, among `factors` times the image's larger side, under which the lifter's
-    track reprojects best onto the keypoints (reprojection_score), for a camera whose intrinsics
-    are unknown (the principal point at the image's centre). Scored on the middle
-    FOCAL_SCORED_FRAMES frames. Returns dict(focal px, K, candidates px, scores, chosen); where no
-    frame shows six joints, no candidate scores and the focal length is the larger side (chosen
-    False)."""
+    track reprojects best onto the keypoints (reprojection_score), weighed against the typical lens
+    (FOCAL_TYPICAL, FOCAL_PRIOR_WEIGHT), for a camera whose intrinsics are unknown (the principal
+    point at the image's centre). Scored on the middle FOCAL_SCORED_FRAMES frames. Returns
+    dict(focal px, K, candidates px, scores, chosen); where no frame shows six joints, no candidate
+    scores and the focal length is the larger side (chosen False)."""
     width, height = (float(v) for v in image_size)
     T = len(points)
     first = max(0, (T - FOCAL_SCORED_FRAMES) // 2)
@@ -142,5 +150,8 @@ def choose_focal(points: np.ndarray, confidence: np.ndarray, image_size, path: s
     candidates = [f * max(width, height) for f in factors]
     scores = [reprojection_score(p, c, centred(f), lift(p, c, centred(f), path, weights), weights) for f in candidates]
     chosen = bool(np.isfinite(scores).any())
-    f = candidates[int(np.argmin(scores))] if chosen else max(width, height)
+    typical = FOCAL_TYPICAL * max(width, height)
+    costs = np.log(np.maximum(scores, 1e-12)) + FOCAL_PRIOR_WEIGHT * np.log(np.asarray(candidates) / typical) ** 2
+    costs = np.where(np.isfinite(costs), costs, np.inf)
+    f = candidates[int(np.argmin(costs))] if chosen else max(width, height)
     return dict(focal=f, K=centred(f), candidates=candidates, scores=scores, chosen=chosen)
