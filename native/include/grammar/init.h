@@ -65,8 +65,10 @@ struct ContactCleanupOptions {
   double slide_sigma = 0.002;          // m per frame: how still a joint in contact is kept
   double translation_smoothness = 0.01;  // as InitOptions
   double rotation_smoothness = 0.05;
-  int max_iterations = 4;              // Levenberg-Marquardt iterations per chunk (3 reach what 10
-                                       // do on the example walk, to 0.1 mm and 0.1 cm/s)
+  int max_iterations = 8;              // Levenberg-Marquardt iterations per chunk: on the example
+                                       // walk's draft fit a toe landing at a contact's first frame
+                                       // is 2.5 cm above its clearance after 4, 1.3 after 8, 1.2
+                                       // after 30; 8 cost 0.6 s more than 4 there (of 3.3 s)
   int chunk_frames = 300;              // solved in chunks of this many frames
 };
 
