@@ -339,8 +339,7 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     `lifter` records which. Without intrinsics and with a lifter, the focal length is the one of
     grammar.lifter.FOCAL_FACTORS (times the image's larger side) under which the lifted track
     reprojects best, weighed against a typical lens (grammar.lifter.choose_focal); the result's
-    `focal` says where camera_K's came
-    from ("given", "lifter" or "image size"). Raises ValueError."""
+    `focal` says where camera_K's came from ("given", "lifter" or "image size"). Raises ValueError."""
     seed = _check_seed(seed)
     if isinstance(keypoints, Keypoints2D):
         points, conf, w = check_keypoints2d(keypoints.points, keypoints.confidence, keypoints.weights)

@@ -29,10 +29,10 @@ namespace grammar {
 
 // Weights of the loss terms. Each term is a sum over frames (and joints) in metres, m/s and nats;
 // the defaults are HuMoR's for noisy 3D joints (DESIGN.md) except the data's, and
-// prior_consistency is GraMMaR's. The data weighs 3, not HuMoR's 1: at 1 the prior pulls the rollout off the joints
-// (validation pieces: MPJPE-G 17.6 mm against the initialiser's 19.7; at 3 it is 15.0, at 10
-// 15.0 with 15% more acceleration; the test split then gave 15.7 against 20.3; docs/RESULTS.md,
-// "The fit's weights").
+// prior_consistency is GraMMaR's. The data weighs 3, not HuMoR's 1: at 1 the prior pulls the
+// rollout off the joints (validation pieces: MPJPE-G 17.6 mm against the initialiser's 19.7; at 3
+// it is 15.0, at 10 15.0 with 15% more acceleration; the test split then gave 15.7 against 20.3;
+// docs/RESULTS.md, "The fit's weights").
 struct FitWeights {
   double data = 3.0;               // |FK joint - observed|^2
   double motion_prior = 1e-3;      // -log N(z_t | prior(x_{t-1}, g_{t-1})), both branches

@@ -9,6 +9,7 @@ best reprojection alone) and for the fixed typical lens.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 import numpy as np
@@ -27,7 +28,8 @@ def main(argv=None) -> int:
     data = dataset.read(a.data)
     clips = [i for i, c in enumerate(data.clips) if c.split == "val" and c.frames >= 90]
     clips = clips[::max(1, len(clips) // a.views)][:a.views]
-    path = f"{api.models_dir()}/lifter.grmw"
+    path = os.path.join(api.models_dir(), "lifter.grmw")
+    size = (video.WIDTH, video.HEIGHT)
     weights = np.array([w for _, w in mapping("openpose")])
     rng = np.random.default_rng(a.seed)
     errors = {"with the prior": [], "reprojection alone": [], f"fixed {lifter.FOCAL_TYPICAL}": []}
@@ -35,7 +37,6 @@ def main(argv=None) -> int:
         joints = data.clip_arrays(i)["joints"][:90].astype(np.float64)
         camera = video.random_camera(rng, joints)
         points, confidence, _, _ = video.detector_track(rng, joints, camera)
-        size = (video.WIDTH, video.HEIGHT)
         choice = lifter.choose_focal(points, confidence, size, path, weights)
         best = choice["candidates"][int(np.argmin(choice["scores"]))]
         for name, f in zip(errors, (choice["focal"], best, lifter.FOCAL_TYPICAL * max(size))):
