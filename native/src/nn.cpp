@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include "grammar/errors.h"
+#include "nn_small_product.h"
 
 namespace grammar::nn {
 
@@ -51,7 +52,8 @@ void Dense::init(std::mt19937& rng, Scalar gain) {
 Matrix Dense::forward(const Matrix& x) const {
   GRAMMAR_ASSERT(x.rows() == inputs());
   Matrix y(outputs(), x.cols());
-  y.noalias() = weight.value * x;
+  if (small_product::applies(x.cols())) small_product::times(weight.value, x, &y);
+  else y.noalias() = weight.value * x;
   y.colwise() += bias.value.col(0);
   return y;
 }
@@ -65,7 +67,8 @@ void Dense::accumulate_gradients(const Matrix& x, const Matrix& dy) {
 void Dense::input_gradient(const Matrix& dy, Matrix* dx) const {
   GRAMMAR_ASSERT(dy.rows() == outputs());
   dx->resize(inputs(), dy.cols());
-  dx->noalias() = weight.value.transpose() * dy;
+  if (small_product::applies(dy.cols())) small_product::transposed_times(weight.value, dy, dx);
+  else dx->noalias() = weight.value.transpose() * dy;
 }
 
 void Dense::backward(const Matrix& x, const Matrix& dy, Matrix* dx) {

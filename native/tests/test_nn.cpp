@@ -15,6 +15,26 @@ Matrix random_matrix(int rows, int cols, std::mt19937& rng, float scale = 1.0f) 
 
 TEST(Dense, RejectsEmptySizes) { EXPECT_THROW(Dense(0, 3, "d"), std::invalid_argument); }
 
+// The products for a few columns (nn_small_product.h) against the same products in double, for
+// every column count around their range and sizes that leave rows over after whole blocks.
+TEST(Dense, ProductsWithFewColumnsMatchTheProductInDouble) {
+  Dense d(45, 37, "d");
+  std::mt19937 rng(3);
+  d.init(rng);
+  d.bias.value.setRandom();
+  const Eigen::MatrixXd W = d.weight.value.cast<double>();
+  for (int columns = 1; columns <= 10; ++columns) {
+    const Matrix x = Matrix::Random(45, columns), dy = Matrix::Random(37, columns);
+    const Eigen::MatrixXd y = (W * x.cast<double>()).colwise() + d.bias.value.col(0).cast<double>();
+    const Eigen::MatrixXd dx = W.transpose() * dy.cast<double>();
+    Matrix got_dx;
+    d.input_gradient(dy, &got_dx);
+    // float sums of 45 or 37 products of numbers under 1: a few float ulps of the sum
+    EXPECT_LT((d.forward(x).cast<double>() - y).cwiseAbs().maxCoeff(), 1e-5) << columns << " columns";
+    EXPECT_LT((got_dx.cast<double>() - dx).cwiseAbs().maxCoeff(), 1e-5) << columns << " columns";
+  }
+}
+
 TEST(LayerNorm, NormalisesEachSample) {
   std::mt19937 rng(3);
   LayerNorm norm(16, "n");
