@@ -136,7 +136,7 @@ bool solve(const RowMatrix& obs, const PosePrior& prior, const InitOptions& o, c
   progress.count = s.count;
   options.callbacks.push_back(&progress);
   ceres::Solver::Summary summary;
-  ceres::Solve(options, &problem, &summary);
+  solve_serially(options, &problem, &summary);
   result->iterations += static_cast<int>(summary.iterations.size());
   result->final_cost += summary.final_cost;
   result->cancelled = progress.cancelled;
@@ -281,7 +281,7 @@ MotionClip clean_contacts(const MotionClip& clip, const RowMatrix& contacts, con
     options.max_num_iterations = o.max_iterations;
     options.logging_type = ceres::SILENT;
     ceres::Solver::Summary summary;
-    ceres::Solve(options, &problem, &summary);
+    solve_serially(options, &problem, &summary);
   }
 
   return clip_from_poses(poses, clip.offsets, clip.fps);

@@ -185,7 +185,7 @@ bool fit_torso(const RootData& d, int t, FramePose* f, double* cost) {
   options.max_num_iterations = 20;
   options.logging_type = ceres::SILENT;
   ceres::Solver::Summary summary;
-  ceres::Solve(options, &problem, &summary);
+  solve_serially(options, &problem, &summary);
   *cost = summary.final_cost;
   return true;
 }
@@ -348,7 +348,7 @@ bool solve_chunk(const RootData& d, const PosePrior& prior, const Init2DOptions&
   progress.count = chunks;
   options.callbacks.push_back(&progress);
   ceres::Solver::Summary summary;
-  ceres::Solve(options, &problem, &summary);
+  solve_serially(options, &problem, &summary);
   result->iterations += static_cast<int>(summary.iterations.size());
   result->final_cost += summary.final_cost;
   return !progress.cancelled;

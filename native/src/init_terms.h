@@ -8,6 +8,7 @@
 
 #include <ceres/ceres.h>
 #include <ceres/rotation.h>
+#include <omp.h>
 
 #include "grammar/init.h"
 
@@ -262,6 +263,21 @@ inline void add_smoothness(ceres::Problem* problem, std::vector<FramePose>* pose
 }
 
 // Forwards Levenberg-Marquardt iterations to an InitCallback (solve `index` of `count`).
+// Solves a per-frame fit with no OpenMP team under it. Debian's SuiteSparse (CHOLMOD, built
+// with OpenMP) starts four threads on every supernodal factorisation, whatever the machine's
+// cores; on two cores their spinning and waking made a 90-frame initialiser and contact clean-up
+// 25 to 30% slower than with OpenMP held to one thread (OMP_THREAD_LIMIT=1). Ceres's own threads
+// (Solver::Options::num_threads) are not OpenMP's and are unaffected.
+inline void solve_serially(const ceres::Solver::Options& options, ceres::Problem* problem,
+                           ceres::Solver::Summary* summary) {
+  struct Levels {
+    int before = omp_get_max_active_levels();
+    Levels() { omp_set_max_active_levels(0); }  // no parallel region is active: teams of one
+    ~Levels() { omp_set_max_active_levels(before); }
+  } serial;
+  ceres::Solve(options, problem, summary);
+}
+
 struct Progress : ceres::IterationCallback {
   const InitCallback* callback = nullptr;
   int index = 0, count = 1;
