@@ -1,8 +1,14 @@
 """Speed of the fitter: `python bench/fit_speed.py [--long 3000] [--huge 20000] [--no-torch]`.
 
 Prints, in one run on this machine:
-  1. the full default schedule on a 90-frame clip and on a long track (frames per second, and
-     where the time goes: initialiser, rollout forward, backward, the rest in Ceres);
+  0. the machine's float32 limits through the networks' Eigen build: a GEMM (256 x 320 by
+     320 x 1024) and a GEMV (256 x 320 by 320), on one thread and on all;
+  1. the full default schedule on a 90-frame clip, beside the schedule before issue 18
+     (OLD_SCHEDULE) on the same clip, and on a long track (frames per second, and
+     where the time goes: initialiser, rollout forward, backward, the rest in Ceres), and the
+     GFLOP/s the rollout reached forward and backward (the decoder's and both priors' weights
+     per window-step, two FLOPs a multiply-add; the backward pass takes input gradients only,
+     the same count);
   2. one objective-plus-gradient evaluation of the same 90-frame rollout and loss, ours against
      PyTorch autograd on the CPU (bench/fit_speed_torch.py mirrors fit.cpp term by term), and the ratio;
   3. peak resident memory and time of a 20,000-frame track (11 minutes), in a child process, and
@@ -49,19 +55,46 @@ def track(frames: int, seed: int = 0, data: str = "build/data/motion_v1.grmd") -
     return truth + np.random.default_rng(seed).normal(0, 0.04, truth.shape)
 
 
-def timed_fit(joints: np.ndarray, prior: str = "grammar") -> dict:
+# The schedule before issue 18 (its 6.6 s): 10 initialiser iterations, L-BFGS of rank 20 for 300
+# iterations. The kernels of that time are not kept; this measures the schedule's share.
+OLD_SCHEDULE = {"iterations": 300, "lbfgs_rank": 20, "init": {"max_iterations": 10}}
+
+
+def timed_fit(joints: np.ndarray, prior: str = "grammar", options: dict | None = None) -> dict:
     t0 = time.time()
-    r = grammar.fit_joints3d(joints, 30.0, prior=prior)
+    r = grammar.fit_joints3d(joints, 30.0, prior=prior, options=options)
     wall = time.time() - t0
     t = r.timings
     return dict(frames=len(joints), wall=wall, fps=len(joints) / wall, **{k: t[k] for k in t})
 
 
-def row(name: str, r: dict) -> str:
+def step_flops(prior: str = "grammar") -> float:
+    """FLOPs of one window-step of the rollout: 2 per weight of the decoder and both priors (the
+    encoders run only when latents are re-encoded)."""
+    f = _native.read_weight_file(os.path.join(grammar.models_dir(), f"{prior}.grmw"))
+    nets = ("decoder.", "motion_prior.", "interaction_prior.")
+    return 2.0 * sum(t.size for name, t in f["tensors"].items() if name.startswith(nets) and name.endswith("weight"))
+
+
+def row(name: str, r: dict, flops: float) -> str:
+    forward = r["forward_steps"] * flops / max(r["forward"], 1e-9) / 1e9
+    backward = r["backward_steps"] * flops / max(r["backward"], 1e-9) / 1e9
     return (f"{name:28s} {r['frames']:6d} frames {r['wall']:8.2f} s {r['fps']:8.1f} frames/s | initialiser "
-            f"{r['initialiser']:.2f} s, forward {r['forward']:.2f} s, backward {r['backward']:.2f} s, "
-            f"Ceres and the rest {r['wall'] - r['initialiser'] - r['forward'] - r['backward']:.2f} s, "
-            f"{r['evaluations']} evaluations")
+            f"{r['initialiser']:.2f} s, forward {r['forward']:.2f} s ({forward:.1f} GFLOP/s), backward "
+            f"{r['backward']:.2f} s ({backward:.1f} GFLOP/s), Ceres and the rest "
+            f"{r['wall'] - r['initialiser'] - r['forward'] - r['backward']:.2f} s, {r['evaluations']} evaluations")
+
+
+def machine_limits() -> str:
+    """The GEMM and GEMV rates (GFLOP/s) of this machine's Eigen float32, on one thread and on all."""
+    out = []
+    for threads in sorted({1, os.cpu_count() or 1}):
+        _native.set_num_threads(threads)
+        gemm = 2 * 256 * 320 * 1024 / _native.matmul_seconds(256, 320, 1024, 20) / 1e9
+        gemv = 2 * 256 * 320 / _native.matmul_seconds(256, 320, 1, 2000) / 1e9
+        out.append(f"{threads} thread{'s' if threads > 1 else ''}: GEMM {gemm:.0f} GFLOP/s, GEMV {gemv:.1f} GFLOP/s")
+    _native.set_num_threads(os.cpu_count() or 1)
+    return "machine limits (Eigen float32), " + "; ".join(out)
 
 
 def evaluation_ratio(windows: int = 1, repeats: int = 20) -> tuple[float, float]:
@@ -97,22 +130,29 @@ def main(argv=None) -> int:
         child(a.child)
         return 0
     print(f"threads: {os.cpu_count()} cores")
-    short = timed_fit(track(90))
-    print(row("90-frame clip (target 5 s)", short))
+    print(machine_limits())
+    flops = step_flops()
+    print(f"rollout: {flops / 1e6:.2f} MFLOP per window-step")
+    clip = track(90)
+    old = timed_fit(clip, options=OLD_SCHEDULE)
+    short = timed_fit(clip)
+    print(row("90-frame clip, old schedule", old, flops))
+    print(row("90-frame clip (target 2 s)", short, flops))
+    print(f"90-frame clip: {old['wall'] / short['wall']:.2f}x faster than the old schedule in this run")
     long = timed_fit(track(a.long))
-    print(row(f"{a.long}-frame track", long))
+    print(row(f"{a.long}-frame track", long, flops))
     if not a.no_torch:
         for b in (1, 8):
             ours, torch_s = evaluation_ratio(b)
             print(f"objective + gradient, {b} x 90 frames: ours {ours * 1000:.1f} ms, PyTorch autograd "
-                  f"{torch_s * 1000:.1f} ms, ratio {torch_s / ours:.1f}x (target 5x)")
+                  f"{torch_s * 1000:.1f} ms, ratio {torch_s / ours:.1f}x (target 10x)")
     if a.huge:
         out = subprocess.run([sys.executable, __file__, "--child", str(a.huge)], capture_output=True, text=True)
         if out.returncode != 0:
             print(out.stderr[-2000:])
             return 1
         r = json.loads(out.stdout.strip().splitlines()[-1])
-        print(row(f"{a.huge}-frame track", r))
+        print(row(f"{a.huge}-frame track", r, flops))
         print(f"peak resident memory {r['peak_rss_mb']:.0f} MB (target < 1024); time per frame "
               f"{r['wall'] / r['frames'] * 1000:.2f} ms vs {long['wall'] / long['frames'] * 1000:.2f} ms at "
               f"{a.long} frames (ratio {(r['wall'] / r['frames']) / (long['wall'] / long['frames']):.2f}; 1 is linear)")

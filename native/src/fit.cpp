@@ -110,6 +110,7 @@ void FitOptions::validate() const {
   check_range(what, "warmup_frames", warmup_frames, 0, kMaxFrames);
   check_range(what, "warmup_iterations", warmup_iterations, 0, kMaxIterations);
   check_range(what, "iterations", iterations, 0, kMaxIterations);
+  check_range(what, "lbfgs_rank", lbfgs_rank, 1, 1000);
   check_range(what, "batch_windows", batch_windows, 1, 1e4);
   check_range(what, "start_smoothing", start_smoothing, 0, 1e3);
   check_range(what, "fallback_ratio", fallback_ratio, 0, 1e12);  // 0: every window falls back
@@ -259,11 +260,12 @@ FitSummary solve_batch(RolloutObjective* objective, const Batch& batch, int batc
     ceres::GradientProblem problem(function);
     ceres::GradientProblemSolver::Options so;
     so.line_search_direction_type = ceres::LBFGS;
+    so.max_lbfgs_rank = options.lbfgs_rank;
     so.max_num_iterations = iterations;
     so.logging_type = ceres::SILENT;
     Progress progress;
     progress.callback = &callback;
-    progress.report = {batch.index, batches, stage_index + 1 < stages.size() ? 1 : 2, 0, 0.0};
+    progress.report = {batch.index, batches, stage_index + 1 < stages.size() ? 1 : 2, 0, iterations, 0.0};
     so.callbacks.push_back(&progress);
     ceres::GradientProblemSolver::Summary solved;
     const FitTimings before = objective->timings();
@@ -370,6 +372,8 @@ void add_objective_timings(const FitTimings& objective, FitTimings* total) {
   total->forward += objective.forward;
   total->backward += objective.backward;
   total->evaluations += objective.evaluations;
+  total->forward_steps += objective.forward_steps;
+  total->backward_steps += objective.backward_steps;
 }
 
 }  // namespace

@@ -345,6 +345,7 @@ void RolloutObjective::forward(const double* params, int T) {
   if (data_->num_parameters() > 0) terms_.camera_tilt = data_->parameter_prior(data_parameters(params));
   terms_.total = weighted_total(terms_);
   timings_.forward += seconds_since(start);
+  timings_.forward_steps += static_cast<int64_t>(windows()) * (T - 1);  // step 0 decodes nothing
 }
 
 double RolloutObjective::weighted_total(const FitTerms& t) const {
@@ -404,6 +405,7 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
     data_->parameter_prior_gradient(data_parameters(params), weights_.camera_tilt, dq);
   }
   timings_.backward += seconds_since(start);
+  timings_.backward_steps += static_cast<int64_t>(B) * (T - 1);
 }
 
 void RolloutObjective::backward_window(const double* params, int t, int b, Adjoint* a, double* gp) {

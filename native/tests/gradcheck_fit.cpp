@@ -164,9 +164,16 @@ void check_objective_gradient(bool interaction, bool keypoints = false) {
     EXPECT_GT(err, 100 * kTolerance) << variant << ": the check does not see " << name << "'s gradient";
   }
 
-  // Only the first frames: later latents get no gradient.
+  // Only the first frames: later latents get no gradient. The timings count the window-steps
+  // each pass ran (bench/fit_speed.py's FLOP rates): 2 windows, 2 steps after the first frame.
   Eigen::VectorXd partial(params.size());
+  const FitTimings before = objective->timings();
   objective->evaluate(params.data(), partial.data(), 3);
+  EXPECT_EQ(objective->timings().forward_steps - before.forward_steps, 2 * 2);
+  EXPECT_EQ(objective->timings().backward_steps - before.backward_steps, 2 * 2);
+  objective->evaluate(params.data(), nullptr);  // value only: forward over all frames
+  EXPECT_EQ(objective->timings().forward_steps - before.forward_steps, 2 * 2 + 2 * (kFrames - 1));
+  EXPECT_EQ(objective->timings().backward_steps - before.backward_steps, 2 * 2);
   const int P = objective->parameters_per_window();
   const int last_latent = RolloutObjective::kStateParameters + RolloutObjective::kBoneParameters + 3 * model.latent_size();
   EXPECT_EQ(partial.segment(last_latent, P - last_latent).norm(), 0.0);

@@ -63,6 +63,9 @@ TEST(FitOptions, ValidateNamesTheFieldItsValueAndItsRange) {
   o = FitOptions();
   o.fallback_ratio = std::nan("");
   EXPECT_EQ(message(o), "fit options: fallback_ratio must be in [0, 1e+12], got nan");
+  o = FitOptions();
+  o.lbfgs_rank = 0;
+  EXPECT_EQ(message(o), "fit options: lbfgs_rank must be in [1, 1000], got 0");
 }
 
 TEST(Windows, CoverTheTrackWithTheGivenOverlap) {

@@ -84,6 +84,7 @@ FitOptions py_convert::fit_options_from(const py::dict& d, const FitOptions& bas
        {"warmup_frames", &F::warmup_frames, {0.0, 100000.0}},
        {"warmup_iterations", &F::warmup_iterations, kIterations},
        {"iterations", &F::iterations, kIterations},
+       {"lbfgs_rank", &F::lbfgs_rank, {1.0, 1000.0}},
        {"batch_windows", &F::batch_windows, {1.0, 10000.0}}},
       "fit option", [](F& o, const std::string& key, py::handle value) {
         if (key == "weights") o.weights = weights_from(option_dict(value, "fit option", key), o.weights);
@@ -107,7 +108,7 @@ py::dict py_convert::weights_dict(const FitWeights& w) { return fields_dict(w, k
 
 py::dict py_convert::report_dict(const FitReport& f) {
   return py::dict("batch"_a = f.batch, "batches"_a = f.batches, "stage"_a = f.stage, "iteration"_a = f.iteration,
-                  "cost"_a = f.cost);
+                  "iterations"_a = f.iterations, "cost"_a = f.cost);
 }
 
 py::dict py_convert::init_result_dict(const InitResult& r) {
@@ -147,7 +148,8 @@ py::dict py_convert::fit_result_dict(const FitResult& r) {
 
 py::dict py_convert::timings_dict(const FitTimings& t) {
   return py::dict("initialiser"_a = t.initialiser, "forward"_a = t.forward, "backward"_a = t.backward,
-                  "solver"_a = t.solver, "cleanup"_a = t.cleanup, "total"_a = t.total, "evaluations"_a = t.evaluations);
+                  "solver"_a = t.solver, "cleanup"_a = t.cleanup, "total"_a = t.total, "evaluations"_a = t.evaluations,
+                  "forward_steps"_a = t.forward_steps, "backward_steps"_a = t.backward_steps);
 }
 
 void wrap_fit(py::module_& m) {

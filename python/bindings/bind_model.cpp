@@ -1,5 +1,8 @@
 // Bindings for grammar/model.h and grammar/train.h. Python sees samples as rows (B x 339 states,
 // B x 44 interaction states, B x L latents); the native side keeps samples as columns.
+#include <chrono>
+#include <limits>
+
 #include <omp.h>
 #include <pybind11/functional.h>
 #include <pybind11/numpy.h>
@@ -143,6 +146,26 @@ void wrap_model(py::module_& m) {
     Eigen::setNbThreads(n);
   }, py::arg("n"), "Threads for the native code (default: all cores).");
   m.def("num_threads", [] { return Eigen::nbThreads(); });
+  m.def(
+      "matmul_seconds",
+      [](int rows, int inner, int cols, int repeats) {
+        if (rows < 1 || inner < 1 || cols < 1 || repeats < 1)
+          throw InvalidArgument("matmul_seconds: sizes and repeats must be at least 1");
+        py::gil_scoped_release release;
+        const nn::Matrix A = nn::Matrix::Random(rows, inner), B = nn::Matrix::Random(inner, cols);
+        nn::Matrix C(rows, cols);
+        double best = std::numeric_limits<double>::infinity();
+        for (int r = 0; r < repeats; ++r) {
+          const auto start = std::chrono::steady_clock::now();
+          C.noalias() = A * B;
+          best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+        }
+        return best;
+      },
+      py::arg("rows"), py::arg("inner"), py::arg("cols"), py::arg("repeats") = 20,
+      "The fastest of `repeats` float32 products (rows x inner) (inner x cols) by the Eigen build the\n"
+      "networks use, in seconds, on set_num_threads' threads: the machine's GEMM (cols large) and\n"
+      "GEMV (cols 1) limits for bench/fit_speed.py.");
   m.attr("RESIDUAL_SIZE") = kResidualSize;
   m.def("residual_targets", [](const FloatArray& a, const FloatArray& b) {
     return rows(residual_targets(columns(a, kMotionStateSize, "x_prev"), columns(b, kMotionStateSize, "x_next")));

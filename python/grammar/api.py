@@ -168,12 +168,12 @@ def progress_fraction(report: dict, options: dict | None = None) -> float:
 def _fit_fraction(report: dict, o: dict) -> float:
     if report["stage"] == 0:
         return 0.3 * report["batch"] / max(1, report["batches"])
-    iterations = max(1, o.get("iterations", 300))
+    budget = max(1, report.get("iterations", 1))  # the stage's iterations (FitReport)
     warmup = 0.25 if o.get("warmup_frames", 15) > 0 else 0.0
-    if report["stage"] == 1:
-        within = warmup * min(1.0, report["iteration"] / (3.0 * max(1, o.get("warmup_iterations", 30))))
+    if report["stage"] == 1:  # each of about three warm-up stages has this budget
+        within = warmup * min(1.0, report["iteration"] / (3.0 * budget))
     else:
-        within = warmup + (1 - warmup) * min(1.0, report["iteration"] / iterations)
+        within = warmup + (1 - warmup) * min(1.0, report["iteration"] / budget)
     return min(1.0, 0.3 + 0.7 * (report["batch"] + within) / max(1, report["batches"]))
 
 

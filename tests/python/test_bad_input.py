@@ -290,12 +290,13 @@ def test_fit_intrinsics_out_of_range(tmp_path, capsys, intrinsics, part):
     ({"init": {"max_iterations": -1}}, "initialiser option 'max_iterations': expected an integer in [0, 100000], got -1"),
     ({"init": {"max_iterations": "ten"}}, "initialiser option 'max_iterations': expected an integer"),
     ({"iterations": 1.5}, "fit option 'iterations': expected an integer in [0, 100000], got 1.5"),
+    ({"lbfgs_rank": 0}, "fit option 'lbfgs_rank': expected an integer in [1, 1000], got 0"),
     ({"weights": {"data": float("nan")}}, "fit weight 'data': expected a number in [0, 1e+06], got nan"),
     ({"init": {"joint_sigma": 0}}, "initialiser option 'joint_sigma': expected a number in (0, 1e+06], got 0"),
     ({"cleanup": {"threshold": 2}}, "contact clean-up option 'threshold': expected a number in [0, 1], got 2"),
     ({"weights": 5}, "fit option 'weights': expected a dict of options, got 5"),
     ({"clean_contacts": "yes"}, "fit option 'clean_contacts': expected True or False"),
-], ids=["negative-iterations", "text", "fraction", "nan-weight", "zero-sigma", "threshold", "not-a-dict", "not-bool"])
+], ids=["negative-iterations", "text", "fraction", "zero-rank", "nan-weight", "zero-sigma", "threshold", "not-a-dict", "not-bool"])
 def test_fit_options_out_of_range_are_value_errors(options, part):
     with pytest.raises(ValueError, match=re.escape(part)):
         grammar.fit_joints3d(standing(), 30.0, options=options, quality="draft")

@@ -105,7 +105,14 @@ def test_progress_and_cancel(walk):
     obs = noisy(walk[:90])
     seen = []
     r = grammar.fit_joints3d(obs, 30.0, progress=lambda d: seen.append(d) or True)
-    assert seen and {"batch", "batches", "stage", "iteration", "cost"} <= set(seen[0]) and not r.cancelled
+    assert seen and {"batch", "batches", "stage", "iteration", "iterations", "cost"} <= set(seen[0]) and not r.cancelled
+    # The reports carry their stage's budget, so the progress bar ends near its end whatever the
+    # schedule (the 2D fit runs more iterations than the 3D one).
+    seen.clear()
+    grammar.fit_joints3d(obs, 30.0, options={"iterations": 40}, progress=lambda d: seen.append(d) or True)
+    rollout = [d for d in seen if d["stage"] == 2]
+    assert rollout and {d["iterations"] for d in rollout} == {40}
+    assert 0.9 < grammar.api.progress_fraction(rollout[-1]) <= 1.0
     cancel = threading.Event()
     cancel.set()
     r = grammar.fit_joints3d(obs, 30.0, cancel=cancel)

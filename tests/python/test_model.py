@@ -172,3 +172,12 @@ def test_train_cli_short_run_resume_and_sample(tmp_path, tiny_data, repo_root):
 def test_train_cli_reports_a_missing_data_set(tmp_path, capsys):
     assert cli.main(["train", "--data", str(tmp_path / "none.grmd"), "--out", str(tmp_path / "m.grmw")]) == 1
     assert "grammar data build" in capsys.readouterr().err
+
+
+def test_matmul_seconds_times_eigen_products_and_refuses_bad_sizes():
+    # bench/fit_speed.py's machine limits: a product of 512 columns takes longer than one of 1.
+    one = _native.matmul_seconds(64, 64, 1, 5)
+    many = _native.matmul_seconds(64, 64, 512, 5)
+    assert 0 < one < many < 1
+    with pytest.raises(ValueError, match="at least 1"):
+        _native.matmul_seconds(0, 4, 4)

@@ -72,7 +72,12 @@ struct FitOptions {
   int overlap = 10;            // frames shared by neighbouring windows, cross-faded in the result
   int warmup_frames = 15;      // stage 1 fits the rollout of the first frames only, then of
   int warmup_iterations = 30;  // twice as many and so on, this many L-BFGS iterations each
-  int iterations = 300;        // stage 2: all frames (100 leave the error 25% higher)
+  // Stage 2: all frames, this many L-BFGS iterations keeping lbfgs_rank correction pairs. On 16
+  // noisy validation pieces (python -m grammar.eval.sweep noisy, docs/RESULTS.md "Speed"), rank
+  // 20 (Ceres' default) for 300 iterations left 14.82 mm, rank 200 for 120 iterations 14.27 in
+  // 47% of the evaluations; rank 100 for 100 iterations 14.89.
+  int iterations = 120;
+  int lbfgs_rank = 200;
   int batch_windows = 32;      // windows optimised together; memory is bounded by this x window
   InitOptions init;            // the initialiser's options
   // The rollout starts from the initialiser's motion smoothed by a Gaussian of this many frames:
@@ -108,6 +113,7 @@ struct FitReport {
   int batch = 0, batches = 0;  // windows are optimised in batches
   int stage = 0;               // 0: the initialiser (batch: its solve), 1: warm-up, 2: all frames
   int iteration = 0;
+  int iterations = 0;          // the stage's budget of iterations (0 for the initialiser)
   double cost = 0.0;
 };
 using FitCallback = std::function<bool(const FitReport&)>;
@@ -116,6 +122,10 @@ using FitCallback = std::function<bool(const FitReport&)>;
 struct FitTimings {
   double initialiser = 0, forward = 0, backward = 0, solver = 0, cleanup = 0, total = 0;
   int evaluations = 0;
+  // Window-steps of the rollout (one window's decoder and priors on one frame after its first)
+  // run forward and back, summed over evaluations: with the networks' multiply-adds per step,
+  // the FLOP rate (bench/fit_speed.py).
+  int64_t forward_steps = 0, backward_steps = 0;
 };
 
 // What became of one rollout window: its fitted rollout kept, or the initialiser's motion kept in

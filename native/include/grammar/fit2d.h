@@ -39,6 +39,12 @@ struct Fit2DOptions {
     // The initialiser follows the pixels' noise: a good rollout ends 20 to 60% further from
     // them (and 30 to 40% nearer the truth); one that ran away ends 4 to 8 times as far.
     fit.fallback_ratio = 2.0;
+    // L-BFGS as before issue 18: with the 3D fit's rank 200 the keypoint objective goes lower
+    // and the truth further (16 validation pieces: PA-MPJPE 39.6 mm against 35.3, the ground
+    // 3.61 degrees off against 2.73, at 300 iterations), as with these weights the prior pulls
+    // off the pixels (docs/RESULTS.md, "The fit's weights").
+    fit.iterations = 300;
+    fit.lbfgs_rank = 20;
   }
 };
 

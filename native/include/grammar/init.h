@@ -23,8 +23,9 @@ struct InitOptions {
   double rotation_smoothness = 0.05;     // rad per frame^2: sigma of each rotation's acceleration
   double rest_pose_sigma = 0.01;         // m: how far each rest offset may move from the prior's
                                          // (1 cm: 19.8 mm on validation, 5 cm: 23.6, fixed: 22.9)
-  int max_iterations = 10;               // Levenberg-Marquardt iterations per solve (8 reach
-                                         // the error of 50 on noisy capture)
+  int max_iterations = 5;                // Levenberg-Marquardt iterations per solve: on 16
+                                         // noisy validation pieces 5 leave 19.33 mm, 10 19.30,
+                                         // in 57% of the time; the fit after them is as good
   double function_tolerance = 1e-6;      // stop when the cost changes by less than this share
   int chunk_frames = 300;  // longer tracks are solved in chunks of this many frames, with the
   int bone_frames = 240;   // the skeleton estimated first from this many frames spread over it

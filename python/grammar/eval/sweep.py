@@ -1,7 +1,9 @@
 """Fit settings tried side by side on the validation split, never on the test split the benchmarks
 report: each 90-frame validation piece is fitted by GraMMaR under every setting, as `grammar eval
 noisy` (4 cm of noise on the 3D joints) or `grammar eval video` (a random camera and detector-like
-keypoints, the intrinsics given) would fit it, and the means are printed beside the initialiser's.
+keypoints, the intrinsics given) would fit it, and the means are printed beside the initialiser's,
+with each setting's mean seconds per fit (one thread per worker: the schedule's cost, not a
+benchmark).
 
     python -m grammar.eval.sweep video '{"data16": {"weights": {"data": 0.016}}}' --every 17 --offset 8
 
@@ -12,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -53,8 +56,10 @@ def _fit_piece(args) -> dict:
     fit = _fit_noisy if setting == "noisy" else _fit_video
     out = {}
     for name, options in settings.items():
+        start = time.perf_counter()
         out[name], out["initialiser"], fallbacks = fit(piece, seed, options)
         out[name]["fallbacks"] = fallbacks
+        out[name]["seconds"] = time.perf_counter() - start
     return out
 
 
@@ -75,11 +80,13 @@ def main(argv=None) -> int:
         rows = list(pool.map(_fit_piece, jobs))
     keys = METRICS[a.setting]
     print(f"{len(pieces)} validation pieces ({a.setting}); means:")
-    print(f"{'':14s}" + "".join(f"{k:>12s}" for k in keys) + f"{'fallbacks':>12s}")
+    print(f"{'':14s}" + "".join(f"{k:>12s}" for k in keys) + f"{'fallbacks':>12s}{'seconds':>10s}")
     for name in ["initialiser", *settings]:
         means = [np.mean([r[name][k] for r in rows]) for k in keys]
-        falls = sum(r[name].get("fallbacks", 0) for r in rows) if name != "initialiser" else "-"
-        print(f"{name:14s}" + "".join(f"{m:12.2f}" for m in means) + f"{falls:>12}")
+        fitted = name != "initialiser"
+        falls = sum(r[name]["fallbacks"] for r in rows) if fitted else "-"
+        seconds = f"{np.mean([r[name]['seconds'] for r in rows]):10.2f}" if fitted else f"{'-':>10s}"
+        print(f"{name:14s}" + "".join(f"{m:12.2f}" for m in means) + f"{falls:>12}" + seconds)
     return 0
 
 
