@@ -24,9 +24,9 @@ FORMAT_ITEMS = [
                        "then fitted; the video shows behind the camera"),
 ]
 QUALITY_ITEMS = [
-    ("DRAFT", "Draft", "About 3x faster than Standard, a little less accurate"),
+    ("DRAFT", "Draft", "Faster than Standard (about 1.5x on 3D joints), less accurate"),
     ("STANDARD", "Standard", "The settings of the published results"),
-    ("HIGH", "High", "Twice as many optimiser iterations"),
+    ("HIGH", "High", "More optimiser iterations than Standard"),
 ]
 
 

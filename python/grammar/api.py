@@ -25,9 +25,9 @@ from .io.results import FitResult
 
 FIT_RATE = 30.0
 PRIORS = ("grammar", "humor", "none")
-# FitOptions per quality preset: "draft" is about 3x faster than "standard" (bench/quality_speed.py:
-# 3.1x and 3.6x on the example walk, docs/RESULTS.md) and smoother; "high" runs the rollout
-# optimisation twice as long.
+# FitOptions per quality preset: "draft" is about 1.5x faster than "standard" on 3D joints
+# (bench/quality_speed.py on the example walk, docs/RESULTS.md; more on 2D keypoints, whose fit runs
+# 300 iterations at standard) and rougher; "high" runs the rollout optimisation longer.
 QUALITY = {
     "draft": {"iterations": 60, "warmup_iterations": 10, "init": {"max_iterations": 5}},
     "standard": {},
