@@ -6,9 +6,8 @@ Prints, in one run on this machine:
   1. the full default schedule on a 90-frame clip, beside the schedule before issue 18
      (OLD_SCHEDULE) on the same clip, and on a long track (frames per second, and
      where the time goes: initialiser, rollout forward, backward, the rest in Ceres), and the
-     GFLOP/s the rollout reached forward and backward (the decoder's and both priors' weights
-     per window-step, two FLOPs a multiply-add; the backward pass takes input gradients only,
-     the same count);
+     GFLOP/s the rollout reached forward and backward (step_flops: two FLOPs a weight of each
+     network run per window-step);
   2. one objective-plus-gradient evaluation of the same 90-frame rollout and loss, ours against
      PyTorch autograd on the CPU (bench/fit_speed_torch.py mirrors fit.cpp term by term), and the ratio;
   3. peak resident memory and time of a 20,000-frame track (11 minutes), in a child process, and
@@ -68,17 +67,22 @@ def timed_fit(joints: np.ndarray, prior: str = "grammar", options: dict | None =
     return dict(frames=len(joints), wall=wall, fps=len(joints) / wall, **{k: t[k] for k in t})
 
 
-def step_flops(prior: str = "grammar") -> float:
-    """FLOPs of one window-step of the rollout: 2 per weight of the decoder and both priors (the
-    encoders run only when latents are re-encoded)."""
+def step_flops(prior: str = "grammar") -> tuple[float, float]:
+    """FLOPs of one window-step of the rollout, forward and backward, at 2 a weight: forward runs
+    the decoder and both priors, and the priors' input gradients too (MotionModel::prior_nll, for
+    the dual prior's gradient); backward runs the decoder's input gradient. The encoders run only
+    when latents are re-encoded."""
     f = _native.read_weight_file(os.path.join(grammar.models_dir(), f"{prior}.grmw"))
-    nets = ("decoder.", "motion_prior.", "interaction_prior.")
-    return 2.0 * sum(t.size for name, t in f["tensors"].items() if name.startswith(nets) and name.endswith("weight"))
+
+    def weights(*nets: str) -> int:
+        return sum(t.size for name, t in f["tensors"].items() if name.startswith(nets) and name.endswith("weight"))
+    decoder, priors = weights("decoder."), weights("motion_prior.", "interaction_prior.")
+    return 2.0 * (decoder + 2 * priors), 2.0 * decoder
 
 
-def row(name: str, r: dict, flops: float) -> str:
-    forward = r["forward_steps"] * flops / max(r["forward"], 1e-9) / 1e9
-    backward = r["backward_steps"] * flops / max(r["backward"], 1e-9) / 1e9
+def row(name: str, r: dict, flops: tuple[float, float]) -> str:
+    forward = r["forward_steps"] * flops[0] / max(r["forward"], 1e-9) / 1e9
+    backward = r["backward_steps"] * flops[1] / max(r["backward"], 1e-9) / 1e9
     return (f"{name:28s} {r['frames']:6d} frames {r['wall']:8.2f} s {r['fps']:8.1f} frames/s | initialiser "
             f"{r['initialiser']:.2f} s, forward {r['forward']:.2f} s ({forward:.1f} GFLOP/s), backward "
             f"{r['backward']:.2f} s ({backward:.1f} GFLOP/s), Ceres and the rest "
@@ -132,7 +136,7 @@ def main(argv=None) -> int:
     print(f"threads: {os.cpu_count()} cores")
     print(machine_limits())
     flops = step_flops()
-    print(f"rollout: {flops / 1e6:.2f} MFLOP per window-step")
+    print(f"rollout: {flops[0] / 1e6:.2f} MFLOP per window-step forward, {flops[1] / 1e6:.2f} backward")
     clip = track(90)
     old = timed_fit(clip, options=OLD_SCHEDULE)
     short = timed_fit(clip)

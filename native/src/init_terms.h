@@ -262,12 +262,13 @@ inline void add_smoothness(ceres::Problem* problem, std::vector<FramePose>* pose
   }
 }
 
-// Forwards Levenberg-Marquardt iterations to an InitCallback (solve `index` of `count`).
 // Solves a per-frame fit with no OpenMP team under it. Debian's SuiteSparse (CHOLMOD, built
 // with OpenMP) starts four threads on every supernodal factorisation, whatever the machine's
 // cores; on two cores their spinning and waking made a 90-frame initialiser and contact clean-up
-// 25 to 30% slower than with OpenMP held to one thread (OMP_THREAD_LIMIT=1). Ceres's own threads
-// (Solver::Options::num_threads) are not OpenMP's and are unaffected.
+// 25 to 45% slower than with OpenMP held to one thread. Ceres's own threads
+// (Solver::Options::num_threads) are not OpenMP's and are unaffected. max-active-levels is a
+// per-thread setting in GCC 11's libgomp and later (Debian 12 has GCC 12), so fits on other
+// threads keep theirs.
 inline void solve_serially(const ceres::Solver::Options& options, ceres::Problem* problem,
                            ceres::Solver::Summary* summary) {
   struct Levels {
@@ -278,6 +279,7 @@ inline void solve_serially(const ceres::Solver::Options& options, ceres::Problem
   ceres::Solve(options, problem, summary);
 }
 
+// Forwards Levenberg-Marquardt iterations to an InitCallback (solve `index` of `count`).
 struct Progress : ceres::IterationCallback {
   const InitCallback* callback = nullptr;
   int index = 0, count = 1;

@@ -168,10 +168,15 @@ def progress_fraction(report: dict, options: dict | None = None) -> float:
 def _fit_fraction(report: dict, o: dict) -> float:
     if report["stage"] == 0:
         return 0.3 * report["batch"] / max(1, report["batches"])
-    budget = max(1, report.get("iterations", 1))  # the stage's iterations (FitReport)
-    warmup = 0.25 if o.get("warmup_frames", 15) > 0 else 0.0
-    if report["stage"] == 1:  # each of about three warm-up stages has this budget
-        within = warmup * min(1.0, report["iteration"] / (3.0 * budget))
+    # The stage's iterations: FitReport's budget, else the options'.
+    budget = max(1, report.get("iterations") or o.get("iterations" if report["stage"] == 2 else "warmup_iterations", 1))
+    # Warm-up stages double their frames from warmup_frames up to the window (fit.cpp, plan_stages).
+    stages, frames = 0, max(2, o.get("warmup_frames", 15))
+    while o.get("warmup_frames", 15) > 0 and frames < o.get("window", _native.FIT_WINDOW):
+        stages, frames = stages + 1, frames * 2
+    warmup = 0.25 if stages else 0.0
+    if report["stage"] == 1:
+        within = warmup * min(1.0, report["iteration"] / (stages * budget))
     else:
         within = warmup + (1 - warmup) * min(1.0, report["iteration"] / budget)
     return min(1.0, 0.3 + 0.7 * (report["batch"] + within) / max(1, report["batches"]))
@@ -188,7 +193,7 @@ def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: 
     baseline) or "none" (the initialiser alone). seed: the fit is deterministic; the seed (a whole
     number, or None) is recorded in the result (FitResult.seed, the file's `seed`). quality: a
     preset of QUALITY; options: FitOptions fields laid over it (window, overlap, iterations,
-    warmup_frames, warmup_iterations, batch_windows, weights={...}, init={...}). Raises
+    lbfgs_rank, warmup_frames, warmup_iterations, batch_windows, weights={...}, init={...}). Raises
     ValueError with what is wrong for bad input."""
     seed = _check_seed(seed)
     a = limits.check_joints(joints)

@@ -78,7 +78,10 @@ struct FitOptions {
   // 47% of the evaluations; rank 100 for 100 iterations 14.89.
   int iterations = 120;
   int lbfgs_rank = 200;
-  int batch_windows = 32;      // windows optimised together; memory is bounded by this x window
+  // Windows optimised together; memory is bounded by this x window, and L-BFGS keeps 2 x
+  // lbfgs_rank vectors of the batch's parameters (about 2,000 doubles a 30-frame window: 200 MB
+  // for 32 windows at rank 200).
+  int batch_windows = 32;
   InitOptions init;            // the initialiser's options
   // The rollout starts from the initialiser's motion smoothed by a Gaussian of this many frames:
   // its accelerations are otherwise about 3x those of real motion, which the model never saw.
