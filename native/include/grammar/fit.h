@@ -78,10 +78,13 @@ struct FitOptions {
   // 47% of the evaluations; rank 100 for 100 iterations 14.89.
   int iterations = 120;
   int lbfgs_rank = 200;
-  // Windows optimised together; memory is bounded by this x window, and L-BFGS keeps 2 x
-  // lbfgs_rank vectors of the batch's parameters (about 2,000 doubles a 30-frame window: 200 MB
-  // for 32 windows at rank 200).
-  int batch_windows = 32;
+  // Windows optimised together, as one L-BFGS problem. The schedule above was chosen on 90-frame
+  // pieces, 4 windows; a batch of 32 shares one line search and needs more iterations. On a
+  // 3,000-frame test track (bench/fit_speed.py's; 150 windows): batches of 4 gave 18.85 mm and no
+  // fallback in 78 s, of 8 19.97 mm and 2 in 69 s, of 32 20.76 mm and 6 in 56 s (rank 20 for 300
+  // iterations, 32 a batch: 19.51 mm and 2 in 91 s). Memory is bounded by this x window, and
+  // L-BFGS keeps 2 x lbfgs_rank vectors of the batch's parameters (about 2,000 doubles a window).
+  int batch_windows = 4;
   InitOptions init;            // the initialiser's options
   // The rollout starts from the initialiser's motion smoothed by a Gaussian of this many frames:
   // its accelerations are otherwise about 3x those of real motion, which the model never saw.

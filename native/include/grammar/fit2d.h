@@ -45,6 +45,7 @@ struct Fit2DOptions {
     // off the pixels (docs/RESULTS.md, "The fit's weights").
     fit.iterations = 300;
     fit.lbfgs_rank = 20;
+    fit.batch_windows = 32;
   }
 };
 
