@@ -29,7 +29,8 @@ TEST(Dense, ProductsWithFewColumnsMatchTheProductInDouble) {
     const Eigen::MatrixXd dx = W.transpose() * dy.cast<double>();
     Matrix got_dx;
     d.input_gradient(dy, &got_dx);
-    // float sums of 45 or 37 products of numbers under 1: a few float ulps of the sum
+    // float sums of 45 or 37 products, |w| about 0.2 (He), |x| < 1: rounding of about
+    // sqrt(45) x 6e-8 x 8 = 3e-6, so 1e-5 leaves 3x; a wrong or skipped entry errs by 0.01 or more
     EXPECT_LT((d.forward(x).cast<double>() - y).cwiseAbs().maxCoeff(), 1e-5) << columns << " columns";
     EXPECT_LT((got_dx.cast<double>() - dx).cwiseAbs().maxCoeff(), 1e-5) << columns << " columns";
   }

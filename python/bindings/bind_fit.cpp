@@ -205,7 +205,8 @@ void wrap_fit(py::module_& m) {
      py::arg("options") = py::dict(), py::arg("callback") = py::none(),
      "The whole fit at 30 Hz (grammar.fit_joints3d is the friendly front end). model None: the\n"
      "initialiser alone. callback(dict(batch, batches, stage, iteration, iterations (the stage's\n"
-     "budget), cost)) after each L-BFGS iteration; returning False cancels (the result is then the initialiser's, cancelled=True).\n"
+     "budget), cost)) after each L-BFGS iteration; returning False cancels (the result is then the\n"
+     "initialiser's, cancelled=True).\n"
      "Returns dict(clip, contacts T x 9, init_clip, timings, cancelled, windows, fallbacks, window_kept,\n"
      "window_reason, window_error_ratio, and the solver's window_termination, window_iterations,\n"
      "window_initial_cost, window_final_cost (per window)). Raises ValueError for a model that fails\n"

@@ -171,8 +171,9 @@ def _fit_fraction(report: dict, o: dict) -> float:
     # The stage's iterations: FitReport's budget, else the options'.
     budget = max(1, report.get("iterations") or o.get("iterations" if report["stage"] == 2 else "warmup_iterations", 1))
     # Warm-up stages double their frames from warmup_frames up to the window (fit.cpp, plan_stages).
-    stages, frames = 0, max(2, o.get("warmup_frames", 15))
-    while o.get("warmup_frames", 15) > 0 and frames < o.get("window", _native.FIT_WINDOW):
+    first = o.get("warmup_frames", 15)
+    stages, frames = 0, max(2, first)
+    while first > 0 and frames < o.get("window", _native.FIT_WINDOW):
         stages, frames = stages + 1, frames * 2
     warmup = 0.25 if stages else 0.0
     if report["stage"] == 1:
