@@ -410,10 +410,14 @@ void fit_windows(const MotionModel* model, const PosePrior& prior, WindowData* d
   std::vector<Batch> batches = plan_batches(result->windows, options.batch_windows);
   for (Batch& batch : batches) {
     fill_batch(*data, *init, starts, W, options, &batch);
-    // A few windows are a chain of matrix-vector products: a second thread only waits (and
-    // slows everything down whenever another process wants the core).
-    const ScopedThreads threads(batch.size() < 8 ? 1 : Eigen::nbThreads());
+    // A few windows are a chain of matrix-vector products: splitting them or their loops over a
+    // second thread only makes it wait (and slows everything down whenever another process wants
+    // the core). What the second thread does pay for is the prior beside the decoder in each
+    // rollout step (set_step_threads).
+    const int fit_threads = Eigen::nbThreads();
+    const ScopedThreads threads(batch.size() < 8 ? 1 : fit_threads);
     RolloutObjective objective(model, prior, batch.joints, options.weights, single && options.single_window_bones);
+    objective.set_step_threads(fit_threads);
     const Keypoints2DTerm* keypoint_term = set_keypoint_term(*data, batch, &objective);
     const bool optimise_camera = keypoint_term && keypoint_term->num_parameters() > 0;
     Eigen::VectorXd params = objective.initial_parameters(batch.starts);

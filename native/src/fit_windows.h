@@ -3,6 +3,7 @@
 #pragma once
 
 #include <chrono>
+#include <exception>
 
 #include <omp.h>
 
@@ -28,6 +29,29 @@ class ScopedThreads {
  private:
   int omp_, eigen_;
 };
+
+// Runs first() and second(), side by side on two OpenMP threads when parallel, else one after the
+// other. An exception in either is rethrown here, after both have ended.
+template <typename First, typename Second>
+void run_both(First&& first, Second&& second, bool parallel) {
+  std::exception_ptr errors[2];
+  auto guarded = [&errors](int k, auto& f) {
+    try {
+      f();
+    } catch (...) {
+      errors[k] = std::current_exception();
+    }
+  };
+#pragma omp parallel sections num_threads(2) if (parallel)
+  {
+#pragma omp section
+    guarded(0, first);
+#pragma omp section
+    guarded(1, second);
+  }
+  for (const std::exception_ptr& e : errors)
+    if (e) std::rethrow_exception(e);
+}
 
 // What the windows are fitted to, in a world whose ground is z = 0.
 struct WindowData {

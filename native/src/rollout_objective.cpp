@@ -65,7 +65,8 @@ struct RolloutObjective::Step {
 
 RolloutObjective::RolloutObjective(const MotionModel* model, const PosePrior& prior, const std::vector<RowMatrix>& windows,
                                    const FitWeights& weights, bool optimise_bones)
-    : model_(model), prior_(prior), weights_(weights), optimise_bones_(optimise_bones) {
+    : model_(model), prior_(prior), weights_(weights), optimise_bones_(optimise_bones),
+      step_threads_(Eigen::nbThreads()) {
   if (!model_) throw InvalidArgument("rollout objective: no model");
   data_ = std::make_unique<Joints3DTerm>(windows);
   frames_ = data_->frames();
@@ -273,8 +274,11 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
     for (int k = 0; k < latent_; ++k)
       z(k, b) = static_cast<nn::Scalar>(params[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters +
                                           (t - 1) * latent_ + k]);
-  s.prior = model_->prior_nll(z, prev.x, prev.g);
-  const Prediction pred = model_->decode(z, prev.x, prev.g, &s.cache);
+  // The prior and the decoder read the same inputs and nothing of each other's, and cost about
+  // the same: on two threads each runs on its own core, with its own weights in that core's cache.
+  Prediction pred;
+  fit_internal::run_both([&] { s.prior = model_->prior_nll(z, prev.x, prev.g); },
+           [&] { pred = model_->decode(z, prev.x, prev.g, &s.cache); }, step_threads_ >= 2);
   s.x_hat = pred.x;
   s.x.resize(kMotionStateSize, B);
   s.g = gi ? pred.g : Matrix::Zero(kInteractionStateSize, B);

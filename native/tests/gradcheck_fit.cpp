@@ -195,5 +195,31 @@ TEST(RolloutObjective, KeypointGradientMatchesFiniteDifferences) {
   check_objective_gradient(true, true);
 }
 
+// A rollout step's prior and decoder run side by side on two threads (set_step_threads): they
+// share inputs only, so the value and the gradient are the same to the bit as on one thread. A
+// race between the halves, or a half left out, shows here.
+TEST(RolloutObjective, TwoThreadsPerStepGiveTheSameNumbersAsOne) {
+  REQUIRE_WALK();
+  MotionModel model(tiny(true), compute_normalization(walk()->set.all()));
+  model.init(11);
+  const PosePrior prior = PosePrior::standard_normal();
+  const Problem pr = make_problem(prior, false);
+  FitWeights w;
+  w.motion_prior = 0.05;
+  std::unique_ptr<RolloutObjective> objective = make_objective(&model, prior, pr, w, false);
+  const Eigen::VectorXd params = objective->initial_parameters(pr.inits);
+  Eigen::VectorXd one(params.size()), two(params.size());
+  objective->set_step_threads(1);
+  const double value_one = objective->evaluate(params.data(), one.data());
+  const double prior_one = objective->last_terms().motion_prior;
+  objective->set_step_threads(2);
+  const double value_two = objective->evaluate(params.data(), two.data());
+  EXPECT_GT(prior_one, 0.0);
+  EXPECT_EQ(objective->last_terms().motion_prior, prior_one);
+  EXPECT_EQ(value_two, value_one);
+  EXPECT_EQ((two - one).cwiseAbs().maxCoeff(), 0.0);
+  EXPECT_GT(one.norm(), 0.0);
+}
+
 }  // namespace
 }  // namespace grammar

@@ -248,6 +248,10 @@ class RolloutObjective {
   // parameters follow the windows' (data_parameters). Throws InvalidArgument for other sizes.
   void set_data_term(std::unique_ptr<DataTerm> term);
   const DataTerm& data_term() const { return *data_; }
+  // Threads for one rollout step's two halves, the prior and the decoder: Eigen::nbThreads() at
+  // construction unless set here. 1 runs them one after the other; more than 2 gain nothing here
+  // (the per-window loops of a batch of 8 or more windows use them all).
+  void set_step_threads(int n) { step_threads_ = n; }
 
   int windows() const { return data_->windows(); }
   int frames() const { return frames_; }
@@ -302,7 +306,7 @@ class RolloutObjective {
   std::unique_ptr<DataTerm> data_;
   FitWeights weights_;
   bool optimise_bones_;
-  int frames_ = 0, latent_ = 0;
+  int frames_ = 0, latent_ = 0, step_threads_ = 1;
   std::vector<Step> steps_;
   FitTerms terms_;
   std::vector<FitTerms> window_terms_;
