@@ -218,10 +218,11 @@ std::vector<Batch> plan_batches(int windows, int batch_windows) {
   return batches;
 }
 
-void fill_batch(const WindowData& data, const MotionClip& init, const std::vector<int>& starts, int W,
-                const FitOptions& options, Batch* batch) {
+// start_motion: the initialiser's motion smoothed by FitOptions::start_smoothing, the whole track
+// (smoothed once, not per batch: a long track has hundreds of batches).
+void fill_batch(const WindowData& data, const MotionClip& start_motion, const std::vector<int>& starts, int W,
+                Batch* batch) {
   const bool keypoints = data.points.size() > 0;
-  const MotionClip start_motion = smooth_motion(init, options.start_smoothing);
   for (int k = batch->first; k < batch->last; ++k) {
     batch->joints.push_back(data.joints.middleRows(starts[k], W));
     batch->starts.push_back(slice(start_motion, starts[k], starts[k] + W));
@@ -408,8 +409,9 @@ void fit_windows(const MotionModel* model, const PosePrior& prior, WindowData* d
   std::vector<MotionClip> window_clips;
   std::vector<RowMatrix> window_contacts;
   std::vector<Batch> batches = plan_batches(result->windows, options.batch_windows);
+  MotionClip start_motion = smooth_motion(*init, options.start_smoothing);
   for (Batch& batch : batches) {
-    fill_batch(*data, *init, starts, W, options, &batch);
+    fill_batch(*data, start_motion, starts, W, &batch);
     // A few windows are a chain of matrix-vector products: splitting them or their loops over a
     // second thread only makes it wait (and slows everything down whenever another process wants
     // the core). What the second thread does pay for is the prior beside the decoder in each
@@ -439,6 +441,7 @@ void fit_windows(const MotionModel* model, const PosePrior& prior, WindowData* d
         judge_windows(batch, clips, contacts, *init, *data, fitted_camera, starts, W, options.fallback_ratio);
     const Eigen::Isometry3d to_kept = optimise_camera ? accept_camera(fitted_camera, reports, data, init)
                                                       : Eigen::Isometry3d::Identity();
+    if (optimise_camera) start_motion = smooth_motion(*init, options.start_smoothing);  // it may have moved
     record_summaries(solved, initial_costs, final_costs, &reports);
     settle_windows(batch, reports, *init, starts, W, to_kept, &clips, &contacts, result);
     for (auto& c : clips) window_clips.push_back(std::move(c));
