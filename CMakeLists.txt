@@ -29,7 +29,7 @@ include(cmake/grammar_arch.cmake)  # GRAMMAR_ARCH, the shipped CPU baseline
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED)
-find_package(Ceres 2.0 REQUIRED)
+include(cmake/grammar_ceres.cmake)  # Ceres, on the system's BLAS (not ATLAS's by name)
 
 add_subdirectory(native)
 if(GRAMMAR_BUILD_TESTS)

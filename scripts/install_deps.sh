@@ -7,7 +7,7 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 
 debs=(build-essential cmake ninja-build pkg-config libeigen3-dev libceres-dev libgtest-dev libgmock-dev
-      blender python3-numpy python3-pytest xvfb xauth assimp-testmodels xz-utils clang libclang-rt-14-dev)
+      libopenblas0-pthread blender python3-numpy python3-pytest xvfb xauth assimp-testmodels xz-utils clang libclang-rt-14-dev)
 missing=()
 for p in "${debs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

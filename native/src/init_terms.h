@@ -3,6 +3,8 @@
 // Jets, data, smoothness, pose prior and contact terms. Internal to the library.
 #pragma once
 
+#include <dlfcn.h>
+
 #include <cmath>
 #include <vector>
 
@@ -262,15 +264,38 @@ inline void add_smoothness(ceres::Problem* problem, std::vector<FramePose>* pose
   }
 }
 
-// Solves a per-frame fit with no OpenMP team under it. Debian's SuiteSparse (CHOLMOD, built
-// with OpenMP) starts four threads on every supernodal factorisation, whatever the machine's
-// cores; on two cores their spinning and waking made a 90-frame initialiser and contact clean-up
-// 25 to 45% slower than with OpenMP held to one thread. Ceres's own threads
-// (Solver::Options::num_threads) are not OpenMP's and are unaffected. max-active-levels is a
-// per-thread setting in GCC 11's libgomp and later (Debian 12 has GCC 12), so fits on other
-// threads keep theirs.
+// CHOLMOD's dense kernels run in the BLAS that libblas.so.3 resolves to (the Debian alternative
+// at build time; the wheel carries the one it was built with). OpenBLAS, which install_deps.sh
+// installs, is faster there than ATLAS (a 90-frame 3D fit 2.0 -> 1.76 s, the 2D fit's
+// initialiser 3.07 -> 2.30 s, side by side), but keeps a thread per core that spins between
+// calls: on two cores that made the 3D fit about 15% slower than one BLAS thread. So the first solve
+// sets OpenBLAS to one thread, once, for the process: the wheel's private copy, or the system's
+// (then also that of Debian's numpy in the same process). Found through the library that provides
+// dgemm_ (the module is loaded RTLD_LOCAL, out of the global scope). True when it did; another
+// BLAS is left as it is.
+extern "C" void dgemm_(const char*, const char*, const int*, const int*, const int*, const double*, const double*,
+                       const int*, const double*, const int*, const double*, double*, const int*);
+inline bool use_one_openblas_thread() {
+  Dl_info info;
+  if (!dladdr(reinterpret_cast<void*>(&dgemm_), &info) || !info.dli_fname) return false;
+  void* blas = dlopen(info.dli_fname, RTLD_LAZY | RTLD_NOLOAD);
+  if (!blas) return false;
+  const auto set_threads = reinterpret_cast<void (*)(int)>(dlsym(blas, "openblas_set_num_threads"));
+  if (set_threads) set_threads(1);
+  dlclose(blas);  // NOLOAD took a reference of its own; the library stays loaded
+  return set_threads != nullptr;
+}
+
+// Solves a per-frame fit with no OpenMP team under it (and OpenBLAS on one thread, above).
+// Debian's SuiteSparse (CHOLMOD, built with OpenMP) starts four threads on every supernodal
+// factorisation, whatever the machine's cores; on two cores their spinning and waking made a
+// 90-frame initialiser and contact clean-up 25 to 45% slower than with OpenMP held to one thread.
+// Ceres's own threads (Solver::Options::num_threads) are not OpenMP's and are unaffected.
+// max-active-levels is a per-thread setting in GCC 11's libgomp and later (Debian 12 has GCC 12),
+// so fits on other threads keep theirs.
 inline void solve_serially(const ceres::Solver::Options& options, ceres::Problem* problem,
                            ceres::Solver::Summary* summary) {
+  [[maybe_unused]] static const bool openblas_serial = use_one_openblas_thread();
   struct Levels {
     int before = omp_get_max_active_levels();
     Levels() { omp_set_max_active_levels(0); }  // no parallel region is active: teams of one
