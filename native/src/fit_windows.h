@@ -30,8 +30,10 @@ class ScopedThreads {
   int omp_, eigen_;
 };
 
-// Runs first() and second(), side by side on two OpenMP threads when parallel, else one after the
-// other. An exception in either is rethrown here, after both have ended.
+// Runs first() and second(), side by side on two OpenMP threads when parallel (first on the
+// calling thread, second always on the team's other thread, so each keeps its own data in its
+// cache from call to call), else one after the other, as also when OpenMP gives one thread. An
+// exception in either is rethrown here, after both have ended.
 template <typename First, typename Second>
 void run_both(First&& first, Second&& second, bool parallel) {
   std::exception_ptr errors[2];
@@ -42,12 +44,17 @@ void run_both(First&& first, Second&& second, bool parallel) {
       errors[k] = std::current_exception();
     }
   };
-#pragma omp parallel sections num_threads(2) if (parallel)
+#pragma omp parallel num_threads(2) if (parallel)
   {
-#pragma omp section
-    guarded(0, first);
-#pragma omp section
-    guarded(1, second);
+    const int k = omp_get_thread_num();
+    if (omp_get_num_threads() < 2) {
+      guarded(0, first);
+      guarded(1, second);
+    } else if (k == 0) {
+      guarded(0, first);
+    } else if (k == 1) {
+      guarded(1, second);
+    }
   }
   for (const std::exception_ptr& e : errors)
     if (e) std::rethrow_exception(e);

@@ -6,6 +6,7 @@
 #include <dlfcn.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <vector>
 
 #include <ceres/ceres.h>
@@ -267,23 +268,30 @@ inline void add_smoothness(ceres::Problem* problem, std::vector<FramePose>* pose
 // CHOLMOD's dense kernels run in the BLAS that libblas.so.3 resolves to (the Debian alternative
 // at build time; the wheel carries the one it was built with). OpenBLAS, which install_deps.sh
 // installs, is faster there than ATLAS (a 90-frame 3D fit 2.0 -> 1.76 s, the 2D fit's
-// initialiser 3.07 -> 2.30 s, side by side), but keeps a thread per core that spins between
-// calls: on two cores that made the 3D fit about 15% slower than one BLAS thread. So the first solve
-// sets OpenBLAS to one thread, once, for the process: the wheel's private copy, or the system's
-// (then also that of Debian's numpy in the same process). Found through the library that provides
-// dgemm_ (the module is loaded RTLD_LOCAL, out of the global scope). True when it did; another
-// BLAS is left as it is.
-extern "C" void dgemm_(const char*, const char*, const int*, const int*, const int*, const double*, const double*,
-                       const int*, const double*, const int*, const double*, double*, const int*);
+// initialiser 3.07 -> 2.30 s, side by side), but its pthreads build keeps a thread per core that
+// spins between calls: on two cores that made the 3D fit about 15% slower than one BLAS thread.
+// So the first solve sets it to one thread, once, for the process: the wheel's private copy, or
+// the system's (then also that of Debian's numpy in the same process). Not when the user set
+// OPENBLAS_NUM_THREADS, and not OpenBLAS's OpenMP build (which follows OpenMP, and whose
+// openblas_set_num_threads also sets the caller's OpenMP threads in 0.3.21). Found through the
+// library that provides dgemm_ (the module is loaded RTLD_LOCAL, out of the global scope); dgemm_
+// is weak, so a build without a BLAS links and leaves it. True when it set one thread.
+extern "C" __attribute__((weak)) void dgemm_(const char*, const char*, const int*, const int*, const int*,
+                                             const double*, const double*, const int*, const double*, const int*,
+                                             const double*, double*, const int*);
 inline bool use_one_openblas_thread() {
   Dl_info info;
-  if (!dladdr(reinterpret_cast<void*>(&dgemm_), &info) || !info.dli_fname) return false;
+  if (std::getenv("OPENBLAS_NUM_THREADS") || !dgemm_ ||
+      !dladdr(reinterpret_cast<void*>(&dgemm_), &info) || !info.dli_fname)
+    return false;
   void* blas = dlopen(info.dli_fname, RTLD_LAZY | RTLD_NOLOAD);
   if (!blas) return false;
   const auto set_threads = reinterpret_cast<void (*)(int)>(dlsym(blas, "openblas_set_num_threads"));
-  if (set_threads) set_threads(1);
+  const auto parallel = reinterpret_cast<int (*)()>(dlsym(blas, "openblas_get_parallel"));
+  const bool pthreads = set_threads && parallel && parallel() == 1;  // 0 sequential, 2 OpenMP
+  if (pthreads) set_threads(1);
   dlclose(blas);  // NOLOAD took a reference of its own; the library stays loaded
-  return set_threads != nullptr;
+  return pthreads;
 }
 
 // Solves a per-frame fit with no OpenMP team under it (and OpenBLAS on one thread, above).

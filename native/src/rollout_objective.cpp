@@ -275,7 +275,8 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
       z(k, b) = static_cast<nn::Scalar>(params[static_cast<Eigen::Index>(b) * P + kStateParameters + kBoneParameters +
                                           (t - 1) * latent_ + k]);
   // The prior and the decoder read the same inputs and nothing of each other's, and cost about
-  // the same: on two threads each runs on its own core, with its own weights in that core's cache.
+  // the same: on two threads each runs on a core of its own, the same thread for the same network
+  // every step (its weights stay in that core's cache while the OS keeps the thread there).
   Prediction pred;
   fit_internal::run_both([&] { s.prior = model_->prior_nll(z, prev.x, prev.g); },
            [&] { pred = model_->decode(z, prev.x, prev.g, &s.cache); }, step_threads_ >= 2);
