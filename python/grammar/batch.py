@@ -6,7 +6,7 @@
 One task per take. A task fits its take as `grammar fit` would (the same functions, options and
 seed, so the same result to the bit, whatever the worker count or order) and writes
 `OUT/<name>.npz` atomically, with a content key in the file (FitResult.batch_key): a hash of the
-input's bytes, the item's options, the package's version and the weight files used. A rerun
+input's bytes, the item's options, the package's version and code and the weight files used. A rerun
 skips an item whose file carries the key it would get, so an interrupted batch picks up where it
 stopped. A failing item is recorded with its error and the others go on; a worker that dies
 mid-task has its task rerun elsewhere by Dask. At the end OUT/summary.csv and OUT/summary.json
@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import functools
 import glob
 import hashlib
 import io
@@ -158,12 +159,26 @@ def _digest_input(h, path: str) -> None:
             h.update(block)
 
 
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """A hash of the code that fits: the grammar package's Python files and its native library, so
+    that a new build (another schedule or other defaults under the same version) refits."""
+    h = hashlib.sha256()
+    root = os.path.dirname(os.path.abspath(api.__file__))
+    for path in sorted(glob.glob(os.path.join(root, "**", "*.py"), recursive=True) +
+                       glob.glob(os.path.join(root, "_native*.so"))):
+        h.update(os.path.relpath(path, root).encode())
+        _digest_input(h, path)
+    return h.hexdigest()
+
+
 def item_key(item: Item) -> str:
     """The content key of an item's result: the input's bytes, format and options, the package's
-    version and the weight files its prior reads."""
+    version and code (code_digest) and the weight files its prior reads."""
     h = hashlib.sha256()
     _digest_input(h, item.input)
-    h.update(json.dumps([item.format, item.options, __version__], sort_keys=True, default=str).encode())
+    h.update(json.dumps([item.format, item.options, __version__, code_digest()], sort_keys=True,
+                        default=str).encode())
     prior = item.options.get("prior", "grammar")
     weights = ["pose_prior.grmw"] + ([f"{prior}.grmw"] if prior != "none" else [])
     if item.format != "joints3d":

@@ -88,6 +88,26 @@ def test_a_rerun_skips_unchanged_takes_and_refits_changed_ones(takes, tmp_path):
     assert {r["status"] for r in records} == {"done"}  # other options, other keys
 
 
+def test_the_key_follows_the_code_that_fits(takes, tmp_path, monkeypatch):
+    # A new build under the same version (another schedule, other defaults) must refit: the key
+    # takes the package's Python files and its native library.
+    item = batch.collect([str(takes / "take0.npz")], str(tmp_path), quality="draft")[0]
+    key = batch.item_key(item)
+    assert batch.item_key(item) == key
+    seen = []
+    real = batch._digest_input
+    monkeypatch.setattr(batch, "_digest_input", lambda h, path: (seen.append(path), real(h, path))[1])
+    batch.code_digest.cache_clear()
+    try:
+        assert batch.code_digest() == batch.code_digest.__wrapped__()
+    finally:
+        batch.code_digest.cache_clear()
+    names = {os.path.basename(p) for p in seen}
+    assert any(n.startswith("_native") for n in names) and {"api.py", "batch.py"} <= names, names
+    monkeypatch.setattr(batch, "code_digest", lambda: "another build")
+    assert batch.item_key(item) != key
+
+
 def test_a_failing_take_is_recorded_and_the_others_finish(takes, tmp_path):
     folder = tmp_path / "in"
     folder.mkdir()
