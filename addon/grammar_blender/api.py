@@ -277,7 +277,7 @@ def prepare(filepath: str, *, prior: str, ground: str, quality: str, frame_start
     prior = check_choice("prior", prior, PRIORS)
     quality = check_choice("quality", quality, QUALITIES)
     format = check_choice("format", format, FORMATS)
-    options = grammar.api.fit_options(quality)
+    options = grammar.api.fit_options(quality, keypoints=format != "joints3d")
     if format == "joints3d":
         track, start, end = read_track(filepath, frame_start, frame_end)
         g = ground_argument(ground)
@@ -318,8 +318,8 @@ def prepare_video(filepath: str, *, prior: str, quality: str, frame_start: int, 
                            end=frame_end if frame_end > 0 else None,
                            intrinsics=intrinsics_of((info["width"], info["height"]), focal_length),
                            height=height if height and height > 0 else None, prior=prior, quality=quality)
-    return PreparedFit(frame_start, max(0, end - frame_start + 1), fn, options=grammar.api.fit_options(quality),
-                       video=path)
+    return PreparedFit(frame_start, max(0, end - frame_start + 1), fn,
+                       options=grammar.api.fit_options(quality, keypoints=True), video=path)
 
 
 def write_track(track: grammar.Track, name: str = "", context=None) -> bpy.types.Collection:

@@ -25,13 +25,21 @@ from .io.results import FitResult
 
 FIT_RATE = 30.0
 PRIORS = ("grammar", "humor", "none")
-# FitOptions per quality preset: "draft" is about 1.5x faster than "standard" on 3D joints
-# (bench/quality_speed.py on the example walk, docs/RESULTS.md; more on 2D keypoints, whose fit runs
-# 300 iterations at standard) and rougher; "high" runs the rollout optimisation longer.
+# FitOptions per quality preset, for 3D joints: "draft" is about 1.5x faster than "standard"
+# (bench/quality_speed.py on the example walk, docs/RESULTS.md) and rougher; "high" runs 150
+# L-BFGS iterations, not 120: 14.00 against 14.27 mm on validation pieces, where more (200 to 600)
+# drift off the truth (docs/RESULTS.md, "Speed").
 QUALITY = {
     "draft": {"iterations": 60, "warmup_iterations": 10, "init": {"max_iterations": 5}},
     "standard": {},
-    "high": {"iterations": 600, "warmup_iterations": 60, "init": {"max_iterations": 20}},
+    "high": {"iterations": 150},
+}
+# The same for 2D keypoints, whose fit runs 300 iterations at standard (Fit2DOptions): draft 5x
+# fewer, high twice as many. Its initialiser keeps its iterations in every preset.
+QUALITY_2D = {
+    "draft": {"iterations": 60, "warmup_iterations": 10},
+    "standard": {},
+    "high": {"iterations": 600, "warmup_iterations": 60},
 }
 
 
@@ -127,13 +135,15 @@ def estimate_ground(joints, fps: float = 30.0) -> np.ndarray:
     return np.array([0.0, 0.0, 1.0, -height])
 
 
-def fit_options(quality: str = "standard", options: dict | None = None) -> dict:
-    """FitOptions for a quality preset (draft, standard, high) with `options` laid over it."""
-    if not isinstance(quality, str) or quality not in QUALITY:
-        raise ValueError(f"unknown quality {quality!r}; expected one of {', '.join(QUALITY)}")
+def fit_options(quality: str = "standard", options: dict | None = None, keypoints: bool = False) -> dict:
+    """FitOptions for a quality preset (draft, standard, high) with `options` laid over it: the
+    preset of QUALITY for 3D joints, of QUALITY_2D when keypoints (2D keypoints and video)."""
+    presets = QUALITY_2D if keypoints else QUALITY
+    if not isinstance(quality, str) or quality not in presets:
+        raise ValueError(f"unknown quality {quality!r}; expected one of {', '.join(presets)}")
     if options is not None and not isinstance(options, dict):
         raise ValueError(f"options must be a dict of FitOptions fields, got {type(options).__name__}")
-    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in QUALITY[quality].items()}
+    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in presets[quality].items()}
     for k, v in (options or {}).items():
         merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
     return merged
@@ -359,7 +369,7 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     K = intrinsics_matrix(intrinsics, image_size)
     if height is not None and not (np.isfinite(limits.number(height, "height")) and 0.5 <= height <= 2.6):
         raise ValueError(f"height must be the person's height in metres (0.5 to 2.6), got {height!r}")
-    opts = fit_options(quality, options)
+    opts = fit_options(quality, options, keypoints=True)
     init2d = dict(opts.pop("init2d", {}))
     opts.pop("init", None)  # the 3D initialiser's; the 2D one keeps its iterations (fewer cost the ground)
     if height is not None:

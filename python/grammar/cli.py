@@ -209,7 +209,7 @@ def _cmd_fit(args) -> int:
     check_output_path(args.out, ".npz")  # before the fit, not after it
     if args.fps is not None:
         limits.check_fps(args.fps, "--fps")
-    options = api.fit_options(args.quality)
+    options = api.fit_options(args.quality, keypoints=args.joints3d is None)
     state = {"last": 0.0}
 
     def progress(r: dict) -> bool:

@@ -481,3 +481,17 @@ def test_every_np_load_in_the_package_refuses_pickles():
     calls = [(p.name, line) for p in sources for line in p.read_text().splitlines() if "np.load(" in line]
     assert calls, "no np.load found: the check would be vacuous"
     assert all("allow_pickle=False" in line for _, line in calls), calls
+
+
+def test_each_fit_has_its_own_quality_presets():
+    # 3D joints: high is 150 iterations (more drift off the truth under rank 200, docs/RESULTS.md);
+    # 2D keypoints, whose standard runs 300: draft fewer, high more. Unknown names are errors.
+    assert api.fit_options("high") == {"iterations": 150}
+    assert api.fit_options("high", keypoints=True)["iterations"] == 600
+    assert api.fit_options("draft", keypoints=True)["iterations"] < 300 < api.fit_options("high", keypoints=True)[
+        "iterations"]
+    assert "init" not in api.fit_options("draft", keypoints=True)
+    assert api.fit_options("standard", {"iterations": 7}, keypoints=True) == {"iterations": 7}
+    assert set(api.QUALITY) == set(api.QUALITY_2D)
+    with pytest.raises(ValueError, match="unknown quality 'best'"):
+        api.fit_options("best", keypoints=True)
