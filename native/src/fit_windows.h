@@ -1,5 +1,6 @@
 // The rollout fit of a whole track, window by window, shared by the 3D and the 2D fits
-// (fit_joints3d, fit_keypoints2d): what its windows are fitted to, and the loop over batches.
+// (fit_joints3d, fit_keypoints2d): what its windows are fitted to, the loop over batches, and the
+// threads the fit runs on (ScopedThreads, run_both).
 #pragma once
 
 #include <chrono>

@@ -279,7 +279,7 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
   // every step (its weights stay in that core's cache while the OS keeps the thread there).
   Prediction pred;
   fit_internal::run_both([&] { s.prior = model_->prior_nll(z, prev.x, prev.g); },
-           [&] { pred = model_->decode(z, prev.x, prev.g, &s.cache); }, step_threads_ >= 2);
+                         [&] { pred = model_->decode(z, prev.x, prev.g, &s.cache); }, step_threads_ >= 2);
   s.x_hat = pred.x;
   s.x.resize(kMotionStateSize, B);
   s.g = gi ? pred.g : Matrix::Zero(kInteractionStateSize, B);
