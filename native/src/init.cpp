@@ -10,6 +10,8 @@
 
 #include "grammar/errors.h"
 #include "init_terms.h"
+#include "joint_costs.h"
+#include "pose_prior_rows.h"
 
 namespace grammar {
 namespace {
@@ -84,27 +86,24 @@ struct Solve {
 // Returns false when the callback stopped it.
 bool solve(const RowMatrix& obs, const PosePrior& prior, const InitOptions& o, const Solve& s,
            const InitCallback& callback, std::vector<FramePose>* poses, double* offsets, InitResult* result) {
-  ceres::Problem problem;
+  FramePosePriors priors(prior, o.pose_prior_weight);
+  ceres::Problem::Options problem_options;
+  problem_options.evaluation_callback = &priors;
+  ceres::Problem problem(problem_options);
   for (int t : s.frames) {
     FramePose& f = (*poses)[t];
-    auto* cost = new ceres::DynamicAutoDiffCostFunction<JointsResidual, 8>(
-        new JointsResidual{obs.row(t), 1.0 / o.joint_sigma});
-    std::vector<double*> blocks = {f.trans, f.root};
-    cost->AddParameterBlock(3);
-    cost->AddParameterBlock(3);
-    for (int j = 0; j < kNumBodyJoints; ++j) {
-      cost->AddParameterBlock(3);
-      blocks.push_back(f.body + 3 * j);
+    for (int j = 0; j < kNumJoints; ++j) {  // one block a joint: the normal equations stay sparse
+      const Vec3 observed = obs.block<1, 3>(t, 3 * j).transpose();
+      if (!observed.allFinite()) continue;  // missing
+      const std::vector<int> chain = ancestors(j);
+      std::vector<double*> blocks = chain_blocks(f, chain);
+      if (!s.skeleton_constant) blocks.push_back(offsets);
+      problem.AddResidualBlock(
+          new JointCost<JointPosition>({observed, 1.0 / o.joint_sigma}, j, chain, offsets,
+                                       s.skeleton_constant ? Skeleton::kConstant : Skeleton::kVariable),
+          nullptr, blocks);
     }
-    cost->AddParameterBlock(kBones);
-    blocks.push_back(offsets);
-    cost->SetNumResiduals(3 * kNumJoints);
-    problem.AddResidualBlock(cost, nullptr, blocks);
-    if (o.pose_prior_weight > 0) {
-      std::vector<double*> body;
-      for (int j = 0; j < kNumBodyJoints; ++j) body.push_back(f.body + 3 * j);
-      problem.AddResidualBlock(new PosePriorResidual(prior, o.pose_prior_weight), nullptr, body);
-    }
+    if (o.pose_prior_weight > 0) priors.add(&problem, f.body);
   }
   if (s.consecutive) {
     const int begin = s.frames.front() - s.anchor, end = s.frames.back() + 1;
@@ -117,9 +116,7 @@ bool solve(const RowMatrix& obs, const PosePrior& prior, const InitOptions& o, c
         if (problem.HasParameterBlock(block)) problem.SetParameterBlockConstant(block);
     }
   }
-  if (s.skeleton_constant) {
-    problem.SetParameterBlockConstant(offsets);
-  } else {
+  if (!s.skeleton_constant) {  // else the joints' terms read the skeleton as a constant
     problem.AddResidualBlock(new ceres::AutoDiffCostFunction<RestPoseResidual, kBones, kBones>(
                                  new RestPoseResidual(prior, o.rest_pose_sigma)),
                              nullptr, offsets);
@@ -239,11 +236,13 @@ MotionClip clean_contacts(const MotionClip& clip, const RowMatrix& contacts, con
     ceres::Problem problem;
     bool any = false;
     for (int t = begin; t < end; ++t) {
-      std::vector<double*> blocks = frame_blocks(poses[t]);
-      blocks.push_back(offsets);
-      problem.AddResidualBlock(dynamic_cost(new JointsResidual{clip.joints.row(t), 1.0 / o.stay_sigma},
-                                            JointsResidual::kBlocks - 1, 3 * kNumJoints, true),
-                               nullptr, blocks);
+      for (int j = 0; j < kNumJoints; ++j) {  // one block a joint: the normal equations stay sparse
+        const Vec3 fitted = clip.joints.block<1, 3>(t, 3 * j).transpose();
+        if (!fitted.allFinite()) continue;
+        const std::vector<int> chain = ancestors(j);
+        problem.AddResidualBlock(new JointCost<JointPosition>({fitted, 1.0 / o.stay_sigma}, j, chain, offsets),
+                                 nullptr, chain_blocks(poses[t], chain));
+      }
       for (int c = 0; c < kNumContactJoints; ++c) {
         if (!touching(t, c)) continue;
         any = true;
@@ -271,11 +270,10 @@ MotionClip clean_contacts(const MotionClip& clip, const RowMatrix& contacts, con
     }
     if (!any) continue;  // nothing in contact: the motion stays as it is
     add_smoothness(&problem, &poses, begin - anchor, end, o.translation_smoothness, o.rotation_smoothness);
-    // Frames before the chunk (already cleaned) and the skeleton are held.
+    // Frames before the chunk (already cleaned) are held; the skeleton is a constant of every term.
     for (int t = begin - anchor; t < begin; ++t)
       for (double* b : frame_blocks(poses[t]))
         if (problem.HasParameterBlock(b)) problem.SetParameterBlockConstant(b);
-    problem.SetParameterBlockConstant(offsets);
     ceres::Solver::Options options;
     options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
     options.max_num_iterations = o.max_iterations;

@@ -10,6 +10,8 @@
 #include "grammar/errors.h"
 #include "grammar/robust_loss.h"
 #include "init_terms.h"
+#include "joint_costs.h"
+#include "pose_prior_rows.h"
 
 namespace grammar {
 
@@ -25,42 +27,6 @@ class GemanMcClure : public ceres::LossFunction {
 
  private:
   double s2_;
-};
-
-// One joint's pixel position against the keypoint: blocks are trans, root and its chain's
-// rotations (chain_position), the skeleton is constant.
-struct ReprojectionResidual {
-  int joint;
-  std::vector<int> chain;
-  const double* offsets;
-  double fx, fy, cx, cy, u, v;
-  template <typename T>
-  bool operator()(T const* const* blocks, T* residuals) const {
-    T p[3];
-    chain_position(blocks, chain, offsets, joint, p);
-    const T z = p[2] > T(0.05) ? p[2] : T(0.05);  // keeps the projection finite behind the lens
-    residuals[0] = fx * p[0] / z + cx - u;
-    residuals[1] = fy * p[1] / z + cy - v;
-    return true;
-  }
-};
-
-// One joint's offset from the pelvis against the lifted one (lifted.h), in the camera's frame:
-// blocks as ReprojectionResidual's, `scale` pixels per metre, so that the term weighs as a
-// keypoint would.
-struct LiftedResidual {
-  int joint;
-  std::vector<int> chain;
-  const double* offsets;
-  Vec3 target;  // m
-  double scale;
-  template <typename T>
-  bool operator()(T const* const* blocks, T* residuals) const {
-    T p[3];
-    chain_position(blocks, chain, offsets, joint, p);
-    for (int k = 0; k < 3; ++k) residuals[k] = (p[k] - blocks[0][k] - T(target[k])) * scale;
-    return true;
-  }
 };
 
 bool seen(const RowMatrix& confidence, int t, int j) { return confidence(t, j) > 0; }
@@ -141,6 +107,11 @@ struct RootData {
   double lifted_scale = 1.0, lifted_weight = 0.0, lifted_sigma = 0.15;
 };
 
+// Frame t's keypoint of joint j as a reprojection term.
+Reprojection reprojection(const RootData& d, int t, int j) {
+  return {d.K(0, 0), d.K(1, 1), d.K(0, 2), d.K(1, 2), d.points(t, 2 * j), d.points(t, 2 * j + 1)};
+}
+
 // The lifted pose's terms on frame t's joints (none without a lifted track): each joint's offset
 // from the pelvis toward the lifted one scaled to the skeleton, Geman-McClure of lifted_sigma,
 // pixel-equivalent at the frame's depth.
@@ -153,7 +124,7 @@ void add_lifted_terms(ceres::Problem* problem, const RootData& d, int t, const s
     const std::vector<int> chain = ancestors(j);
     const Vec3 target = d.lifted_scale * d.lifted->joints.block<1, 3>(t, 3 * j).transpose();
     problem->AddResidualBlock(
-        dynamic_cost(new LiftedResidual{j, chain, d.bones, target, per_metre}, 2 + static_cast<int>(chain.size()), 3),
+        new JointCost<PelvisOffset>(PelvisOffset{target, per_metre}, j, chain, d.bones),
         new ceres::ScaledLoss(new GemanMcClure(d.lifted_sigma * per_metre), d.lifted_weight, ceres::TAKE_OWNERSHIP),
         chain_blocks(*f, chain));
   }
@@ -171,9 +142,7 @@ bool fit_torso(const RootData& d, int t, FramePose* f, double* cost) {
     if (!(w > 0)) continue;
     const std::vector<int> chain = ancestors(j);
     problem.AddResidualBlock(
-        dynamic_cost(new ReprojectionResidual{j, chain, d.bones, d.K(0, 0), d.K(1, 1), d.K(0, 2), d.K(1, 2),
-                                              d.points(t, 2 * j), d.points(t, 2 * j + 1)},
-                     2 + static_cast<int>(chain.size()), 2),
+        new JointCost<Reprojection>(reprojection(d, t, j), j, chain, d.bones),
         new ceres::ScaledLoss(new GemanMcClure(d.pixel_sigma), w, ceres::TAKE_OWNERSHIP), chain_blocks(*f, chain));
     ++terms;
   }
@@ -309,17 +278,17 @@ RowMatrix usable_confidence(const RowMatrix& points, const RowMatrix& confidence
 bool solve_chunk(const RootData& d, const PosePrior& prior, const Init2DOptions& o, int begin, int end, int chunks,
                  const InitCallback& callback, std::vector<FramePose>* poses, InitResult* result) {
   const int anchor = std::min(begin, 2);
-  ceres::Problem problem;
+  FramePosePriors priors(prior, o.pose_prior_weight);
+  ceres::Problem::Options problem_options;
+  problem_options.evaluation_callback = &priors;
+  ceres::Problem problem(problem_options);
   for (int t = begin; t < end; ++t) {
     for (int j = 0; j < kNumJoints; ++j) {
       const double w = d.confidence(t, j) * d.weights(j);
       if (!(w > 0)) continue;
       const std::vector<int> chain = ancestors(j);
-      const int n = 2 + static_cast<int>(chain.size());
-      auto* cost = dynamic_cost(new ReprojectionResidual{j, chain, d.bones, d.K(0, 0), d.K(1, 1), d.K(0, 2),
-                                                         d.K(1, 2), d.points(t, 2 * j), d.points(t, 2 * j + 1)},
-                                n, 2);
-      problem.AddResidualBlock(cost, new ceres::ScaledLoss(new GemanMcClure(d.pixel_sigma), w, ceres::TAKE_OWNERSHIP),
+      problem.AddResidualBlock(new JointCost<Reprojection>(reprojection(d, t, j), j, chain, d.bones),
+                               new ceres::ScaledLoss(new GemanMcClure(d.pixel_sigma), w, ceres::TAKE_OWNERSHIP),
                                chain_blocks((*poses)[t], chain));
     }
     static const std::vector<int> all = [] {
@@ -328,9 +297,7 @@ bool solve_chunk(const RootData& d, const PosePrior& prior, const Init2DOptions&
       return j;
     }();
     add_lifted_terms(&problem, d, t, all, &(*poses)[t]);
-    std::vector<double*> body;
-    for (int j = 0; j < kNumBodyJoints; ++j) body.push_back((*poses)[t].body + 3 * j);
-    if (o.pose_prior_weight > 0) problem.AddResidualBlock(new PosePriorResidual(prior, o.pose_prior_weight), nullptr, body);
+    if (o.pose_prior_weight > 0) priors.add(&problem, (*poses)[t].body);
     for (double* b : frame_blocks((*poses)[t]))
       if (!problem.HasParameterBlock(b)) problem.AddParameterBlock(b, 3);
   }

@@ -1,6 +1,7 @@
 // The per-frame parametrisation and least-squares terms the initialisers share (init.cpp for 3D
 // joints, init2d.cpp for 2D keypoints): poses as Ceres parameter blocks, forward kinematics on
-// Jets, data, smoothness, pose prior and contact terms. Internal to the library.
+// Jets, data, smoothness and contact terms (the pose prior's are in pose_prior_rows.h). Internal
+// to the library.
 #pragma once
 
 #include <dlfcn.h>
@@ -56,42 +57,6 @@ inline MotionClip clip_from_poses(const std::vector<FramePose>& poses, const Off
   return clip;
 }
 
-// Forward kinematics of one frame on T (double or a Ceres Jet): 22 joint positions, row-major.
-template <typename T>
-void frame_joints(const T* trans, const T* root, const T* const* body, const T* offsets, T* positions) {
-  T G[kNumJoints][9];
-  ceres::AngleAxisToRotationMatrix(root, ceres::RowMajorAdapter3x3(G[0]));
-  for (int k = 0; k < 3; ++k) positions[k] = trans[k];
-  for (int j = 1; j < kNumJoints; ++j) {
-    const int p = kParents[j];
-    T R[9];
-    ceres::AngleAxisToRotationMatrix(body[j - 1], ceres::RowMajorAdapter3x3(R));
-    for (int r = 0; r < 3; ++r) {
-      T offset = T(0);
-      for (int c = 0; c < 3; ++c) offset += G[p][3 * r + c] * offsets[3 * (j - 1) + c];
-      positions[3 * j + r] = positions[3 * p + r] + offset;
-      for (int c = 0; c < 3; ++c)
-        G[j][3 * r + c] = G[p][3 * r + 0] * R[0 + c] + G[p][3 * r + 1] * R[3 + c] + G[p][3 * r + 2] * R[6 + c];
-    }
-  }
-}
-
-// Observed joints of one frame: (p_j - observed_j) / sigma, zero for a missing joint. Parameter
-// blocks: trans, root, the 21 body rotations one by one (so that smoothness stays sparse), offsets.
-struct JointsResidual {
-  static constexpr int kBlocks = 3 + kNumBodyJoints;
-  Eigen::Matrix<double, 1, 3 * kNumJoints> observed;
-  double inv_sigma;
-  template <typename T>
-  bool operator()(T const* const* blocks, T* residuals) const {
-    T p[3 * kNumJoints];
-    frame_joints(blocks[0], blocks[1], blocks + 2, blocks[kBlocks - 1], p);
-    for (int k = 0; k < 3 * kNumJoints; ++k)
-      residuals[k] = std::isnan(observed(k)) ? T(0) : (p[k] - observed(k)) * inv_sigma;
-    return true;
-  }
-};
-
 // The skeleton's rest offsets against the training data's rest pose, per coordinate, over sigma:
 // they may follow a rig that places its joints differently, but only as far as the data demands.
 struct RestPoseResidual {
@@ -117,36 +82,6 @@ struct AccelerationResidual {
     for (int k = 0; k < N; ++k) residuals[k] = (a[k] - 2.0 * b[k] + c[k]) * inv_sigma;
     return true;
   }
-};
-
-// The pose prior as least squares over the 21 body rotations (21 blocks of 3): the nearest
-// component's whitened residual, plus a constant residual that makes 0.5 |r|^2 equal
-// weight * (c_k - min_k log_norm_k).
-class PosePriorResidual : public ceres::CostFunction {
- public:
-  PosePriorResidual(const PosePrior& prior, double weight) : prior_(prior), scale_(std::sqrt(weight)) {
-    set_num_residuals(3 * kNumBodyJoints + 1);
-    for (int j = 0; j < kNumBodyJoints; ++j) mutable_parameter_block_sizes()->push_back(3);
-  }
-  bool Evaluate(double const* const* parameters, double* residuals, double** jacobians) const override {
-    Eigen::VectorXd x(3 * kNumBodyJoints);
-    for (int j = 0; j < kNumBodyJoints; ++j) x.segment<3>(3 * j) = Eigen::Map<const Vec3>(parameters[j]);
-    const int k = prior_.nearest(x);
-    Eigen::Map<Eigen::VectorXd>(residuals, 3 * kNumBodyJoints) = scale_ * prior_.residual(k, x);
-    residuals[3 * kNumBodyJoints] = scale_ * std::sqrt(2.0 * std::max(0.0, prior_.log_norm(k) - prior_.min_log_norm()));
-    if (jacobians)
-      for (int j = 0; j < kNumBodyJoints; ++j) {
-        if (!jacobians[j]) continue;
-        Eigen::Map<Eigen::Matrix<double, 3 * kNumBodyJoints + 1, 3, Eigen::RowMajor>> J(jacobians[j]);
-        J.topRows(3 * kNumBodyJoints) = scale_ * prior_.residual_jacobian(k).middleCols<3>(3 * j);
-        J.bottomRows(1).setZero();
-      }
-    return true;
-  }
-
- private:
-  const PosePrior& prior_;
-  double scale_;
 };
 
 // The joints whose rotations move `joint` (its ancestors but the pelvis, pelvis side first).

@@ -26,3 +26,5 @@ foreach(src ${GRAMMAR_GRADCHECK_SOURCES})
   # thread runs gradcheck_model 4x faster on a loaded 2-core machine).
   grammar_add_test(${name} grammar_core_double PROPERTIES ENVIRONMENT OMP_NUM_THREADS=1)
 endforeach()
+# test_init_terms includes the library's internal Ceres terms (native/src).
+target_link_libraries(test_init_terms PRIVATE Ceres::ceres)

@@ -38,6 +38,7 @@ class PosePrior {
   // its Jacobian L_k^T.
   Eigen::VectorXd residual(int k, const Eigen::VectorXd& x) const;
   const Eigen::MatrixXd& residual_jacobian(int k) const { return whitening_[k]; }
+  const Eigen::VectorXd& mean(int k) const { return means_[k]; }
   double log_norm(int k) const { return log_norm_[k]; }
   double min_log_norm() const { return min_log_norm_; }
 
