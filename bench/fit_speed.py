@@ -4,7 +4,8 @@ Prints, in one run on this machine:
   0. the machine's float32 limits through the networks' Eigen build: a GEMM (256 x 320 by
      320 x 1024) and a GEMV (256 x 320 by 320), on one thread and on all;
   1. the full default schedule on a 90-frame clip, beside the schedule before issue 18
-     (OLD_SCHEDULE) on the same clip, and on a long track (frames per second, and
+     (OLD_SCHEDULE) on the same clip, the 2D fit of the example's first 90 frames of OpenPose
+     keypoints, and the 3D fit on a long track (frames per second, and
      where the time goes: initialiser, rollout forward, backward, the rest in Ceres), and the
      GFLOP/s the rollout reached forward and backward (step_flops: two FLOPs a weight of each
      network run per window-step);
@@ -65,6 +66,16 @@ def timed_fit(joints: np.ndarray, prior: str = "grammar", options: dict | None =
     wall = time.time() - t0
     t = r.timings
     return dict(frames=len(joints), wall=wall, fps=len(joints) / wall, **{k: t[k] for k in t})
+
+
+def timed_fit_2d(frames: int = 90) -> dict:
+    """The 2D fit of the example's OpenPose keypoints (its first `frames` frames), intrinsics given."""
+    kp = grammar.read_keypoints(os.path.join(HERE, "..", "examples", "cmu_01_01_openpose"), "openpose")
+    t0 = time.time()
+    r = grammar.fit_keypoints2d(kp.points[:frames], fps=30.0, confidence=kp.confidence[:frames],
+                                intrinsics=(1400, 1400, 960, 540), image_size=(1920, 1080), prior="grammar")
+    wall = time.time() - t0
+    return dict(frames=frames, wall=wall, fps=frames / wall, **r.timings)
 
 
 def step_flops(prior: str = "grammar") -> tuple[float, float]:
@@ -143,6 +154,7 @@ def main(argv=None) -> int:
     print(row("90-frame clip, old schedule", old, flops))
     print(row("90-frame clip (target 2 s)", short, flops))
     print(f"90-frame clip: {old['wall'] / short['wall']:.2f}x faster than the old schedule in this run")
+    print(row("90-frame 2D fit (target 4 s)", timed_fit_2d(), flops))
     long = timed_fit(track(a.long))
     print(row(f"{a.long}-frame track", long, flops))
     if not a.no_torch:
