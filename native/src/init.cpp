@@ -87,9 +87,7 @@ struct Solve {
 bool solve(const RowMatrix& obs, const PosePrior& prior, const InitOptions& o, const Solve& s,
            const InitCallback& callback, std::vector<FramePose>* poses, double* offsets, InitResult* result) {
   FramePosePriors priors(prior, o.pose_prior_weight);
-  ceres::Problem::Options problem_options;
-  problem_options.evaluation_callback = &priors;
-  ceres::Problem problem(problem_options);
+  ceres::Problem problem(priors.problem_options());
   for (int t : s.frames) {
     FramePose& f = (*poses)[t];
     for (int j = 0; j < kNumJoints; ++j) {  // one block a joint: the normal equations stay sparse

@@ -279,9 +279,7 @@ bool solve_chunk(const RootData& d, const PosePrior& prior, const Init2DOptions&
                  const InitCallback& callback, std::vector<FramePose>* poses, InitResult* result) {
   const int anchor = std::min(begin, 2);
   FramePosePriors priors(prior, o.pose_prior_weight);
-  ceres::Problem::Options problem_options;
-  problem_options.evaluation_callback = &priors;
-  ceres::Problem problem(problem_options);
+  ceres::Problem problem(priors.problem_options());
   for (int t = begin; t < end; ++t) {
     for (int j = 0; j < kNumJoints; ++j) {
       const double w = d.confidence(t, j) * d.weights(j);

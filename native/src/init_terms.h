@@ -1,7 +1,7 @@
 // The per-frame parametrisation and least-squares terms the initialisers share (init.cpp for 3D
 // joints, init2d.cpp for 2D keypoints): poses as Ceres parameter blocks, forward kinematics on
-// Jets, data, smoothness and contact terms (the pose prior's are in pose_prior_rows.h). Internal
-// to the library.
+// Jets, the rest-pose, smoothness and contact terms (the pose prior's are in pose_prior_rows.h,
+// one joint's terms with analytic derivatives in joint_costs.h). Internal to the library.
 #pragma once
 
 #include <dlfcn.h>
@@ -158,13 +158,11 @@ inline std::vector<double*> frame_blocks(FramePose& f) {
   return blocks;
 }
 
-// A cost over `blocks` blocks of 3 numbers (then one of the kBones offsets if with_offsets).
+// A cost over `blocks` blocks of 3 numbers.
 template <typename Residual>
-ceres::DynamicAutoDiffCostFunction<Residual, 8>* dynamic_cost(Residual* r, int blocks, int residuals,
-                                                               bool with_offsets = false) {
+ceres::DynamicAutoDiffCostFunction<Residual, 8>* dynamic_cost(Residual* r, int blocks, int residuals) {
   auto* cost = new ceres::DynamicAutoDiffCostFunction<Residual, 8>(r);
   for (int k = 0; k < blocks; ++k) cost->AddParameterBlock(3);
-  if (with_offsets) cost->AddParameterBlock(kBones);
   cost->SetNumResiduals(residuals);
   return cost;
 }

@@ -66,9 +66,7 @@ TEST(PosePriorRows, SumToThePriorsCostAndGradientWhicheverComponentIsNearest) {
   std::vector<Eigen::VectorXd> frames = {poses[0], poses[1]};
   const double weight = 2.5;
   FramePosePriors priors(prior, weight);
-  ceres::Problem::Options options;
-  options.evaluation_callback = &priors;
-  ceres::Problem problem(options);
+  ceres::Problem problem(priors.problem_options());
   for (Eigen::VectorXd& x : frames) priors.add(&problem, x.data());
   expect_prior_cost(&problem, prior, weight, frames);
 
@@ -78,15 +76,50 @@ TEST(PosePriorRows, SumToThePriorsCostAndGradientWhicheverComponentIsNearest) {
   expect_prior_cost(&problem, prior, weight, frames);
 }
 
+TEST(PosePriorRows, ASolveEndsAtThePriorsCostOfWhereItEnds) {
+  // Through ceres::Solve (trial points, rejected steps): the final cost is the prior's at the
+  // final poses, and lower than at the start.
+  const PosePrior& prior = shipped_prior();
+  std::vector<Eigen::VectorXd> frames = poses_of_distinct_components(prior);
+  for (Eigen::VectorXd& x : frames) x = 0.5 * (x + frames.front()) + Eigen::VectorXd::Constant(63, 0.3);
+  const std::vector<Eigen::VectorXd> start = frames;
+  FramePosePriors priors(prior, 1.0);
+  ceres::Problem problem(priors.problem_options());
+  for (Eigen::VectorXd& x : frames) priors.add(&problem, x.data());
+  ceres::Solver::Options options;
+  options.max_num_iterations = 5;
+  options.num_threads = 2;
+  ceres::Solver::Summary summary;
+  ceres::Solve(options, &problem, &summary);
+  ASSERT_TRUE(summary.IsSolutionUsable()) << summary.BriefReport();
+  double at_end = 0.0, at_start = 0.0;
+  for (size_t f = 0; f < frames.size(); ++f) {
+    at_end += prior.cost(frames[f]) - prior.min_log_norm();
+    at_start += prior.cost(start[f]) - prior.min_log_norm();
+  }
+  EXPECT_NEAR(summary.final_cost, at_end, 1e-9 * at_start);
+  EXPECT_LT(at_end, 0.5 * at_start);
+}
+
+TEST(PosePriorRows, RefuseToEvaluateBeforeTheCallbackPickedAComponent) {
+  const PosePrior& prior = shipped_prior();
+  Eigen::VectorXd x = prior.mean(0);
+  FramePosePriors priors(prior, 1.0);
+  ceres::Problem problem(priors.problem_options());
+  priors.add(&problem, x.data());
+  std::vector<ceres::ResidualBlockId> blocks;
+  problem.GetResidualBlocks(&blocks);
+  double residuals[4];
+  EXPECT_FALSE(problem.EvaluateResidualBlockAssumingParametersUnchanged(blocks[0], false, nullptr, residuals, nullptr));
+}
+
 TEST(PosePriorRows, EachRowBlockReadsOnlyTheRotationsItsRowsDependOn) {
   // The whitening is triangular, so the Jacobian holds about half of the 63 x 63 entries a
   // single block on all 21 rotations would.
   const PosePrior& prior = shipped_prior();
   Eigen::VectorXd x = prior.mean(0);
   FramePosePriors priors(prior, 1.0);
-  ceres::Problem::Options options;
-  options.evaluation_callback = &priors;
-  ceres::Problem problem(options);
+  ceres::Problem problem(priors.problem_options());
   priors.add(&problem, x.data());
   EXPECT_EQ(problem.NumResidualBlocks(), 21);
   EXPECT_EQ(problem.NumResiduals(), 64);
@@ -181,11 +214,15 @@ void expect_derivatives_hold(const ceres::CostFunction& cost, const std::vector<
 
 TEST(JointCosts, ReprojectionAndPelvisOffsetDerivativesHold) {
   RandomFrame f(11);
+  RandomFrame behind(13);  // behind the lens: its depths are held at 5 cm
+  behind.pose.trans[2] = -6.0;
   for (int j : {kPelvis, kLeftKnee, kHead, kRightWrist}) {
     const std::vector<int> chain = init_terms::ancestors(j);
     const std::vector<double*> blocks = init_terms::chain_blocks(f.pose, chain);
     expect_derivatives_hold(JointCost<init_terms::Reprojection>({1400, 1300, 960, 540, 900, 500}, j, chain, f.bones),
                             blocks);
+    expect_derivatives_hold(JointCost<init_terms::Reprojection>({1400, 1300, 960, 540, 900, 500}, j, chain, f.bones),
+                            init_terms::chain_blocks(behind.pose, chain));
     expect_derivatives_hold(JointCost<init_terms::PelvisOffset>({Vec3(0.1, -0.2, 0.3), 700.0}, j, chain, f.bones),
                             blocks);
   }
