@@ -266,7 +266,8 @@ FitSummary solve_batch(RolloutObjective* objective, const Batch& batch, int batc
     so.logging_type = ceres::SILENT;
     Progress progress;
     progress.callback = &callback;
-    progress.report = {batch.index, batches, stage_index + 1 < stages.size() ? 1 : 2, 0, iterations, 0.0};
+    progress.report = {batch.index, batches, stage_index + 1 < stages.size() ? 1 : 2, 0, iterations, 0.0,
+                       static_cast<int>(stage_index), static_cast<int>(stages.size())};
     so.callbacks.push_back(&progress);
     ceres::GradientProblemSolver::Summary solved;
     const FitTimings before = objective->timings();

@@ -108,7 +108,8 @@ py::dict py_convert::weights_dict(const FitWeights& w) { return fields_dict(w, k
 
 py::dict py_convert::report_dict(const FitReport& f) {
   return py::dict("batch"_a = f.batch, "batches"_a = f.batches, "stage"_a = f.stage, "iteration"_a = f.iteration,
-                  "iterations"_a = f.iterations, "cost"_a = f.cost);
+                  "iterations"_a = f.iterations, "cost"_a = f.cost, "stage_index"_a = f.stage_index,
+                  "stages"_a = f.stages);
 }
 
 py::dict py_convert::init_result_dict(const InitResult& r) {

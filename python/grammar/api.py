@@ -178,16 +178,13 @@ def progress_fraction(report: dict, options: dict | None = None) -> float:
 def _fit_fraction(report: dict, o: dict) -> float:
     if report["stage"] == 0:
         return 0.3 * report["batch"] / max(1, report["batches"])
-    # The stage's iterations: FitReport's budget, else the options'.
+    # The solve's iterations: FitReport's budget, else the options'.
     budget = max(1, report.get("iterations") or o.get("iterations" if report["stage"] == 2 else "warmup_iterations", 1))
-    # Warm-up stages double their frames from warmup_frames up to the window (fit.cpp, plan_stages).
-    first = o.get("warmup_frames", 15)
-    stages, frames = 0, max(2, first)
-    while first > 0 and frames < o.get("window", _native.FIT_WINDOW):
-        stages, frames = stages + 1, frames * 2
-    warmup = 0.25 if stages else 0.0
+    # The warm-up solves (all but a batch's last, FitReport's stage_index of stages) share a quarter.
+    warmups = report.get("stages", 1) - 1
+    warmup = 0.25 if warmups > 0 else 0.0
     if report["stage"] == 1:
-        within = warmup * min(1.0, report["iteration"] / (stages * budget))
+        within = warmup * min(1.0, (report.get("stage_index", 0) + min(1.0, report["iteration"] / budget)) / max(1, warmups))
     else:
         within = warmup + (1 - warmup) * min(1.0, report["iteration"] / budget)
     return min(1.0, 0.3 + 0.7 * (report["batch"] + within) / max(1, report["batches"]))

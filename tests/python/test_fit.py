@@ -113,6 +113,12 @@ def test_progress_and_cancel(walk):
     rollout = [d for d in seen if d["stage"] == 2]
     assert rollout and {d["iterations"] for d in rollout} == {40}
     assert 0.9 < grammar.api.progress_fraction(rollout[-1]) <= 1.0
+    # ...and which of the batch's solves they come from, warm-ups first, so the bar never runs back.
+    solves = [d for d in seen if d["stage"] > 0]
+    assert {(d["stage_index"], d["stages"]) for d in rollout} == {(1, 2)}
+    assert {(d["stage_index"], d["stages"]) for d in solves if d["stage"] == 1} == {(0, 2)}
+    fractions = [grammar.api.progress_fraction(d) for d in solves]
+    assert all(b >= a for a, b in zip(fractions, fractions[1:]))
     cancel = threading.Event()
     cancel.set()
     r = grammar.fit_joints3d(obs, 30.0, cancel=cancel)

@@ -121,6 +121,7 @@ struct FitReport {
   int iteration = 0;
   int iterations = 0;          // the stage's budget of iterations (0 for the initialiser)
   double cost = 0.0;
+  int stage_index = 0, stages = 0;  // which of the batch's solves this is (warm-ups first), of how many
 };
 using FitCallback = std::function<bool(const FitReport&)>;
 
