@@ -53,6 +53,7 @@ void expect_prior_cost(ceres::Problem* problem, const PosePrior& prior, double w
     expected += weight * (prior.cost(frames[f], &g) - prior.min_log_norm());
     expected_gradient.segment(63 * f, 63) = weight * g;
   }
+  // The same sums of squares in another order: rounding, some 1e-15 of the cost, whatever the CPU.
   EXPECT_NEAR(cost, expected, 1e-9 * expected);
   ASSERT_EQ(gradient.size(), static_cast<size_t>(expected_gradient.size()));
   for (int i = 0; i < expected_gradient.size(); ++i)
@@ -97,8 +98,8 @@ TEST(PosePriorRows, ASolveEndsAtThePriorsCostOfWhereItEnds) {
     at_end += prior.cost(frames[f]) - prior.min_log_norm();
     at_start += prior.cost(start[f]) - prior.min_log_norm();
   }
-  EXPECT_NEAR(summary.final_cost, at_end, 1e-9 * at_start);
-  EXPECT_LT(at_end, 0.5 * at_start);
+  EXPECT_NEAR(summary.final_cost, at_end, 1e-9 * at_start);  // rounding, as above
+  EXPECT_LT(at_end, 0.5 * at_start);  // Gauss-Newton on near-quadratic costs: far below half in 5 steps
 }
 
 TEST(PosePriorRows, RefuseToEvaluateBeforeTheCallbackPickedAComponent) {
@@ -174,7 +175,7 @@ TEST(JointCosts, ChainDerivativesMatchAutodiffForEveryJoint) {
       Vec3 q;
       ASSERT_TRUE(autodiff->Evaluate(blocks.data(), q.data(), jacobians.data()));
       delete autodiff;
-      EXPECT_LT((p - q).norm(), 1e-12) << kJointNames[j];
+      EXPECT_LT((p - q).norm(), 1e-12) << kJointNames[j];  // two Rodrigues' formulas: rounding on metres
       // Ceres's rotation takes I + hat(w) under 1.5e-8 rad, whose derivative is off by O(|w|)
       // at the all-but-zero rotation: 1e-9, where ours is exact.
       for (size_t b = 0; b < blocks.size(); ++b)
