@@ -38,3 +38,30 @@ def test_the_video_benchmarks_true_height_is_the_skeletons(repo_root):
     # The capture's own skeleton: its bones point a little elsewhere than the template's in the rest
     # pose (measured 1.566 against 1.530 m; a 2.3% error in the scale the benchmark gives).
     assert video.true_height(np.asarray(walk.joints)) == pytest.approx(_native.skeleton_height(walk.offsets), rel=0.05)
+
+
+def _turned(joints, axis, angle, about):
+    """joints turned by angle (radians) about a unit axis through `about` (Rodrigues)."""
+    v = joints - about
+    cross = np.cross(axis, v)
+    return about + v * np.cos(angle) + cross * np.sin(angle) + axis * (v @ axis)[..., None] * (1 - np.cos(angle))
+
+
+def test_the_torso_lean_is_what_a_side_view_shows(cmu_01_01_capture):
+    from grammar.eval import metrics
+    joints = np.asarray(cmu_01_01_capture.clip.joints).reshape(-1, 22, 3)
+    lean = metrics.torso_lean_deg(joints)
+    # A walk leans a little forward: measured 5.4 degrees over the example's first 150 frames.
+    assert 2.0 < lean[:150].mean() < 10.0
+    # Turning the walk about the vertical changes nothing; pitching each frame forward about its
+    # own hips' axis by 10 degrees leans it 10 more, and back 10 less (to 0.5 degrees: the hips are
+    # not quite level, so the pitch turns the facing direction a little too).
+    np.testing.assert_allclose(metrics.torso_lean_deg(_turned(joints, np.array([0.0, 0, 1]), 1.0, 0.0)), lean,
+                               atol=1e-9)
+    for angle in (10.0, -10.0):
+        pitched = np.empty_like(joints)
+        for t, frame in enumerate(joints):
+            left = frame[1] - frame[2]
+            left[2] = 0.0
+            pitched[t] = _turned(frame, left / np.linalg.norm(left), np.radians(angle), frame[[1, 2]].mean(axis=0))
+        np.testing.assert_allclose(metrics.torso_lean_deg(pitched), lean + angle, atol=0.5)

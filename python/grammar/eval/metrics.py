@@ -1,6 +1,6 @@
 """The metrics the evaluations share, one definition each: alignments (per-frame similarity, one
 similarity for a whole clip, a rigid first-frame alignment), joint errors (mm), accelerations,
-foot skating, penetration, angles, and the data set's contact labels of any joints with contact
+foot skating, penetration, angles, the torso's lean, and the data set's contact labels of any joints with contact
 accuracy against them. Joints are T x J x 3 arrays in metres, z up, the floor at z = 0."""
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from .. import _native
 
 TOES = (10, 11)              # SMPL's left_foot and right_foot joints
 TOE_CONTACTS = [5, 6]        # their columns among the 9 contact joints (CONTACT_JOINTS order)
+HIPS, SHOULDERS = (1, 2), (16, 17)  # SMPL's left and right hips and shoulders
 
 
 def similarity(x: np.ndarray, y: np.ndarray):
@@ -89,6 +90,16 @@ def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     """The angle between two vectors, degrees."""
     c = np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b))
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def torso_lean_deg(joints: np.ndarray) -> np.ndarray:
+    """Each frame's forward lean of the torso (hips' to shoulders' midpoint) from the vertical, in
+    degrees, positive forward: the side view's lean, forward being where the hips face."""
+    hips, shoulders = joints[:, HIPS].mean(axis=1), joints[:, SHOULDERS].mean(axis=1)
+    torso = shoulders - hips
+    forward = np.cross(joints[:, HIPS[0]] - joints[:, HIPS[1]], [0.0, 0.0, 1.0])  # left x up
+    forward /= np.linalg.norm(forward, axis=1, keepdims=True)
+    return np.degrees(np.arctan2(np.einsum("ij,ij->i", torso, forward), torso[:, 2]))
 
 
 def contact_accuracy(contacts: np.ndarray | None, labels: np.ndarray) -> float | None:

@@ -72,12 +72,17 @@ def main(argv=None) -> int:
     p.add_argument("--offset", type=int, default=0, help="the first piece taken")
     p.add_argument("--seed", type=int, default=1000, help="piece k gets seed + k")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", help="also write every piece's rows (JSON: a list of {setting: metrics}) here, "
+                                 "for paired comparisons")
     a = p.parse_args(argv)
     settings = json.loads(a.settings)
     pieces = test_clips(a.data, split="val")[a.offset::a.every]
     jobs = [(a.setting, piece, a.seed + k, settings) for k, piece in enumerate(pieces)]
     with ProcessPoolExecutor(a.workers) as pool:
         rows = list(pool.map(_fit_piece, jobs))
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(rows, f, default=float)
     keys = METRICS[a.setting]
     print(f"{len(pieces)} validation pieces ({a.setting}); means:")
     print(f"{'':14s}" + "".join(f"{k:>12s}" for k in keys) + f"{'fallbacks':>12s}{'seconds':>10s}")

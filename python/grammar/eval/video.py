@@ -17,6 +17,8 @@ grammar.fit_keypoints2d with the same seed. Metrics, per clip then averaged:
   PA-MPJPE   joint error after a per-frame similarity (Procrustes) alignment (mm)
   accel      mean |a| of joint accelerations (mm / frame^2; the truth's row for reference)
   skating    mean horizontal toe speed where the labels say the toe touches the floor (cm/s)
+  lean       mean over frames of |the torso's forward lean - the truth's| (metrics.torso_lean_deg),
+             each above its own ground: what a side view shows (degrees)
 
 The hardest 20% of clips are those where the initialiser's ground normal is furthest off. Each
 prior's "kept" is the share of clips where no rollout window fell back to the initialiser.
@@ -108,6 +110,7 @@ def row_metrics(joints, truth, labels, normal=None, true_normal=None, height=Non
              pa_mpjpe=metrics.joint_error_mm(metrics.procrustes(joints, truth), truth))
     m["accel"] = metrics.accel_mm(joints)
     m["skating"] = metrics.skating_cm_s(joints, labels)
+    m["lean"] = float(np.abs(metrics.torso_lean_deg(joints) - metrics.torso_lean_deg(truth)).mean())
     m["normal"] = metrics.angle_deg(normal, true_normal) if normal is not None else None
     m["height"] = abs(height - true_height) if height is not None else None
     return m
@@ -189,12 +192,12 @@ def markdown(s: dict) -> str:
 
     def table(rows: dict) -> list[str]:
         lines = ["| method | normal ° mean | median | worst 1% | camera height m | W-MPJPE mm | PA-MPJPE mm | "
-                 "accel mm/f² | skating cm/s |", "|---|---|---|---|---|---|---|---|---|"]
+                 "accel mm/f² | skating cm/s | torso lean error ° |", "|---|---|---|---|---|---|---|---|---|---|"]
         for row in ROWS:
             m = rows[row]
             lines.append(f"| {NAMES[row]} | {f(m['normal'], 2)} | {f(m['normal_median'], 2)} | "
                          f"{f(m['normal_worst1'], 2)} | {f(m['height'], 3)} | {f(m['w_mpjpe'])} | "
-                         f"{f(m['pa_mpjpe'])} | {f(m['accel'])} | {f(m['skating'])} |")
+                         f"{f(m['pa_mpjpe'])} | {f(m['accel'])} | {f(m['skating'])} | {f(m.get('lean'))} |")
         return lines
 
     lines = [f"{s['clips']} clips of 90 frames, each through its own random camera.", ""] + table(s["overall"])
