@@ -3,6 +3,7 @@
 
 #include <cmath>
 #include <string>
+#include <utility>
 
 #include "grammar/errors.h"
 #include "grammar/robust_loss.h"
@@ -13,6 +14,23 @@ namespace {
 Vec3 camera_centre(const Camera& c) { return -c.R.transpose() * c.t; }
 
 }  // namespace
+
+double DataTerm::frame_value(int b, int t, const JointPositions& world) const {
+  double v = 0.0;
+  for (int j = 0; j < kNumJoints; ++j) v += value(b, t, j, world.row(j).transpose());
+  return v;
+}
+
+double DataTerm::frame_gradient(int b, int t, const JointPositions& world, double scale, JointPositions* dworld) {
+  double v = 0.0;
+  dworld->setZero();
+  for (int j = 0; j < kNumJoints; ++j) {
+    Vec3 g;
+    const double vj = gradient(b, t, j, world.row(j).transpose(), scale, &g);
+    if (vj != 0.0) dworld->row(j) = g.transpose(), v += vj;
+  }
+  return v;
+}
 
 // ---- observed joints ----
 
@@ -46,9 +64,9 @@ double Joints3DTerm::gradient(int b, int t, int j, const Vec3& p, double /*scale
 // ---- 2D keypoints ----
 
 Keypoints2DTerm::Keypoints2DTerm(const std::vector<RowMatrix>& points, const std::vector<RowMatrix>& weights,
-                                 const Camera& camera, double pixel_sigma, bool optimise_camera)
+                                 const Camera& camera, double pixel_sigma, bool optimise_camera, LiftedOffsets lifted)
     : points_(points), weights_(weights), camera_(camera), camera0_(camera), centre_(camera_centre(camera)),
-      pixel_sigma_(pixel_sigma), optimise_camera_(optimise_camera) {
+      pixel_sigma_(pixel_sigma), optimise_camera_(optimise_camera), lifted_(std::move(lifted)) {
   if (points.empty() || points.size() != weights.size())
     throw InvalidArgument("keypoints: expected as many windows of weights as of points (" +
                           std::to_string(points.size()) + ", at least 1), got " + std::to_string(weights.size()));
@@ -59,6 +77,23 @@ Keypoints2DTerm::Keypoints2DTerm(const std::vector<RowMatrix>& points, const std
       throw InvalidArgument("keypoints: window " + std::to_string(b) + " must be " + std::to_string(frames_) +
                             " x 44 points and " + std::to_string(frames_) + " x 22 weights");
   if (!(pixel_sigma > 0)) throw InvalidArgument("keypoints: pixel_sigma must be positive");
+  if (!lifted_.offsets.empty()) {
+    if (lifted_.offsets.size() != points.size() || lifted_.per_metre.size() != points.size())
+      throw InvalidArgument("keypoints: expected lifted offsets and pixels per metre for each of the " +
+                            std::to_string(points.size()) + " windows, got " + std::to_string(lifted_.offsets.size()) +
+                            " and " + std::to_string(lifted_.per_metre.size()));
+    for (size_t b = 0; b < points.size(); ++b)
+      if (lifted_.offsets[b].rows() != frames_ || lifted_.offsets[b].cols() != 3 * kNumJoints ||
+          lifted_.per_metre[b].size() != frames_ || !lifted_.offsets[b].allFinite() ||
+          !(lifted_.per_metre[b].array() > 0).all())
+        throw InvalidArgument("keypoints: window " + std::to_string(b) + "'s lifted offsets must be " +
+                              std::to_string(frames_) + " x 66 and finite, with " + std::to_string(frames_) +
+                              " positive pixels per metre");
+    if (!(lifted_.weight >= 0 && lifted_.sigma > 0))
+      throw InvalidArgument("keypoints: lifted weight must be >= 0 and sigma > 0, got " +
+                            std::to_string(lifted_.weight) + " and " + std::to_string(lifted_.sigma));    for (RowMatrix& window : lifted_.offsets)  // camera to world: o R (row vectors), R world to camera
+      for (int j = 0; j < kNumJoints; ++j) window.middleCols<3>(3 * j) = window.middleCols<3>(3 * j) * camera.R;
+  }
   clear_gradient();
 }
 
@@ -115,6 +150,35 @@ double Keypoints2DTerm::gradient(int b, int t, int j, const Vec3& p, double scal
     centre_share_[b] -= scale * *dp;
   }
   return v;
+}
+
+double Keypoints2DTerm::lifted_term(int b, int t, const JointPositions& world, JointPositions* dworld) const {
+  if (lifted_.empty()) return 0.0;
+  const double m = lifted_.per_metre[b](t), sigma = lifted_.sigma * m;
+  const Vec3 pelvis = world.row(kPelvis).transpose();
+  double v = 0.0;
+  for (int j = 0; j < kNumJoints; ++j) {
+    if (j == kPelvis) continue;
+    const Vec3 e = m * (world.row(j).transpose() - pelvis - lifted_.offsets[b].block<1, 3>(t, 3 * j).transpose());
+    double rho[3];
+    geman_mcclure(e.squaredNorm(), sigma * sigma, lifted_.weight, rho);
+    v += rho[0];
+    if (!dworld) continue;
+    const Vec3 de = 2.0 * rho[1] * m * e;  // d rho / d(p_j - p_pelvis)
+    dworld->row(j) += de.transpose();
+    dworld->row(kPelvis) -= de.transpose();
+  }
+  return v;
+}
+
+double Keypoints2DTerm::frame_value(int b, int t, const JointPositions& world) const {
+  return DataTerm::frame_value(b, t, world) + lifted_term(b, t, world, nullptr);
+}
+
+double Keypoints2DTerm::frame_gradient(int b, int t, const JointPositions& world, double scale,
+                                       JointPositions* dworld) {
+  const double v = DataTerm::frame_gradient(b, t, world, scale, dworld);
+  return v + lifted_term(b, t, world, dworld);
 }
 
 void Keypoints2DTerm::clear_gradient() {

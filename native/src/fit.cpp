@@ -201,6 +201,7 @@ struct Progress : ceres::IterationCallback {
 struct Batch {
   int index = 0, first = 0, last = 0;
   std::vector<RowMatrix> joints, points, weights;  // points and weights: 2D data only
+  LiftedOffsets lifted;                            // 2D data with a lifted track only
   std::vector<MotionClip> starts;                  // the smoothed initialiser's motion, per window
   int size() const { return last - first; }
 };
@@ -230,7 +231,13 @@ void fill_batch(const WindowData& data, const MotionClip& start_motion, const st
       batch->points.push_back(data.points.middleRows(starts[k], W));
       batch->weights.push_back(data.weights.middleRows(starts[k], W));
     }
+    if (!data.lifted.offsets.empty()) {
+      batch->lifted.offsets.push_back(data.lifted.offsets[0].middleRows(starts[k], W));
+      batch->lifted.per_metre.push_back(data.lifted.per_metre[0].segment(starts[k], W));
+    }
   }
+  batch->lifted.weight = data.lifted.weight;
+  batch->lifted.sigma = data.lifted.sigma;
 }
 
 // The horizons (frames, iterations) of the stages: warmup_frames, twice that, ... while shorter
@@ -354,7 +361,7 @@ void settle_windows(const Batch& batch, const std::vector<WindowReport>& reports
 const Keypoints2DTerm* set_keypoint_term(const WindowData& data, const Batch& batch, RolloutObjective* objective) {
   if (data.points.size() == 0) return nullptr;
   auto term = std::make_unique<Keypoints2DTerm>(batch.points, batch.weights, data.camera, data.pixel_sigma,
-                                                data.optimise_camera && batch.index == 0);
+                                                data.optimise_camera && batch.index == 0, batch.lifted);
   const Keypoints2DTerm* view = term.get();
   objective->set_data_term(std::move(term));
   return view;

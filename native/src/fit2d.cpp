@@ -141,6 +141,22 @@ Eigen::Isometry3d ground_world(const Plane& ground, const Vec3& first_root) {
   return A;
 }
 
+// The lifted pose as the rollout's term (LiftedOffsets, data_term.h), one window of the whole track:
+// scaled to the mean skeleton the fit runs on, in pixels per metre at the depth of the
+// initialiser's pelvis (init: in the camera's frame).
+LiftedOffsets lifted_offsets(const LiftedTrack& lifted, const MotionClip& init, const PosePrior& prior, const Mat3& K,
+                             const Fit2DOptions& options) {
+  const int T = lifted.frames();
+  const double scale = lifted_scale(lifted, mean_skeleton(prior)), focal = 0.5 * (K(0, 0) + K(1, 1));
+  LiftedOffsets out;
+  out.offsets.push_back(scale * lifted.joints);
+  out.per_metre.push_back(Eigen::VectorXd(T));
+  for (int t = 0; t < T; ++t) out.per_metre[0](t) = focal / std::max(0.5, init.joints(t, 2));
+  out.weight = options.lifted_weight;
+  out.sigma = options.init.lifted_sigma;
+  return out;
+}
+
 Camera camera_of(const Eigen::Isometry3d& camera_to_world, const Mat3& K) {
   Camera c;
   c.K = K;
@@ -161,6 +177,8 @@ Fit2DResult fit_keypoints2d(const MotionModel* model, const PosePrior& prior, co
                             const Fit2DOptions& options, const FitCallback& callback, const LiftedTrack* lifted) {
   const auto start = Clock::now();
   options.fit.validate();
+  if (!(options.lifted_weight >= 0 && options.lifted_weight < 1e12))
+    throw InvalidArgument("2D fit options: lifted_weight must be in [0, 1e12), got " + std::to_string(options.lifted_weight));
   fit_internal::check_model(model, prior);
   Fit2DResult out;
   FitResult& result = out.fit;
@@ -193,6 +211,7 @@ Fit2DResult fit_keypoints2d(const MotionModel* model, const PosePrior& prior, co
     }
   data.pixel_sigma = options.init.pixel_sigma;
   data.optimise_camera = options.optimise_ground;
+  if (lifted && options.lifted_weight > 0) data.lifted = lifted_offsets(*lifted, result.init.clip, prior, K, options);
   result.init.clip = fit_internal::moved(result.init.clip, to_world);
   fit_internal::fit_windows(model, prior, &data, &result.init.clip, options.fit, callback, &result);
   out.camera = data.camera;

@@ -68,6 +68,9 @@ struct WindowData {
   Camera camera;              // 2D data: world to camera; the fitted one on return
   double pixel_sigma = 100.0;
   bool optimise_camera = false;  // the camera's tilt and height (Keypoints2DTerm, data_term.h)
+  // 2D data with a lifted track: the whole track's lifted pose as LiftedOffsets holds one window
+  // (T x 66 and T); Batch slices it per window. Empty offsets: no lifted term.
+  LiftedOffsets lifted;
 };
 
 // Fits the rollout to data starting from init (the initialiser's motion in the world; moved with

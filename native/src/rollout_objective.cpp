@@ -255,9 +255,7 @@ void RolloutObjective::first_step(const double* params, std::vector<FitTerms>* p
     for (int k = 0; k < kMotionStateSize; ++k) s0.x_hat(k, b) = static_cast<nn::Scalar>(xh[k]), s0.x(k, b) = static_cast<nn::Scalar>(x[k]);
     s0.world[b] = fk.positions;
     FitTerms& f = (*per)[b];
-    for (int j = 0; j < kNumJoints; ++j) {
-      f.data += data_->value(b, 0, j, fk.positions.row(j).transpose());
-    }
+    f.data += data_->frame_value(b, 0, fk.positions);
     const Eigen::VectorXd body = Eigen::Map<const Eigen::VectorXd>(p + kPBody, 3 * kNumBodyJoints);
     f.initial_prior = prior_.cost(body);
   }
@@ -313,8 +311,8 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
 
     FitTerms& f = (*per)[b];
     f.motion_prior += s.prior.nll(b);
+    f.data += data_->frame_value(b, t, world);
     for (int j = 0; j < kNumJoints; ++j) {
-      f.data += data_->value(b, t, j, world.row(j).transpose());
       const Vec3 dec = read3(xh + kXJoints + 3 * j);
       f.joint_consistency += (dec - fk.positions.row(j).transpose()).squaredNorm();
       if (j > 0) {
@@ -480,10 +478,8 @@ JointPositions RolloutObjective::world_gradient(int t, int b, Adjoint* a) {
   const FitWeights& w = weights_;
   const JointPositions& world = s.world[b];
   JointPositions dworld = a->dworld_next[b];
-  for (int j = 0; j < kNumJoints; ++j) {
-    Vec3 g;
-    if (data_->gradient(b, t, j, world.row(j).transpose(), w.data, &g) != 0.0) dworld.row(j) += w.data * g.transpose();
-  }
+  JointPositions ddata;
+  if (data_->frame_gradient(b, t, world, w.data, &ddata) != 0.0) dworld += w.data * ddata;
   a->dworld_next[b].setZero();
   if (t == 0) return dworld;
   const JointPositions& before = steps_[t - 1].world[b];

@@ -35,6 +35,7 @@ struct Problem {
   std::vector<RowMatrix> windows, points, point_weights;
   std::vector<MotionClip> inits;
   Camera camera;
+  LiftedOffsets lifted;  // 2D: the truth's offsets from the pelvis in the camera, bent a little
 };
 constexpr int kFrames = 5;
 
@@ -70,15 +71,27 @@ Problem make_problem(const PosePrior& prior, bool keypoints) {
     uv(3, 2 * kHead) += 500.0;
     pr.points.push_back(uv);
     pr.point_weights.push_back(wt);
+    RowMatrix offsets = noisy(win, 0.05, 7);
+    for (int t = 0; t < kFrames; ++t)
+      for (int j = 0; j < kNumJoints; ++j)
+        offsets.block<1, 3>(t, 3 * j) = (pr.camera.R * (offsets.block<1, 3>(t, 3 * j) - win.block<1, 3>(t, 0))
+                                                           .transpose()).transpose();
+    offsets = offsets.unaryExpr([](double v) { return std::isnan(v) ? 0.1 : v; });
+    pr.lifted.offsets.push_back(offsets);
+    pr.lifted.per_metre.push_back(Eigen::VectorXd::LinSpaced(kFrames, 200.0, 260.0));
   }
+  pr.lifted.weight = 2.0;
   return pr;
 }
 
 std::unique_ptr<RolloutObjective> make_objective(MotionModel* model, const PosePrior& prior, const Problem& pr,
                                                  const FitWeights& w, bool keypoints) {
   auto objective = std::make_unique<RolloutObjective>(model, prior, pr.windows, w);
-  // The camera's tilt and height are parameters too (the last three).
-  if (keypoints) objective->set_data_term(std::make_unique<Keypoints2DTerm>(pr.points, pr.point_weights, pr.camera, 100.0, true));
+  // The camera's tilt and height are parameters too (the last three); the lifted pose joins the
+  // keypoints.
+  if (keypoints)
+    objective->set_data_term(
+        std::make_unique<Keypoints2DTerm>(pr.points, pr.point_weights, pr.camera, 100.0, true, pr.lifted));
   return objective;
 }
 

@@ -89,6 +89,82 @@ TEST(Keypoints2DTerm, GradientsInThePointAndTheCameraMatchCentralDifferences) {
   expect_gradients_match(&term, tilted);
 }
 
+// A frame of joints 1 to 2 m in front of TwoWindows' camera, and lifted offsets near R (p_j - p_0).
+struct LiftedFrame {
+  JointPositions world;
+  LiftedOffsets lifted;
+  explicit LiftedFrame(const Camera& camera) {
+    for (int j = 0; j < kNumJoints; ++j) world.row(j) << 0.03 * j - 0.3, 0.05 * (j % 5), 0.5 + 0.07 * j;
+    RowMatrix offsets(3, 3 * kNumJoints);
+    for (int t = 0; t < 3; ++t)
+      for (int j = 0; j < kNumJoints; ++j) {
+        const Vec3 d = camera.R * (world.row(j) - world.row(0)).transpose();
+        offsets.block<1, 3>(t, 3 * j) = (d + Vec3(0.02 * std::sin(j), 0.3 * (j == 9), -0.01 * t)).transpose();
+      }
+    lifted.offsets = {offsets, offsets};
+    lifted.per_metre = {Eigen::Vector3d(400, 500, 600), Eigen::Vector3d(450, 550, 650)};
+    lifted.weight = 0.8;
+    lifted.sigma = 0.15;
+  }
+};
+
+// The lifted pose's frame term: the gradient in every joint against central differences (the same
+// rounding argument as above), the keypoints' terms still inside it, and nothing of it in the
+// camera's parameters, which it does not read: it is held in the given camera's frame.
+TEST(Keypoints2DTerm, LiftedPoseGradientsMatchCentralDifferences) {
+  TwoWindows d;
+  LiftedFrame f(d.camera);
+  Keypoints2DTerm term(d.points, d.weights, d.camera, 100.0, true, f.lifted);
+  Keypoints2DTerm keypoints_only(d.points, d.weights, d.camera, 100.0, true);
+  const double q[3] = {0.04, -0.02, 1.3}, tilted[3] = {-0.1, 0.2, 1.0}, h = 1e-6, scale = 1.7;
+  for (Keypoints2DTerm* k : {&term, &keypoints_only}) k->set_parameters(q), k->clear_gradient();
+  JointPositions dworld, dkeypoints;
+  const double v = term.frame_gradient(1, 2, f.world, scale, &dworld);
+  keypoints_only.frame_gradient(1, 2, f.world, scale, &dkeypoints);
+  EXPECT_DOUBLE_EQ(v, term.frame_value(1, 2, f.world));
+  const double lifted = v - keypoints_only.frame_value(1, 2, f.world);
+  EXPECT_GT(lifted, 0.0);
+  EXPECT_LT(lifted, 0.8 * std::pow(0.15 * 600, 2) * (kNumJoints - 1));  // Geman-McClure's bound
+  EXPECT_GT((dworld - dkeypoints).norm(), 1.0);
+  for (int j = 0; j < kNumJoints; ++j)
+    for (int k = 0; k < 3; ++k) {
+      JointPositions a = f.world, b = f.world;
+      a(j, k) += h, b(j, k) -= h;
+      const double numeric = (term.frame_value(1, 2, a) - term.frame_value(1, 2, b)) / (2 * h);
+      EXPECT_NEAR(dworld(j, k), numeric, 1e-4 * std::max(1.0, std::abs(numeric))) << "joint " << j << " axis " << k;
+    }
+  double dq[3], dq_keypoints[3];
+  term.parameter_gradient(q, dq);
+  keypoints_only.parameter_gradient(q, dq_keypoints);
+  for (int k = 0; k < 3; ++k) EXPECT_EQ(dq[k], dq_keypoints[k]) << "camera parameter " << k;
+  term.set_parameters(tilted);
+  keypoints_only.set_parameters(tilted);
+  EXPECT_NEAR(term.frame_value(1, 2, f.world) - keypoints_only.frame_value(1, 2, f.world), lifted, 1e-9 * lifted);
+}
+
+// The offsets the camera sees, turned into the world: a body whose offsets from the pelvis are
+// those costs nothing wherever it stands; turning it away from them (a lean) costs.
+TEST(Keypoints2DTerm, LiftedPoseIsBlindToTranslationAndSeesRotation) {
+  TwoWindows d;
+  LiftedFrame f(d.camera);
+  for (int j = 0; j < kNumJoints; ++j) f.lifted.offsets[0].block<1, 3>(0, 3 * j) =
+      (d.camera.R * (f.world.row(j) - f.world.row(0)).transpose()).transpose();
+  std::vector<RowMatrix> no_weights(2, RowMatrix::Zero(3, kNumJoints));
+  Keypoints2DTerm term(d.points, no_weights, d.camera, 100.0, false, f.lifted);
+  EXPECT_NEAR(term.frame_value(0, 0, f.world), 0.0, 1e-18);
+  JointPositions moved = f.world;
+  moved.rowwise() += Eigen::RowVector3d(0.4, -0.2, 0.1);
+  EXPECT_NEAR(term.frame_value(0, 0, moved), 0.0, 1e-18);
+  JointPositions turned = f.world;
+  const Mat3 lean = rot_x(0.2);
+  for (int j = 0; j < kNumJoints; ++j)
+    turned.row(j) = (f.world.row(0).transpose() + lean * (f.world.row(j) - f.world.row(0)).transpose()).transpose();
+  EXPECT_GT(term.frame_value(0, 0, turned), 1.0);
+  LiftedOffsets unweighted = f.lifted;
+  unweighted.weight = 0.0;
+  EXPECT_EQ(Keypoints2DTerm(d.points, no_weights, d.camera, 100.0, false, unweighted).frame_value(0, 0, turned), 0.0);
+}
+
 TEST(Keypoints2DTerm, ZeroWeightAndHeldCameraAddNothing) {
   TwoWindows d;
   Keypoints2DTerm term(d.points, d.weights, d.camera, 100.0, false);
@@ -113,6 +189,19 @@ TEST(Keypoints2DTerm, RefusesMismatchedSizes) {
   short_points[1] = short_points[1].topRows(2);
   EXPECT_THROW(Keypoints2DTerm(short_points, d.weights, d.camera, 100.0), InvalidArgument);
   EXPECT_THROW(Keypoints2DTerm(d.points, d.weights, d.camera, 0.0), InvalidArgument);
+  LiftedFrame f(d.camera);
+  LiftedOffsets one_window = f.lifted;
+  one_window.offsets.pop_back();
+  EXPECT_THROW(Keypoints2DTerm(d.points, d.weights, d.camera, 100.0, false, one_window), InvalidArgument);
+  LiftedOffsets nan_offset = f.lifted;
+  nan_offset.offsets[1](2, 5) = std::nan("");
+  EXPECT_THROW(Keypoints2DTerm(d.points, d.weights, d.camera, 100.0, false, nan_offset), InvalidArgument);
+  LiftedOffsets no_depth = f.lifted;
+  no_depth.per_metre[0](1) = 0.0;
+  EXPECT_THROW(Keypoints2DTerm(d.points, d.weights, d.camera, 100.0, false, no_depth), InvalidArgument);
+  LiftedOffsets no_sigma = f.lifted;
+  no_sigma.sigma = 0.0;
+  EXPECT_THROW(Keypoints2DTerm(d.points, d.weights, d.camera, 100.0, false, no_sigma), InvalidArgument);
 }
 
 TEST(Joints3DTerm, SquaredDistanceWithItsGradientAndMissingJoints) {

@@ -17,7 +17,7 @@ using namespace grammar::py_convert;
 namespace {
 
 // Fit2DOptions from a dict: FitOptions' fields (weights laid over keypoint_fit_weights()), plus
-// "init2d" (Init2DOptions' fields) and "optimise_ground".
+// "init2d" (Init2DOptions' fields), "optimise_ground" and "lifted_weight".
 Fit2DOptions fit2d_options_from(const py::dict& given) {
   Fit2DOptions o;
   py::dict d;  // given less the keys handled here (a copy: the caller's dict stays as it is)
@@ -25,6 +25,7 @@ Fit2DOptions fit2d_options_from(const py::dict& given) {
     const std::string key = py::str(item.first);
     if (key == "init2d") o.init = init2d_from(option_dict(item.second, "fit option", key));
     else if (key == "optimise_ground") o.optimise_ground = option_bool(item.second, "fit option", key);
+    else if (key == "lifted_weight") o.lifted_weight = option_number(item.second, kNonNegative, false, "fit option", key);
     else d[item.first] = item.second;
   }
   o.fit = fit_options_from(d, o.fit);

@@ -342,7 +342,8 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     `intrinsics` (fx, fy, cx, cy, or a 3 x 3 K), else the default for `image_size` (W, H; the
     Keypoints2D's if it knows it). height: the person's height in metres, which fixes the
     monocular scale (default: the training data's mean body, 1.48 m by skeleton_height). prior, quality, options, progress and cancel as fit_joints3d's
-    (options' "init2d" holds the 2D initialiser's fields). optimise_ground False keeps the first
+    (options' "init2d" holds the 2D initialiser's fields; "lifted_weight", default 3, weighs the
+    lifted pose in the rollout fit against the keypoints, 0 drops it). optimise_ground False keeps the first
     estimate of the ground. The result is in a world with the ground at z = 0 and the camera
     looking along +y; camera_K, camera_R, camera_t place the camera, ground_camera and
     initial_ground_camera are the fitted and the first ground in the camera's frame. seed as

@@ -17,13 +17,18 @@ import pytest
 
 import grammar
 from grammar import cli, lifter as grammar_lifter
+from grammar.eval import metrics
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..")
 EXAMPLE = os.path.join(ROOT, "examples", "cmu_01_01_openpose")
 INTRINSICS = (1400.0, 1400.0, 960.0, 540.0)
 # Without the intrinsics the lifter picks the focal length (1152 px for the true 1400) and the
-# ground comes within 0.86 degrees here at draft quality, 1.27 at standard; issue 15 asks for 2.
+# ground comes within 0.98 degrees here at draft quality, 1.13 at standard; issue 15 asks for 2.
 GROUND_WITHOUT_INTRINSICS_DEG = 2.0
+# The truth's torso leans 5.4 degrees forward on average over these 150 frames (CMU 01_01 as
+# `grammar data convert examples/cmu_01_01_walk.bvh` gives it; it swings from -14 to +27 degrees);
+# issue 15 asks the fit's side view for the same within 3.
+TRUE_LEAN_DEG = 5.4
 
 
 @pytest.fixture(scope="module")
@@ -56,21 +61,21 @@ def test_a_clip_gives_motion_on_the_ground_seen_by_a_camera(fitted, example):
     assert r.joints.shape == (150, 22, 3) and r.joints_camera.shape == (150, 22, 3)
     np.testing.assert_allclose(r.camera_R @ r.camera_R.T, np.eye(3), atol=1e-9)
     np.testing.assert_allclose(r.camera_K, [[1400, 0, 960], [0, 1400, 540], [0, 0, 1]])
-    # The ground the camera sees is the one the track was made with (measured: 1.67 degrees).
+    # The ground the camera sees is the one the track was made with (measured: 1.36 degrees).
     assert angle(r.camera_R @ [0, 0, 1], camera["R"] @ [0, 0, 1]) < 4.0
     # The camera is above the ground, at the true height scaled by the default body (1.48 m for a
-    # 1.75 m subject: measured 1.52 m against 1.6 m).
+    # 1.75 m subject: measured 1.46 m against 1.6 m).
     height = -(r.camera_R.T @ r.camera_t)[2]
     assert 1.0 < height < 1.8
     # A foot is on the ground (the truth's lower toe is at 1 to 2 cm throughout) in most frames:
-    # measured 89% within -5..+10 cm, every window keeping the prior's motion (without the lifter
+    # measured 90% within -5..+10 cm, every window keeping the prior's motion (without the lifter
     # 6 of 7 windows fall back to the initialiser's, whose feet sink and float: 65%).
     lower_toe = r.joints[:, [10, 11], 2].min(axis=1)
     assert np.median(lower_toe) == pytest.approx(0.02, abs=0.01)
     assert ((lower_toe > -0.05) & (lower_toe < 0.1)).mean() > 0.8
-    # The motion lies on the keypoints: measured 15.0 px in the median (the initialiser's 9.6; 6.4
+    # The motion lies on the keypoints: measured 14.6 px in the median (the initialiser's 9.6; 6.4
     # and 5.7 without the lifter). The lifted pose and the kept rollouts pull away from the noisy
-    # pixels toward the truth: the joints' error after alignment is 65 mm, 102 without the lifter.
+    # pixels toward the truth: the joints' error after alignment is 62 mm, 102 without the lifter.
     c = r.joints_camera
     uv = c[..., :2] / c[..., 2:] * 1400 + [960, 540]
     seen = (kp.confidence > 0) & (kp.weights > 0)
@@ -111,11 +116,12 @@ def test_the_tilt_prior_holds_the_camera_near_the_first_ground(example):
 
     def moved(tilt):
         r = grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="grammar", quality="draft",
-                                    options={"weights": {"camera_tilt": tilt}})
+                                    options={"weights": {"camera_tilt": tilt}, "lifted_weight": 0.0})
         return angle(r.camera_R @ [0, 0, 1], r.initial_ground_camera[:3])
 
-    # Free (the default), the rollout fit turns the camera 1.32 degrees from the first ground here
-    # (0.17 at 1e3); at 1e6 it stays within 0.04.
+    # Without the lifted pose (which holds the torso in the first camera's frame, and so the tilt
+    # as well: 0.28 degrees with it) and free (the default), the rollout fit turns the camera 1.32
+    # degrees from the first ground here (0.17 at 1e3); at 1e6 it stays within 0.04.
     assert moved(0.0) > 0.6
     assert moved(1e6) < 0.1
 
@@ -146,6 +152,8 @@ def test_bad_input_says_what_is_wrong(example):
         grammar.fit_keypoints2d(kp, intrinsics=INTRINSICS, height=170.0)
     with pytest.raises(ValueError, match="fx, fy, cx, cy"):
         grammar.fit_keypoints2d(kp, intrinsics=(1, 2, 3))
+    with pytest.raises(ValueError, match="lifted_weight"):
+        grammar.fit_keypoints2d(first(kp, 5), intrinsics=INTRINSICS, options={"lifted_weight": -1.0})
     one = first(kp, 1)  # one frame: the initialiser's pose, on its ground
     r = grammar.fit_keypoints2d(one, intrinsics=INTRINSICS, prior="grammar", quality="draft")
     assert r.num_frames == 1 and np.isfinite(r.joints).all()
@@ -180,7 +188,7 @@ def test_without_intrinsics_the_lifter_picks_the_lens_and_finds_the_ground(fitte
     assert r.camera_K[0, 0] in [f * 1920 for f in grammar_lifter.FOCAL_FACTORS]
     assert angle(r.camera_R @ [0, 0, 1], camera["R"] @ [0, 0, 1]) < GROUND_WITHOUT_INTRINSICS_DEG
     # The rollout windows keep the prior's motion: the lifter's start is one the prior can follow
-    # (measured: 6 of 7 at draft quality, 7 of 7 at standard).
+    # (measured: 7 of 7 at draft quality and at standard).
     assert r.prior_kept >= len(r.window_kept) - 1 > 0
 
 
@@ -191,3 +199,16 @@ def test_the_command_line_says_which_focal_length_it_chose(tmp_path, capsys):
     assert "chosen by the lifter's reprojection; give --intrinsics if you know it" in capsys.readouterr().err
     back = grammar.FitResult.load(out)
     assert back.focal == "lifter" and back.camera_K[0, 0] in [f * 1920 for f in grammar_lifter.FOCAL_FACTORS]
+
+
+def test_the_lifted_pose_keeps_the_torso_leaning_as_the_truth_does(example):
+    kp, _ = example
+
+    def lean(options):
+        r = grammar.fit_keypoints2d(kp, image_size=(1920, 1080), prior="grammar", options=options)
+        return metrics.torso_lean_deg(r.joints).mean()
+
+    # As the README runs it (standard quality, no intrinsics): measured 6.0 degrees. Without the
+    # lifted pose in the rollout the prior and the camera's tilt lean it 12.4.
+    assert abs(lean(None) - TRUE_LEAN_DEG) < 3.0
+    assert lean({"lifted_weight": 0.0}) - TRUE_LEAN_DEG > 3.0

@@ -1,6 +1,7 @@
 // What the rollout objective compares its world joints with (RolloutObjective, fit.h): the data
 // term as an object, per window, frame and joint, as Ceres makes its costs objects. Joints3DTerm
-// holds observed 3D joints; Keypoints2DTerm holds 2D keypoints and owns the camera's parameters.
+// holds observed 3D joints; Keypoints2DTerm holds 2D keypoints and owns the camera's parameters,
+// and with LiftedOffsets also the lifter's pose, a term on a whole frame.
 //
 //   auto term = std::make_unique<Keypoints2DTerm>(points, weights, camera, 100.0, true);
 //   objective.set_data_term(std::move(term));   // 3 camera parameters follow the windows'
@@ -10,6 +11,7 @@
 
 #include "grammar/camera.h"
 #include "grammar/motion.h"
+#include "grammar/skeleton.h"
 
 namespace grammar {
 
@@ -31,6 +33,11 @@ class DataTerm {
   // own, `scale` (the term's weight in the objective) times their gradient is added to window
   // b's share; windows may be scored in parallel, each by one thread.
   virtual double gradient(int b, int t, int j, const Vec3& p, double scale, Vec3* dp) = 0;
+  // The term of a whole frame, world its joints: by default the joints' terms summed. A term that
+  // relates joints (the lifted pose) overrides both; frame_gradient writes every joint's
+  // gradient to dworld (0 where the joint has no term).
+  virtual double frame_value(int b, int t, const JointPositions& world) const;
+  virtual double frame_gradient(int b, int t, const JointPositions& world, double scale, JointPositions* dworld);
   // Zeroes the windows' shares before a backward pass.
   virtual void clear_gradient() {}
   // The gradient in the own parameters q, from the windows' shares summed in window order.
@@ -57,6 +64,23 @@ class Joints3DTerm : public DataTerm {
   int frames_ = 0;
 };
 
+// The lifter's pose for Keypoints2DTerm, per window: T x 66, each joint's offset from the pelvis in
+// the camera's frame, scaled to the fitted skeleton (lifted.h, lifted_scale), and T pixels per
+// metre at the person's depth (the focal length over the initialiser's root depth). The term turns
+// the offsets into the world by the camera it is given, and pulls each joint's offset from the
+// pelvis there, p_j - p_pelvis, toward them under Geman-McClure of sigma (m), in pixels at that
+// depth, times weight: the initialiser's lifted term (init2d.h), kept in the rollout. Held in the
+// given camera's frame and not the optimised one's, it holds the torso's lean above the first
+// ground estimate, which has the lifter's up, while the keypoints, the prior and the contacts tilt
+// the camera (docs/RESULTS.md, "The lifted pose in the rollout").
+struct LiftedOffsets {
+  std::vector<RowMatrix> offsets;            // per window, T x 66 (empty: no lifted term)
+  std::vector<Eigen::VectorXd> per_metre;    // per window, T
+  double weight = 0.0;                       // per joint, against a keypoint of weight 1
+  double sigma = 0.15;                       // m
+  bool empty() const { return offsets.empty() || !(weight > 0); }
+};
+
 // 2D keypoints: per window T x 44 pixels and T x 22 weights (confidence x joint weight; 0 where
 // none), seen by `camera` (world to camera, ground z = 0). Each joint's squared pixel error e^2
 // goes through Geman-McClure of scale pixel_sigma (robust_loss.h): w sigma^2 e^2 / (e^2 + sigma^2).
@@ -68,17 +92,21 @@ class Joints3DTerm : public DataTerm {
 // (cx, cy, h), parameters (a, b, h) from (0, 0, h0). Its yaw and horizontal position stay: the
 // motion is free to move with them. The parameter prior is the tilt a^2 + b^2 (radians): where the
 // feet hold the plane weakly (a person standing still) it keeps the camera near the first ground
-// estimate, which has the lifter's up. Throws InvalidArgument for mismatched sizes or pixel_sigma <= 0.
+// estimate, which has the lifter's up. With `lifted` (not empty) each frame adds the lifted pose's
+// term, which does not depend on the camera's parameters. Throws InvalidArgument for mismatched
+// sizes, pixel_sigma <= 0, or lifted offsets that are not finite or have no positive depth scale.
 class Keypoints2DTerm : public DataTerm {
  public:
   Keypoints2DTerm(const std::vector<RowMatrix>& points, const std::vector<RowMatrix>& weights, const Camera& camera,
-                  double pixel_sigma, bool optimise_camera = false);
+                  double pixel_sigma, bool optimise_camera = false, LiftedOffsets lifted = {});
   int windows() const override { return static_cast<int>(points_.size()); }
   int frames() const override { return frames_; }
   int num_parameters() const override { return optimise_camera_ ? 3 : 0; }
   void set_parameters(const double* q) override;
   double value(int b, int t, int j, const Vec3& p) const override;
   double gradient(int b, int t, int j, const Vec3& p, double scale, Vec3* dp) override;
+  double frame_value(int b, int t, const JointPositions& world) const override;
+  double frame_gradient(int b, int t, const JointPositions& world, double scale, JointPositions* dworld) override;
   void clear_gradient() override;
   void parameter_gradient(const double* q, double* dq) const override;
   double parameter_prior(const double* q) const override;
@@ -92,6 +120,8 @@ class Keypoints2DTerm : public DataTerm {
  private:
   // The term and, when gradient is not null, its gradients in p and in the point in the camera.
   double evaluate(int b, int t, int j, const Vec3& p, Vec3* gradient, Vec3* camera_gradient) const;
+  // The lifted pose's term of frame t and, when dworld is not null, its gradient added to dworld.
+  double lifted_term(int b, int t, const JointPositions& world, JointPositions* dworld) const;
 
   std::vector<RowMatrix> points_, weights_;
   int frames_ = 0;
@@ -99,6 +129,7 @@ class Keypoints2DTerm : public DataTerm {
   Vec3 centre_ = Vec3::Zero();  // camera_'s position in the world
   double pixel_sigma_;
   bool optimise_camera_;
+  LiftedOffsets lifted_;  // its offsets turned into the world by the given camera
   std::vector<Mat3> rotation_share_;  // per window: dL/dR, R the camera's rotation
   std::vector<Vec3> centre_share_;    // per window: dL/d(centre)
 };

@@ -33,6 +33,12 @@ struct Fit2DOptions {
   // lens the same, so the result is then scaled by height / skeleton_height(mean_skeleton).
   Init2DOptions init;
   bool optimise_ground = true;  // false keeps the first estimate of the ground (and so the camera)
+  // With a lifted track, the lifted pose's weight in the rollout (LiftedOffsets, data_term.h) per
+  // joint against a keypoint of weight 1 (init.lifted_weight is the initialiser's); its sigma is
+  // init.lifted_sigma. 0: the rollout sees the keypoints alone. On 54 validation pieces 3 against
+  // 0 took the ground from 2.53 to 2.04 degrees and PA-MPJPE from 33.2 to 24.0 mm; 1 gave 2.06 and
+  // 26.1, 10 a worse ground (docs/RESULTS.md, "The lifted pose in the rollout").
+  double lifted_weight = 3.0;
   Fit2DOptions() {
     fit.weights = keypoint_fit_weights();
     fit.start_smoothing = 5.0;  // the 2D initialiser's motion wobbles more than the 3D one's
