@@ -91,8 +91,7 @@ Keypoints2DTerm::Keypoints2DTerm(const std::vector<RowMatrix>& points, const std
                               " positive pixels per metre");
     if (!(lifted_.weight >= 0 && lifted_.sigma > 0))
       throw InvalidArgument("keypoints: lifted weight must be >= 0 and sigma > 0, got " +
-                            std::to_string(lifted_.weight) + " and " + std::to_string(lifted_.sigma));    for (RowMatrix& window : lifted_.offsets)  // camera to world: o R (row vectors), R world to camera
-      for (int j = 0; j < kNumJoints; ++j) window.middleCols<3>(3 * j) = window.middleCols<3>(3 * j) * camera.R;
+                            std::to_string(lifted_.weight) + " and " + std::to_string(lifted_.sigma));
   }
   clear_gradient();
 }

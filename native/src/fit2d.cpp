@@ -142,14 +142,17 @@ Eigen::Isometry3d ground_world(const Plane& ground, const Vec3& first_root) {
 }
 
 // The lifted pose as the rollout's term (LiftedOffsets, data_term.h), one window of the whole track:
-// scaled to the mean skeleton the fit runs on, in pixels per metre at the depth of the
-// initialiser's pelvis (init: in the camera's frame).
-LiftedOffsets lifted_offsets(const LiftedTrack& lifted, const MotionClip& init, const PosePrior& prior, const Mat3& K,
-                             const Fit2DOptions& options) {
+// scaled to the mean skeleton the fit runs on, turned from the camera's frame into the world by the
+// camera the fit starts from (world to camera: o R for row vectors o), in pixels per metre at the
+// depth of the initialiser's pelvis (init: in the camera's frame).
+LiftedOffsets lifted_offsets(const LiftedTrack& lifted, const MotionClip& init, const PosePrior& prior,
+                             const Camera& camera, const Fit2DOptions& options) {
   const int T = lifted.frames();
-  const double scale = lifted_scale(lifted, mean_skeleton(prior)), focal = 0.5 * (K(0, 0) + K(1, 1));
+  const double scale = lifted_scale(lifted, mean_skeleton(prior));
+  const double focal = 0.5 * (camera.K(0, 0) + camera.K(1, 1));
   LiftedOffsets out;
   out.offsets.push_back(scale * lifted.joints);
+  for (int j = 0; j < kNumJoints; ++j) out.offsets[0].middleCols<3>(3 * j) = out.offsets[0].middleCols<3>(3 * j) * camera.R;
   out.per_metre.push_back(Eigen::VectorXd(T));
   for (int t = 0; t < T; ++t) out.per_metre[0](t) = focal / std::max(0.5, init.joints(t, 2));
   out.weight = options.lifted_weight;
@@ -211,7 +214,7 @@ Fit2DResult fit_keypoints2d(const MotionModel* model, const PosePrior& prior, co
     }
   data.pixel_sigma = options.init.pixel_sigma;
   data.optimise_camera = options.optimise_ground;
-  if (lifted && options.lifted_weight > 0) data.lifted = lifted_offsets(*lifted, result.init.clip, prior, K, options);
+  if (lifted && options.lifted_weight > 0) data.lifted = lifted_offsets(*lifted, result.init.clip, prior, data.camera, options);
   result.init.clip = fit_internal::moved(result.init.clip, to_world);
   fit_internal::fit_windows(model, prior, &data, &result.init.clip, options.fit, callback, &result);
   out.camera = data.camera;

@@ -35,7 +35,7 @@ struct Problem {
   std::vector<RowMatrix> windows, points, point_weights;
   std::vector<MotionClip> inits;
   Camera camera;
-  LiftedOffsets lifted;  // 2D: the truth's offsets from the pelvis in the camera, bent a little
+  LiftedOffsets lifted;  // 2D: the observed offsets from the pelvis, bent a little
 };
 constexpr int kFrames = 5;
 
@@ -74,8 +74,7 @@ Problem make_problem(const PosePrior& prior, bool keypoints) {
     RowMatrix offsets = noisy(win, 0.05, 7);
     for (int t = 0; t < kFrames; ++t)
       for (int j = 0; j < kNumJoints; ++j)
-        offsets.block<1, 3>(t, 3 * j) = (pr.camera.R * (offsets.block<1, 3>(t, 3 * j) - win.block<1, 3>(t, 0))
-                                                           .transpose()).transpose();
+        offsets.block<1, 3>(t, 3 * j) -= win.block<1, 3>(t, 0);
     offsets = offsets.unaryExpr([](double v) { return std::isnan(v) ? 0.1 : v; });
     pr.lifted.offsets.push_back(offsets);
     pr.lifted.per_metre.push_back(Eigen::VectorXd::LinSpaced(kFrames, 200.0, 260.0));

@@ -89,16 +89,16 @@ TEST(Keypoints2DTerm, GradientsInThePointAndTheCameraMatchCentralDifferences) {
   expect_gradients_match(&term, tilted);
 }
 
-// A frame of joints 1 to 2 m in front of TwoWindows' camera, and lifted offsets near R (p_j - p_0).
+// A frame of joints in front of TwoWindows' camera, and lifted offsets near their p_j - p_0.
 struct LiftedFrame {
   JointPositions world;
   LiftedOffsets lifted;
-  explicit LiftedFrame(const Camera& camera) {
+  LiftedFrame() {
     for (int j = 0; j < kNumJoints; ++j) world.row(j) << 0.03 * j - 0.3, 0.05 * (j % 5), 0.5 + 0.07 * j;
     RowMatrix offsets(3, 3 * kNumJoints);
     for (int t = 0; t < 3; ++t)
       for (int j = 0; j < kNumJoints; ++j) {
-        const Vec3 d = camera.R * (world.row(j) - world.row(0)).transpose();
+        const Vec3 d = (world.row(j) - world.row(0)).transpose();
         offsets.block<1, 3>(t, 3 * j) = (d + Vec3(0.02 * std::sin(j), 0.3 * (j == 9), -0.01 * t)).transpose();
       }
     lifted.offsets = {offsets, offsets};
@@ -108,12 +108,13 @@ struct LiftedFrame {
   }
 };
 
-// The lifted pose's frame term: the gradient in every joint against central differences (the same
-// rounding argument as above), the keypoints' terms still inside it, and nothing of it in the
-// camera's parameters, which it does not read: it is held in the given camera's frame.
+// The lifted pose's frame term: the gradient in every joint against central differences (values
+// near 1e5 here, so rounding contributes about 1e-5 against gradients mostly far above 1: the 1e-4
+// tolerance holds with a few times to spare), the keypoints' terms still inside it, and nothing of
+// it in the camera's parameters, which it does not read.
 TEST(Keypoints2DTerm, LiftedPoseGradientsMatchCentralDifferences) {
   TwoWindows d;
-  LiftedFrame f(d.camera);
+  LiftedFrame f;
   Keypoints2DTerm term(d.points, d.weights, d.camera, 100.0, true, f.lifted);
   Keypoints2DTerm keypoints_only(d.points, d.weights, d.camera, 100.0, true);
   const double q[3] = {0.04, -0.02, 1.3}, tilted[3] = {-0.1, 0.2, 1.0}, h = 1e-6, scale = 1.7;
@@ -124,7 +125,7 @@ TEST(Keypoints2DTerm, LiftedPoseGradientsMatchCentralDifferences) {
   EXPECT_DOUBLE_EQ(v, term.frame_value(1, 2, f.world));
   const double lifted = v - keypoints_only.frame_value(1, 2, f.world);
   EXPECT_GT(lifted, 0.0);
-  EXPECT_LT(lifted, 0.8 * std::pow(0.15 * 600, 2) * (kNumJoints - 1));  // Geman-McClure's bound
+  EXPECT_LT(lifted, 0.8 * std::pow(0.15 * 650, 2) * (kNumJoints - 1));  // Geman-McClure's bound at frame 2
   EXPECT_GT((dworld - dkeypoints).norm(), 1.0);
   for (int j = 0; j < kNumJoints; ++j)
     for (int k = 0; k < 3; ++k) {
@@ -142,16 +143,20 @@ TEST(Keypoints2DTerm, LiftedPoseGradientsMatchCentralDifferences) {
   EXPECT_NEAR(term.frame_value(1, 2, f.world) - keypoints_only.frame_value(1, 2, f.world), lifted, 1e-9 * lifted);
 }
 
-// The offsets the camera sees, turned into the world: a body whose offsets from the pelvis are
-// those costs nothing wherever it stands; turning it away from them (a lean) costs.
+// A body whose offsets from the pelvis are the lifted ones costs nothing wherever it stands; one
+// joint 10 cm off costs Geman-McClure of that distance in pixels at the frame's depth; turning the
+// body away from them (a lean) costs.
 TEST(Keypoints2DTerm, LiftedPoseIsBlindToTranslationAndSeesRotation) {
   TwoWindows d;
-  LiftedFrame f(d.camera);
-  for (int j = 0; j < kNumJoints; ++j) f.lifted.offsets[0].block<1, 3>(0, 3 * j) =
-      (d.camera.R * (f.world.row(j) - f.world.row(0)).transpose()).transpose();
+  LiftedFrame f;
+  for (int j = 0; j < kNumJoints; ++j) f.lifted.offsets[0].block<1, 3>(0, 3 * j) = f.world.row(j) - f.world.row(0);
   std::vector<RowMatrix> no_weights(2, RowMatrix::Zero(3, kNumJoints));
   Keypoints2DTerm term(d.points, no_weights, d.camera, 100.0, false, f.lifted);
   EXPECT_NEAR(term.frame_value(0, 0, f.world), 0.0, 1e-18);
+  JointPositions one_off = f.world;
+  one_off(9, 1) += 0.1;
+  const double s = std::pow(0.1 * 400, 2), sigma2 = std::pow(0.15 * 400, 2);  // per_metre 400 at frame 0
+  EXPECT_NEAR(term.frame_value(0, 0, one_off), 0.8 * s * sigma2 / (s + sigma2), 1e-9);
   JointPositions moved = f.world;
   moved.rowwise() += Eigen::RowVector3d(0.4, -0.2, 0.1);
   EXPECT_NEAR(term.frame_value(0, 0, moved), 0.0, 1e-18);
@@ -189,7 +194,7 @@ TEST(Keypoints2DTerm, RefusesMismatchedSizes) {
   short_points[1] = short_points[1].topRows(2);
   EXPECT_THROW(Keypoints2DTerm(short_points, d.weights, d.camera, 100.0), InvalidArgument);
   EXPECT_THROW(Keypoints2DTerm(d.points, d.weights, d.camera, 0.0), InvalidArgument);
-  LiftedFrame f(d.camera);
+  LiftedFrame f;
   LiftedOffsets one_window = f.lifted;
   one_window.offsets.pop_back();
   EXPECT_THROW(Keypoints2DTerm(d.points, d.weights, d.camera, 100.0, false, one_window), InvalidArgument);

@@ -77,9 +77,10 @@ void wrap_fit2d(py::module_& m) {
       py::arg("K"), py::arg("options") = py::dict(), py::arg("callback") = py::none(), py::arg("lifted") = py::none(),
       "The whole fit of 2D keypoints at 30 Hz with the ground unknown (grammar.fit_keypoints2d is the\n"
       "friendly front end). options: FitOptions' fields (weights over keypoint_fit_weights()), init2d={...},\n"
-      "optimise_ground. Returns dict(clip, contacts, init_clip (world, ground z = 0), timings, cancelled,\n"
-      "windows, fallbacks, window_kept, window_reason, window_error_ratio, camera_K, camera_R, camera_t\n"
-      "(world to camera), ground_camera, initial_ground_camera). callback as fit_joints3d's. lifted: the\n"
-      "lifter's track of the keypoints (grammar.lifter.lift) for the initialiser and first ground, or None. Raises\n"
+      "optimise_ground, lifted_weight (the lifted pose in the rollout, Fit2DOptions). Returns dict(clip,\n"
+      "contacts, init_clip (world, ground z = 0), timings, cancelled, windows, fallbacks, window_kept,\n"
+      "window_reason, window_error_ratio, camera_K, camera_R, camera_t (world to camera), ground_camera,\n"
+      "initial_ground_camera). callback as fit_joints3d's. lifted: the lifter's track of the keypoints\n"
+      "(grammar.lifter.lift) for the initialiser, the first ground and the rollout, or None. Raises\n"
       "ValueError for a model that fails check_rollout. Releases the GIL.");
 }

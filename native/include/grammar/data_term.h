@@ -65,14 +65,13 @@ class Joints3DTerm : public DataTerm {
 };
 
 // The lifter's pose for Keypoints2DTerm, per window: T x 66, each joint's offset from the pelvis in
-// the camera's frame, scaled to the fitted skeleton (lifted.h, lifted_scale), and T pixels per
-// metre at the person's depth (the focal length over the initialiser's root depth). The term turns
-// the offsets into the world by the camera it is given, and pulls each joint's offset from the
-// pelvis there, p_j - p_pelvis, toward them under Geman-McClure of sigma (m), in pixels at that
-// depth, times weight: the initialiser's lifted term (init2d.h), kept in the rollout. Held in the
-// given camera's frame and not the optimised one's, it holds the torso's lean above the first
-// ground estimate, which has the lifter's up, while the keypoints, the prior and the contacts tilt
-// the camera (docs/RESULTS.md, "The lifted pose in the rollout").
+// the world, and T pixels per metre at the person's depth. Each joint's p_j - p_pelvis is pulled
+// toward its offset under Geman-McClure of sigma (m), in pixels at that depth, times weight: the
+// initialiser's lifted term (init2d.h), kept in the rollout. The 2D fit gives the lifted pose as
+// the camera it starts from sees it (the first ground estimate's, which has the lifter's up),
+// turned into the world once for every window: so the torso keeps the lean the lifter sees above
+// that ground while the keypoints, the prior and the contacts tilt the camera (docs/RESULTS.md,
+// "The lifted pose in the rollout").
 struct LiftedOffsets {
   std::vector<RowMatrix> offsets;            // per window, T x 66 (empty: no lifted term)
   std::vector<Eigen::VectorXd> per_metre;    // per window, T
@@ -129,7 +128,7 @@ class Keypoints2DTerm : public DataTerm {
   Vec3 centre_ = Vec3::Zero();  // camera_'s position in the world
   double pixel_sigma_;
   bool optimise_camera_;
-  LiftedOffsets lifted_;  // its offsets turned into the world by the given camera
+  LiftedOffsets lifted_;
   std::vector<Mat3> rotation_share_;  // per window: dL/dR, R the camera's rotation
   std::vector<Vec3> centre_share_;    // per window: dL/d(centre)
 };

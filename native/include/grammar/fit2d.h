@@ -37,7 +37,7 @@ struct Fit2DOptions {
   // joint against a keypoint of weight 1 (init.lifted_weight is the initialiser's); its sigma is
   // init.lifted_sigma. 0: the rollout sees the keypoints alone. On 54 validation pieces 3 against
   // 0 took the ground from 2.53 to 2.04 degrees and PA-MPJPE from 33.2 to 24.0 mm; 1 gave 2.06 and
-  // 26.1, 10 a worse ground (docs/RESULTS.md, "The lifted pose in the rollout").
+  // 26.1, 6 2.07 and 23.5, 10 2.18 and 23.5 (docs/RESULTS.md, "The lifted pose in the rollout").
   double lifted_weight = 3.0;
   Fit2DOptions() {
     fit.weights = keypoint_fit_weights();
