@@ -10,6 +10,10 @@
 # the budget's limit. Resumable across sessions: run it again
 # and each stage continues from its checkpoint (a finished one trains nothing more). When both are done,
 # compare with python -m grammar.source_report and grammar eval noisy before copying into models/.
+# Its run finished on 2026-12-18 and was compared (scripts/eval_robust.sh; docs/RESULTS.md, "This
+# round"): better priors, no better fits, so its weights did not ship. Training is reproducible from
+# the seeds, so running it again with the same recipe and code gives those weights again (up to the
+# CPU's rounding): change the recipe first.
 # GRAMMAR=PATH picks the grammar command, e.g. a venv's with a build tuned to this CPU (pip install .
 # -Ccmake.define.GRAMMAR_NATIVE_ARCH=ON); on this 2-core Xeon that trained no faster side by side
 # (about 3.1 updates a second for GraMMaR, 3.5 for the baseline, either build).
