@@ -22,7 +22,9 @@ namespace grammar {
 // views far better (the pose 26.9 mm from the truth against 39.1, the ground 2.39 degrees against
 // 3.12), but the benchmark's keypoints are the fitted skeleton's own joints: on the example walk,
 // another rig, the torso then leans 31 degrees where the truth leans 5 (docs/RESULTS.md, "The
-// fit's weights"). So it waits for a 2D fit that takes other proportions.
+// fit's weights"). With the lifted pose in the rollout (Fit2DOptions::lifted_weight) it leans 6.3,
+// but on 54 validation pieces 1.6e-2 then brings the ground no nearer (2.11 degrees against 2.04)
+// and the motion is rougher, so the weight stays.
 FitWeights keypoint_fit_weights();
 
 struct Fit2DOptions {
