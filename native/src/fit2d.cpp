@@ -148,13 +148,12 @@ Eigen::Isometry3d ground_world(const Plane& ground, const Vec3& first_root) {
 LiftedOffsets lifted_offsets(const LiftedTrack& lifted, const MotionClip& init, const PosePrior& prior,
                              const Camera& camera, const Fit2DOptions& options) {
   const int T = lifted.frames();
-  const double scale = lifted_scale(lifted, mean_skeleton(prior));
-  const double focal = 0.5 * (camera.K(0, 0) + camera.K(1, 1));
   LiftedOffsets out;
-  out.offsets.push_back(scale * lifted.joints);
-  for (int j = 0; j < kNumJoints; ++j) out.offsets[0].middleCols<3>(3 * j) = out.offsets[0].middleCols<3>(3 * j) * camera.R;
+  out.offsets.push_back(lifted_scale(lifted, mean_skeleton(prior)) * lifted.joints);
+  RowMatrix& offsets = out.offsets[0];
+  for (int j = 0; j < kNumJoints; ++j) offsets.middleCols<3>(3 * j) = offsets.middleCols<3>(3 * j) * camera.R;
   out.per_metre.push_back(Eigen::VectorXd(T));
-  for (int t = 0; t < T; ++t) out.per_metre[0](t) = focal / std::max(0.5, init.joints(t, 2));
+  for (int t = 0; t < T; ++t) out.per_metre[0](t) = lifted_pixels_per_metre(camera.K, init.joints(t, 2));
   out.weight = options.lifted_weight;
   out.sigma = options.init.lifted_sigma;
   return out;
@@ -181,7 +180,8 @@ Fit2DResult fit_keypoints2d(const MotionModel* model, const PosePrior& prior, co
   const auto start = Clock::now();
   options.fit.validate();
   if (!(options.lifted_weight >= 0 && options.lifted_weight < 1e12))
-    throw InvalidArgument("2D fit options: lifted_weight must be in [0, 1e12), got " + std::to_string(options.lifted_weight));
+    throw InvalidArgument("2D fit options: lifted_weight must be in [0, 1e12), got " +
+                          std::to_string(options.lifted_weight));
   fit_internal::check_model(model, prior);
   Fit2DResult out;
   FitResult& result = out.fit;
@@ -214,7 +214,8 @@ Fit2DResult fit_keypoints2d(const MotionModel* model, const PosePrior& prior, co
     }
   data.pixel_sigma = options.init.pixel_sigma;
   data.optimise_camera = options.optimise_ground;
-  if (lifted && options.lifted_weight > 0) data.lifted = lifted_offsets(*lifted, result.init.clip, prior, data.camera, options);
+  if (lifted && options.lifted_weight > 0)
+    data.lifted = lifted_offsets(*lifted, result.init.clip, prior, data.camera, options);
   result.init.clip = fit_internal::moved(result.init.clip, to_world);
   fit_internal::fit_windows(model, prior, &data, &result.init.clip, options.fit, callback, &result);
   out.camera = data.camera;

@@ -118,7 +118,7 @@ Reprojection reprojection(const RootData& d, int t, int j) {
 void add_lifted_terms(ceres::Problem* problem, const RootData& d, int t, const std::vector<int>& joints,
                       FramePose* f) {
   if (!d.lifted || !(d.lifted_weight > 0)) return;
-  const double per_metre = 0.5 * (d.K(0, 0) + d.K(1, 1)) / std::max(0.5, f->trans[2]);
+  const double per_metre = lifted_pixels_per_metre(d.K, f->trans[2]);
   for (int j : joints) {
     if (j == kPelvis) continue;
     const std::vector<int> chain = ancestors(j);

@@ -25,7 +25,8 @@ Fit2DOptions fit2d_options_from(const py::dict& given) {
     const std::string key = py::str(item.first);
     if (key == "init2d") o.init = init2d_from(option_dict(item.second, "fit option", key));
     else if (key == "optimise_ground") o.optimise_ground = option_bool(item.second, "fit option", key);
-    else if (key == "lifted_weight") o.lifted_weight = option_number(item.second, kNonNegative, false, "fit option", key);
+    else if (key == "lifted_weight")
+      o.lifted_weight = option_number(item.second, kNonNegative, false, "fit option", key);
     else d[item.first] = item.second;
   }
   o.fit = fit_options_from(d, o.fit);

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from grammar.eval import harness
+from grammar.eval import harness, metrics
 
 
 def test_an_interrupted_run_keeps_its_finished_clips_for_the_same_settings(tmp_path):
@@ -48,7 +48,6 @@ def _turned(joints, axis, angle, about):
 
 
 def test_the_torso_lean_is_what_a_side_view_shows(cmu_01_01_capture):
-    from grammar.eval import metrics
     joints = np.asarray(cmu_01_01_capture.clip.joints).reshape(-1, 22, 3)
     lean = metrics.torso_lean_deg(joints)
     # A walk leans a little forward: measured 5.4 degrees over the example's first 150 frames.

@@ -30,6 +30,12 @@ double lifted_scale(const LiftedTrack& lifted, const Offsets& offsets);
 // (hips, spine, neck, collars, shoulders, head) onto the lifted ones (Kabsch).
 Mat3 lifted_root_rotation(const LiftedTrack& lifted, int t, const Offsets& offsets);
 
+// The lifted pose's scale in its robust terms (the initialiser's and the rollout's): pixels per
+// metre at a depth (m), the mean focal length over the depth, held at 0.5 m at least.
+inline double lifted_pixels_per_metre(const Mat3& K, double depth) {
+  return 0.5 * (K(0, 0) + K(1, 1)) / (depth > 0.5 ? depth : 0.5);
+}
+
 // The up direction over the track: the mean of the frames' up vectors, then again without those
 // more than 3 median deviations (at least 2 degrees) off it.
 Vec3 lifted_up(const LiftedTrack& lifted);

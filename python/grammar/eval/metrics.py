@@ -1,7 +1,7 @@
 """The metrics the evaluations share, one definition each: alignments (per-frame similarity, one
 similarity for a whole clip, a rigid first-frame alignment), joint errors (mm), accelerations,
-foot skating, penetration, angles, the torso's lean, and the data set's contact labels of any joints with contact
-accuracy against them. Joints are T x J x 3 arrays in metres, z up, the floor at z = 0."""
+foot skating, penetration, angles, the torso's lean, and the data set's contact labels of any
+joints with contact accuracy against them. Joints are T x J x 3 arrays in metres, z up, the floor at z = 0."""
 from __future__ import annotations
 
 import numpy as np
