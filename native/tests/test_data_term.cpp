@@ -152,11 +152,12 @@ TEST(Keypoints2DTerm, LiftedPoseIsBlindToTranslationAndSeesRotation) {
   for (int j = 0; j < kNumJoints; ++j) f.lifted.offsets[0].block<1, 3>(0, 3 * j) = f.world.row(j) - f.world.row(0);
   std::vector<RowMatrix> no_weights(2, RowMatrix::Zero(3, kNumJoints));
   Keypoints2DTerm term(d.points, no_weights, d.camera, 100.0, false, f.lifted);
+  // Zero up to the rounding of p_j - p_pelvis (1e-16 m, times 400 px/m, squared: about 1e-27).
   EXPECT_NEAR(term.frame_value(0, 0, f.world), 0.0, 1e-18);
   JointPositions one_off = f.world;
   one_off(9, 1) += 0.1;
   const double s = std::pow(0.1 * 400, 2), sigma2 = std::pow(0.15 * 400, 2);  // per_metre 400 at frame 0
-  EXPECT_NEAR(term.frame_value(0, 0, one_off), 0.8 * s * sigma2 / (s + sigma2), 1e-9);
+  EXPECT_NEAR(term.frame_value(0, 0, one_off), 0.8 * s * sigma2 / (s + sigma2), 1e-9);  // a value near 900
   JointPositions moved = f.world;
   moved.rowwise() += Eigen::RowVector3d(0.4, -0.2, 0.1);
   EXPECT_NEAR(term.frame_value(0, 0, moved), 0.0, 1e-18);
