@@ -67,7 +67,7 @@ std::vector<FramePose> starting_poses_2d(const RowMatrix& points, const RowMatri
     f.trans[1] = (root(1) - K(1, 2)) * z / K(1, 1);
     f.trans[2] = z;
     const bool facing = pixel(points, t, kLeftShoulder)(0) > pixel(points, t, kRightShoulder)(0);
-    const Vec3 aa = log_so3(lifted ? lifted_root_rotation(*lifted, t, offsets) : upright(facing));
+    const Vec3 aa = log_so3(upright(facing));  // with a lifted track, replaced below
     for (int k = 0; k < 3; ++k) f.root[k] = aa(k);
     known[t] = true;
   }
@@ -79,10 +79,11 @@ std::vector<FramePose> starting_poses_2d(const RowMatrix& points, const RowMatri
     if (known[t]) last = t;
     else if (last >= 0) poses[t] = poses[last];
   for (int t = 0; t < first - known.begin(); ++t) poses[t] = poses[first - known.begin()];
-  if (lifted)  // the lifter gives every frame its orientation, seen or not
+  if (lifted)  // the lifter gives every frame its pose (and so its orientation), seen or not
     for (int t = 0; t < T; ++t) {
-      const Vec3 aa = log_so3(lifted_root_rotation(*lifted, t, offsets));
-      for (int k = 0; k < 3; ++k) poses[t].root[k] = aa(k);
+      const JointRotations aa = lifted_rotations(*lifted, t, offsets);
+      for (int k = 0; k < 3; ++k) poses[t].root[k] = aa(kPelvis, k);
+      for (int k = 0; k < 3 * kNumBodyJoints; ++k) poses[t].body[k] = aa(1 + k / 3, k % 3);
     }
   return poses;
 }
@@ -257,8 +258,9 @@ void check_input_2d(const RowMatrix& points, const RowMatrix& confidence, const 
   if (!(o.lifted_weight >= 0 && o.lifted_sigma > 0))
     throw InvalidArgument("2D initialiser options: lifted_weight must be >= 0 and lifted_sigma > 0, got " +
                           std::to_string(o.lifted_weight) + " and " + std::to_string(o.lifted_sigma));
-  if (o.max_iterations < 0)
-    throw InvalidArgument("2D initialiser options: max_iterations must be >= 0, got " + std::to_string(o.max_iterations));
+  if (o.max_iterations < 0 || o.lifted_iterations < 0)
+    throw InvalidArgument("2D initialiser options: max_iterations and lifted_iterations must be >= 0, got " +
+                          std::to_string(o.max_iterations) + " and " + std::to_string(o.lifted_iterations));
 }
 
 // The confidences, zero where they are not finite and non-negative or the point is not finite.
@@ -305,7 +307,7 @@ bool solve_chunk(const RootData& d, const PosePrior& prior, const Init2DOptions&
       if (problem.HasParameterBlock(b)) problem.SetParameterBlockConstant(b);
   ceres::Solver::Options options;
   options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
-  options.max_num_iterations = o.max_iterations;
+  options.max_num_iterations = d.lifted ? o.lifted_iterations : o.max_iterations;
   options.logging_type = ceres::SILENT;
   Progress progress;
   progress.callback = &callback;

@@ -1,10 +1,13 @@
 #include "grammar/lifted.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <string>
+#include <utility>
 #include <vector>
 
+#include <Eigen/Geometry>
 #include <Eigen/SVD>
 
 #include "grammar/errors.h"
@@ -19,9 +22,6 @@ double median(std::vector<double> v) {
   std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
   return v[v.size() / 2];
 }
-
-constexpr int kTorso[] = {kLeftHip,    kRightHip,    kSpine1, kSpine2,       kSpine3,        kNeck,
-                          kLeftCollar, kRightCollar, kHead,   kLeftShoulder, kRightShoulder};
 
 }  // namespace
 
@@ -51,14 +51,42 @@ double lifted_scale(const LiftedTrack& lifted, const Offsets& offsets) {
   return ratios.empty() ? 1.0 : median(ratios);
 }
 
-Mat3 lifted_root_rotation(const LiftedTrack& lifted, int t, const Offsets& offsets) {
-  const JointPositions rest = forward_kinematics(Vec3::Zero(), JointRotations::Zero(), offsets).positions;
-  Mat3 H = Mat3::Zero();  // sum of lifted q^T: R maps rest onto lifted
-  for (int j : kTorso) H += lifted_joint(lifted, t, j) * rest.row(j);
+namespace {
+
+// The rotation that best turns the unit directions `from` onto `to` (Kabsch; the shortest turn for
+// one pair). Zero-length targets are left out; the identity when none is left.
+Mat3 best_turn(const std::vector<Vec3>& from, const std::vector<Vec3>& to) {
+  std::vector<std::pair<Vec3, Vec3>> pairs;
+  for (size_t k = 0; k < from.size(); ++k)
+    if (to[k].norm() > 1e-6 && from[k].norm() > 1e-6) pairs.emplace_back(from[k].normalized(), to[k].normalized());
+  if (pairs.empty()) return Mat3::Identity();
+  if (pairs.size() == 1) return Eigen::Quaterniond::FromTwoVectors(pairs[0].first, pairs[0].second).toRotationMatrix();
+  Mat3 H = Mat3::Zero();
+  for (const auto& [a, b] : pairs) H += b * a.transpose();
   Eigen::JacobiSVD<Mat3> svd(H, Eigen::ComputeFullU | Eigen::ComputeFullV);
   Mat3 D = Mat3::Identity();
   D(2, 2) = (svd.matrixU() * svd.matrixV().transpose()).determinant() < 0 ? -1 : 1;
   return svd.matrixU() * D * svd.matrixV().transpose();
+}
+
+}  // namespace
+
+JointRotations lifted_rotations(const LiftedTrack& lifted, int t, const Offsets& offsets) {
+  JointRotations rotations;
+  std::array<Mat3, kNumJoints> global;
+  for (int j = 0; j < kNumJoints; ++j) {
+    const Mat3 parent = j == kPelvis ? Mat3::Identity() : global[kParents[j]];
+    std::vector<Vec3> rest, seen;  // j's children's bones: at rest, and lifted in the parent's frame
+    for (int c = j + 1; c < kNumJoints; ++c)
+      if (kParents[c] == j) {
+        rest.push_back(offsets.row(c).transpose());
+        seen.push_back(parent.transpose() * (lifted_joint(lifted, t, c) - lifted_joint(lifted, t, j)));
+      }
+    const Mat3 local = best_turn(rest, seen);
+    global[j] = parent * local;
+    rotations.row(j) = log_so3(local).transpose();
+  }
+  return rotations;
 }
 
 Vec3 lifted_up(const LiftedTrack& lifted) {

@@ -208,6 +208,10 @@ TEST(Initialiser2D, BadInputIsRefused) {
   // Nobody seen at all.
   EXPECT_THROW(fit_initial_2d(RowMatrix::Zero(5, 44), RowMatrix::Zero(5, 22), all_weights(), K, 30, prior),
                InvalidArgument);
+  Init2DOptions negative;
+  negative.lifted_iterations = -1;
+  EXPECT_THROW(fit_initial_2d(RowMatrix::Zero(5, 44), RowMatrix::Ones(5, 22), all_weights(), K, 30, prior, negative),
+               InvalidArgument);
 }
 
 // The walk's true motion moved into a camera's frame (rigidly: trans, root and joints).
@@ -262,6 +266,23 @@ TEST(Initialiser2D, ALiftedTrackSettlesTheDepthsAndTheGround) {
   EXPECT_THROW(fit_initial_2d(v.points, v.confidence, detector_weights(), cam.K, 30.0, shipped_prior(), o, {},
                               &short_track),
                InvalidArgument);
+}
+
+// The lifted pose as the initialiser's start: on a lifted track of the walk's own skeleton, taken
+// 10% larger, every joint comes back where the track has it (times 1.1), to double rounding on
+// metres (1e-9); the leaves (head, feet, wrists) turn nothing.
+TEST(Initialiser2D, TheLiftedStartReproducesTheLiftedJoints) {
+  REQUIRE_WALK();
+  const MotionClip truth = on_mean_skeleton(slice(walk()->clip, 100, 130));
+  const LiftedTrack lifted = true_lifted(truth, test_camera(truth));
+  const Offsets larger = 1.1 * truth.offsets;
+  for (int t = 0; t < lifted.frames(); t += 7) {
+    const JointRotations aa = lifted_rotations(lifted, t, larger);
+    const JointPositions p = forward_kinematics(Vec3::Zero(), aa, larger).positions;
+    for (int j = 0; j < kNumJoints; ++j)
+      EXPECT_LT((p.row(j) - 1.1 * lifted.joints.block<1, 3>(t, 3 * j)).norm(), 1e-9) << "frame " << t << ", joint " << j;
+    for (int leaf : {kHead, kLeftFoot, kRightFoot, kLeftWrist, kRightWrist}) EXPECT_EQ(aa.row(leaf).norm(), 0.0);
+  }
 }
 
 // The initialiser's depths wobble from frame to frame (the monocular scale): here each frame is

@@ -28,6 +28,7 @@ Init2DOptions py_convert::init2d_from(const py::dict& d) {
                                {"lifted_weight", &O::lifted_weight, kNonNegative},
                                {"lifted_sigma", &O::lifted_sigma, kPositive}},
                               {{"max_iterations", &O::max_iterations, kIterations},
+                               {"lifted_iterations", &O::lifted_iterations, kIterations},
                                {"chunk_frames", &O::chunk_frames, kChunk}},
                               "2D initialiser option");
 }

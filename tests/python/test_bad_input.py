@@ -302,10 +302,11 @@ def test_fit_options_out_of_range_are_value_errors(options, part):
         grammar.fit_joints3d(standing(), 30.0, options=options, quality="draft")
 
 
-def test_2d_options_out_of_range_are_value_errors():
-    with pytest.raises(ValueError, match=re.escape("2D initialiser option 'max_iterations': expected an integer")):
+@pytest.mark.parametrize("field", ["max_iterations", "lifted_iterations"])
+def test_2d_options_out_of_range_are_value_errors(field):
+    with pytest.raises(ValueError, match=re.escape(f"2D initialiser option '{field}': expected an integer")):
         grammar.fit_keypoints2d(np.full((2, 22, 2), 100.0), image_size=(640, 480),
-                                options={"init2d": {"max_iterations": -1}})
+                                options={"init2d": {field: -1}})
 
 
 # ---- Data loss ----

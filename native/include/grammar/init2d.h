@@ -5,8 +5,10 @@
 //
 // The monocular scale is fixed by the body's size: the skeleton is the training data's mean
 // rest pose (mean_skeleton), scaled to the person's height where one is given
-// (Init2DOptions::height), and the root's depth follows from it. Starting values put the body upright (the camera's -y) at the depth where its torso
-// has its observed length in pixels, facing the camera or away from it as the shoulders say.
+// (Init2DOptions::height), and the root's depth follows from it. Starting values put the body at
+// the depth where its torso has its observed length in pixels, in the lifted pose where a lifted
+// track is given, else upright (the camera's -y) in the rest pose, facing the camera or away from
+// it as the shoulders say.
 //
 //   InitResult init = fit_initial_2d(points, confidence, weights, K, 30.0, prior);  // camera frame
 #pragma once
@@ -26,7 +28,12 @@ struct Init2DOptions {
   double translation_smoothness = 0.001;  // m per frame^2
   double rotation_smoothness = 0.005;     // rad per frame^2
   double height = 0.0;                   // m: the person's height; 0 keeps the mean skeleton's
-  int max_iterations = 30;               // Levenberg-Marquardt iterations per chunk
+  int max_iterations = 30;               // Levenberg-Marquardt iterations per chunk and pass
+  // The same where a lifted track starts the fit at the lifted pose (lifted_rotations) instead of
+  // the rest pose: on 54 video validation pieces that start took PA-MPJPE after the rollout from
+  // 24.0 to 23.2 mm and skating from 9.5 to 7.8 cm/s, the ground 2.04 -> 2.10 degrees (+-0.12);
+  // there 10 iterations fit as well as 30 (docs/RESULTS.md, "Speed").
+  int lifted_iterations = 10;
   int chunk_frames = 300;                // longer tracks are solved in chunks of this many frames
   // With a lifted track (lifted.h): each joint's offset from the pelvis is pulled toward the lifted
   // one, scaled to the skeleton (lifted_scale), under Geman-McClure of lifted_sigma; the term

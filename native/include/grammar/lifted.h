@@ -1,5 +1,5 @@
 // A track lifted to 3D by the lifter (lifter.h), and what the 2D fit reads from it: the body's
-// size, each frame's root orientation and the up direction. Free of the networks (no nn.h), so
+// size, each frame's pose (the initialiser's start) and the up direction. Free of the networks (no nn.h), so
 // the initialiser and the ground estimate can take it.
 #pragma once
 
@@ -26,9 +26,13 @@ struct LiftedTrack {
 // bones of the ratio of their lengths (1 when no bone is usable).
 double lifted_scale(const LiftedTrack& lifted, const Offsets& offsets);
 
-// Frame t's root orientation (pelvis to camera) that best carries the rest pose's torso joints
-// (hips, spine, neck, collars, shoulders, head) onto the lifted ones (Kabsch).
-Mat3 lifted_root_rotation(const LiftedTrack& lifted, int t, const Offsets& offsets);
+// Frame t's pose on `offsets` whose bones point as the lifted ones do, in the camera's frame: down
+// the tree from the pelvis, each joint's rotation turns its children's rest bones onto the lifted
+// directions (the shortest turn for one child, Kabsch for several, none for a leaf). So a lifted
+// track of the same skeleton, at any scale, comes back exactly (times the scale); on other
+// proportions, the bones' directions do. A bone's twist is not seen in joints: it stays the rest
+// pose's.
+JointRotations lifted_rotations(const LiftedTrack& lifted, int t, const Offsets& offsets);
 
 // The lifted pose's scale in its robust terms (the initialiser's and the rollout's): pixels per
 // metre at a depth (m), the mean focal length over the depth, held at 0.5 m at least.
