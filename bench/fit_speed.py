@@ -5,10 +5,10 @@ Prints, in one run on this machine:
      320 x 1024) and a GEMV (256 x 320 by 320), on one thread and on all;
   1. the full default schedule on a 90-frame clip, beside the schedule before issue 18
      (OLD_SCHEDULE) on the same clip, the 2D fit of the example's first 90 frames of OpenPose
-     keypoints, and the 3D fit on a long track (frames per second, and
-     where the time goes: initialiser, rollout forward, backward, the rest in Ceres), and the
-     GFLOP/s the rollout reached forward and backward (step_flops: two FLOPs a weight of each
-     network run per window-step);
+     keypoints (beside its initialiser's old iteration count, OLD_SCHEDULE_2D), and the 3D fit
+     on a long track (frames per second, and where the time goes: initialiser, rollout forward,
+     backward, the rest in Ceres), and the GFLOP/s the rollout reached forward and backward
+     (step_flops: two FLOPs a weight of each network run per window-step);
   2. one objective-plus-gradient evaluation of the same 90-frame rollout and loss, ours against
      PyTorch autograd on the CPU (bench/fit_speed_torch.py mirrors fit.cpp term by term), and the ratio;
   3. peak resident memory and time of a 20,000-frame track (11 minutes), in a child process, and
@@ -19,6 +19,7 @@ end to end to reach the long lengths.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import resource
@@ -68,12 +69,18 @@ def timed_fit(joints: np.ndarray, prior: str = "grammar", options: dict | None =
     return dict(frames=len(joints), wall=wall, fps=len(joints) / wall, **{k: t[k] for k in t})
 
 
-def timed_fit_2d(frames: int = 90) -> dict:
+# The 2D initialiser's iterations before it started at the lifted pose (30 a pass, not 10). Its
+# rest-pose start is not kept; this measures the iterations' share.
+OLD_SCHEDULE_2D = {"init2d": {"lifted_iterations": 30}}
+
+
+def timed_fit_2d(frames: int = 90, options: dict | None = None) -> dict:
     """The 2D fit of the example's OpenPose keypoints (its first `frames` frames), intrinsics given."""
     kp = grammar.read_keypoints(os.path.join(HERE, "..", "examples", "cmu_01_01_openpose"), "openpose")
     t0 = time.time()
     r = grammar.fit_keypoints2d(kp.points[:frames], fps=30.0, confidence=kp.confidence[:frames],
-                                intrinsics=(1400, 1400, 960, 540), image_size=(1920, 1080), prior="grammar")
+                                intrinsics=(1400, 1400, 960, 540), image_size=(1920, 1080), prior="grammar",
+                                options=options)
     wall = time.time() - t0
     return dict(frames=frames, wall=wall, fps=frames / wall, **r.timings)
 
@@ -144,6 +151,10 @@ def main(argv=None) -> int:
     if a.child:
         child(a.child)
         return 0
+    if not a.no_torch and importlib.util.find_spec("torch") is None:
+        print("bench/fit_speed.py: the comparison with PyTorch needs torch (pip install torch==2.13.0+cpu, "
+              "the CPU build), or pass --no-torch", file=sys.stderr)
+        return 2
     print(f"threads: {os.cpu_count()} cores")
     print(machine_limits())
     flops = step_flops()
@@ -154,7 +165,11 @@ def main(argv=None) -> int:
     print(row("90-frame clip, old schedule", old, flops))
     print(row("90-frame clip (target 2 s)", short, flops))
     print(f"90-frame clip: {old['wall'] / short['wall']:.2f}x faster than the old schedule in this run")
-    print(row("90-frame 2D fit (target 4 s)", timed_fit_2d(), flops))
+    old_2d = timed_fit_2d(options=OLD_SCHEDULE_2D)
+    fit_2d = timed_fit_2d()
+    print(row("90-frame 2D fit, 30 init. its", old_2d, flops))
+    print(row("90-frame 2D fit (target 4 s)", fit_2d, flops))
+    print(f"90-frame 2D fit: {old_2d['wall'] / fit_2d['wall']:.2f}x faster than 30 initialiser iterations a pass")
     long = timed_fit(track(a.long))
     print(row(f"{a.long}-frame track", long, flops))
     if not a.no_torch:
