@@ -357,7 +357,7 @@ MotionModel::DecodeGradient MotionModel::decode_backward(const DecodeCache& cach
   Matrix dout = Matrix::Zero(cache.out.rows(), B);
   const Matrix r = physical_residuals(cache.out.topRows(kResidualSize));
   Matrix dr = Matrix::Zero(kResidualSize, B);  // physical residual gradients
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (B >= 8)
   for (Eigen::Index b = 0; b < B; ++b) {
     for (const auto& a : kAdditive) {
       grad.x_prev.block(a[0], b, a[2], 1) += dx.block(a[0], b, a[2], 1);

@@ -4,8 +4,15 @@
 // columns costs as much as the arithmetic: a 256 x 320 layer by 4 columns took 14.9 us by Eigen
 // and 8.0 by this, its transpose 17.1 and 10.8 (one AMD EPYC core). One column stays with Eigen's
 // matrix-vector product, which is as fast. The sums run in a fixed order, so the results do not
-// depend on the CPU's cache sizes as Eigen's blocking does. Internal to nn.cpp.
+// depend on the CPU's cache sizes as Eigen's blocking does. A large layer's W^T dy is split
+// between two threads when the caller is not already on one of a team's threads (the fit's
+// backward pass, whose step is otherwise serial): each computes half of dx from its half of W's
+// columns, with the same sums, so the result does not depend on the split. Internal to nn.cpp.
 #pragma once
+
+#include <cstdint>
+
+#include <omp.h>
 
 #include "grammar/nn.h"
 
@@ -56,10 +63,10 @@ void times(const float* W, int R, int K, const float* X, float* Y) {
     }
 }
 
-// G (K x N) = W^T D, W (R x K), D (R x N): U columns of W at a time, each dotted with the N
-// columns of D in 8-wide partial sums.
+// G (K x N, leading dimension ldg) = W^T D, W (R x K), D (R x N): U columns of W at a time, each
+// dotted with the N columns of D in 8-wide partial sums.
 template <int N, int U>
-void transposed_times(const float* W, int R, int K, const float* D, float* G) {
+void transposed_times(const float* W, int R, int K, const float* D, float* G, int ldg) {
   const int whole = R & ~7;
   int k = 0;
   for (; k + U <= K; k += U) {
@@ -78,23 +85,24 @@ void transposed_times(const float* W, int R, int K, const float* D, float* G) {
       for (int c = 0; c < N; ++c) {
         float s = horizontal_sum(sum[u][c]);
         for (int i = whole; i < R; ++i) s += W[(k + u) * R + i] * D[c * R + i];
-        G[c * K + k + u] = s;
+        G[c * ldg + k + u] = s;
       }
   }
   for (; k < K; ++k)
     for (int c = 0; c < N; ++c) {
       float s = 0.0f;
       for (int i = 0; i < R; ++i) s += W[k * R + i] * D[c * R + i];
-      G[c * K + k] = s;
+      G[c * ldg + k] = s;
     }
 }
 
 // The kernels by column count (2 .. kMaxColumns): two row blocks or column pairs up to 4
 // columns, one above (the sums then fill the 16 AVX registers).
 using Kernel = void (*)(const float*, int, int, const float*, float*);
+using TransposedKernel = void (*)(const float*, int, int, const float*, float*, int);
 inline constexpr Kernel kTimes[kMaxColumns + 1] = {
     nullptr, nullptr, times<2, 2>, times<3, 2>, times<4, 2>, times<5, 1>, times<6, 1>, times<7, 1>, times<8, 1>};
-inline constexpr Kernel kTransposedTimes[kMaxColumns + 1] = {
+inline constexpr TransposedKernel kTransposedTimes[kMaxColumns + 1] = {
     nullptr, nullptr,
     transposed_times<2, 2>, transposed_times<3, 2>, transposed_times<4, 2>, transposed_times<5, 1>,
     transposed_times<6, 1>, transposed_times<7, 1>, transposed_times<8, 1>};
@@ -120,11 +128,24 @@ inline void times(const Matrix& W, const Matrix& x, Matrix* y) {
 #endif
 }
 
-// *dx = W^T dy, where applies(dy.cols()); dx already has W.cols() x dy.cols().
+// The fewest weights for which W^T dy is split between two threads: a 256 x 320 layer (82k) by 4
+// columns takes about 10 us on one core, well above what handing half to a second thread costs.
+constexpr int kSplitWeights = 32 * 1024;
+
+// *dx = W^T dy, where applies(dy.cols()); dx already has W.cols() x dy.cols(). Split by W's
+// columns between two threads when W is large, two or more are allowed and none is running yet.
 inline void transposed_times(const Matrix& W, const Matrix& dy, Matrix* dx) {
 #ifdef GRAMMAR_SMALL_PRODUCT
-  kTransposedTimes[dy.cols()](W.data(), static_cast<int>(W.rows()), static_cast<int>(W.cols()), dy.data(),
-                              dx->data());
+  const int R = static_cast<int>(W.rows()), K = static_cast<int>(W.cols());
+  const TransposedKernel kernel = kTransposedTimes[dy.cols()];
+  const bool split = static_cast<std::int64_t>(R) * K >= kSplitWeights && omp_get_max_threads() >= 2 && !omp_in_parallel();
+  if (!split) return kernel(W.data(), R, K, dy.data(), dx->data(), K);
+  const int half = K / 2 & ~7;
+  const int begin[3] = {0, half, K};
+#pragma omp parallel num_threads(2)
+  for (int part = omp_get_thread_num(); part < 2; part += omp_get_num_threads())
+    kernel(W.data() + static_cast<std::int64_t>(begin[part]) * R, R, begin[part + 1] - begin[part], dy.data(),
+           dx->data() + begin[part], K);
 #else
   (void)W, (void)dy, (void)dx;
 #endif

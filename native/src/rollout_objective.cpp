@@ -390,9 +390,11 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
     for (int b = 0; b < B; ++b) backward_window(params, t, b, &a, gradient + static_cast<Eigen::Index>(b) * P);
     if (t == 0) break;
 
-    // Through the decoder and the prior into z_t and the previous step's inputs.
+    // Through the decoder and the prior into z_t and the previous step's inputs. The prior's
+    // gradients came with its forward pass; the decoder's layers split their W^T dy between the
+    // step's threads (nn_small_product.h), which the rest of the backward pass leaves idle.
     const Step& s = steps_[t];
-    const MotionModel::DecodeGradient dd = model_->decode_backward(s.cache, a.dx_hat, gi ? a.dg_hat : Matrix(), a.dlogits);
+    const MotionModel::DecodeGradient dd = decode_backward_on_step_threads(s.cache, a);
     const nn::Scalar wp = static_cast<nn::Scalar>(weights_.motion_prior);
     a.dx = dd.x_prev + wp * s.prior.x_prev;
     if (gi) a.dg = dd.g_prev + wp * s.prior.g_prev;
@@ -409,6 +411,13 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
   }
   timings_.backward += seconds_since(start);
   timings_.backward_steps += static_cast<int64_t>(B) * (T - 1);
+}
+
+MotionModel::DecodeGradient RolloutObjective::decode_backward_on_step_threads(const MotionModel::DecodeCache& cache,
+                                                                          const Adjoint& a) const {
+  const fit_internal::ScopedThreads threads(step_threads_);
+  const bool gi = model_->config().interaction;
+  return model_->decode_backward(cache, a.dx_hat, gi ? a.dg_hat : Matrix(), a.dlogits);
 }
 
 void RolloutObjective::backward_window(const double* params, int t, int b, Adjoint* a, double* gp) {

@@ -2,6 +2,7 @@
 // optimisers on problems with known minima, and a tiny batch the MLP must overfit. The backward
 // passes are checked against finite differences in double, in gradcheck_nn.cpp.
 #include <gtest/gtest.h>
+#include <omp.h>
 
 #include "grammar/nn.h"
 #include "test_util.h"
@@ -34,6 +35,32 @@ TEST(Dense, ProductsWithFewColumnsMatchTheProductInDouble) {
     EXPECT_LT((d.forward(x).cast<double>() - y).cwiseAbs().maxCoeff(), 1e-5) << columns << " columns";
     EXPECT_LT((got_dx.cast<double>() - dx).cwiseAbs().maxCoeff(), 1e-5) << columns << " columns";
   }
+}
+
+// A large layer's W^T dy is split between two threads by W's columns (nn_small_product.h). The
+// halves must land where they belong, and the sums must not depend on the split: one thread and
+// two give the same floats. 300 x 250 is above the split's threshold, and 250 columns of W halve
+// unevenly (120 and 130), so a half's offset or count that is off shows.
+TEST(Dense, SplitTransposedProductMatchesOneThreadExactly) {
+  Dense d(250, 300, "d");
+  std::mt19937 rng(5);
+  d.init(rng);
+  const Eigen::MatrixXd W = d.weight.value.cast<double>();
+  const int threads = omp_get_max_threads();
+  for (int columns = 2; columns <= 8; ++columns) {
+    const Matrix dy = Matrix::Random(300, columns);
+    Matrix one, two;
+    omp_set_num_threads(1);
+    d.input_gradient(dy, &one);
+    omp_set_num_threads(2);
+    d.input_gradient(dy, &two);
+    EXPECT_TRUE((one.array() == two.array()).all()) << columns << " columns";
+    // float sums of 300 products, |w| about 0.08 (He), |dy| < 1: rounding of about
+    // sqrt(300) x 6e-8 x 2 = 2e-6, so 1e-5 leaves 5x; a misplaced half errs by 0.1 or more
+    EXPECT_LT((two.cast<double>() - W.transpose() * dy.cast<double>()).cwiseAbs().maxCoeff(), 1e-5)
+        << columns << " columns";
+  }
+  omp_set_num_threads(threads);
 }
 
 TEST(LayerNorm, NormalisesEachSample) {

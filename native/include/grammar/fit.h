@@ -249,9 +249,10 @@ class RolloutObjective {
   // parameters follow the windows' (data_parameters). Throws InvalidArgument for other sizes.
   void set_data_term(std::unique_ptr<DataTerm> term);
   const DataTerm& data_term() const { return *data_; }
-  // Threads for one rollout step's two halves, the prior and the decoder: Eigen::nbThreads() at
-  // construction unless set here. 1 runs them one after the other; more than 2 gain nothing here
-  // (the per-window loops of a batch of 8 or more windows use them all).
+  // Threads for one rollout step: forward, the prior beside the decoder; backward, the halves of
+  // each large decoder layer's W^T dy. Eigen::nbThreads() at construction unless set here. 1 runs
+  // everything on the calling thread; more than 2 gain nothing here (the per-window loops of a
+  // batch of 8 or more windows use them all).
   void set_step_threads(int n) { step_threads_ = n; }
 
   int windows() const { return data_->windows(); }
@@ -296,6 +297,8 @@ class RolloutObjective {
   struct Adjoint;
   void backward(const double* parameters, int frames, double* gradient);
   void backward_window(const double* parameters, int t, int b, Adjoint* adjoint, double* window_gradient);
+  MotionModel::DecodeGradient decode_backward_on_step_threads(const MotionModel::DecodeCache& cache,
+                                                              const Adjoint& adjoint) const;
   JointPositions world_gradient(int t, int b, Adjoint* adjoint);
   void decoded_state_backward(int t, int b, const double* x_hat, const double* lengths, double* dx_hat,
                               JointPositions* dfk, double* dlengths, Adjoint* adjoint) const;
