@@ -138,9 +138,10 @@ inline void transposed_times(const Matrix& W, const Matrix& dy, Matrix* dx) {
 #ifdef GRAMMAR_SMALL_PRODUCT
   const int R = static_cast<int>(W.rows()), K = static_cast<int>(W.cols());
   const TransposedKernel kernel = kTransposedTimes[dy.cols()];
-  const bool split = static_cast<std::int64_t>(R) * K >= kSplitWeights && omp_get_max_threads() >= 2 && !omp_in_parallel();
+  const bool split =
+      K >= 4 && static_cast<std::int64_t>(R) * K >= kSplitWeights && omp_get_max_threads() >= 2 && !omp_in_parallel();
   if (!split) return kernel(W.data(), R, K, dy.data(), dx->data(), K);
-  const int half = K / 2 & ~7;
+  const int half = (K / 2) & ~1;  // even, so the first part's columns pair up as they did unsplit
   const int begin[3] = {0, half, K};
 #pragma omp parallel num_threads(2)
   for (int part = omp_get_thread_num(); part < 2; part += omp_get_num_threads())

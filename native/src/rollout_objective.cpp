@@ -276,6 +276,7 @@ void RolloutObjective::rollout_step(const double* params, int t, std::vector<Fit
   // the same: on two threads each runs on a core of its own, the same thread for the same network
   // every step (its weights stay in that core's cache while the OS keeps the thread there).
   Prediction pred;
+  const fit_internal::ScopedThreads threads(step_threads_);  // on one, nothing below splits either
   fit_internal::run_both([&] { s.prior = model_->prior_nll(z, prev.x, prev.g); },
                          [&] { pred = model_->decode(z, prev.x, prev.g, &s.cache); }, step_threads_ >= 2);
   s.x_hat = pred.x;

@@ -4,6 +4,8 @@
 #include <gtest/gtest.h>
 #include <omp.h>
 
+#include <utility>
+
 #include "grammar/nn.h"
 #include "test_util.h"
 
@@ -39,26 +41,30 @@ TEST(Dense, ProductsWithFewColumnsMatchTheProductInDouble) {
 
 // A large layer's W^T dy is split between two threads by W's columns (nn_small_product.h). The
 // halves must land where they belong, and the sums must not depend on the split: one thread and
-// two give the same floats. 300 x 250 is above the split's threshold, and 250 columns of W halve
-// unevenly (120 and 130), so a half's offset or count that is off shows.
+// two give the same floats. Each layer is above the split's threshold: 250 columns of W halve
+// evenly (124 and 126), 251 leave an odd last column, and 12 (by 3,000 rows) halve into 6 and 6.
 TEST(Dense, SplitTransposedProductMatchesOneThreadExactly) {
-  Dense d(250, 300, "d");
-  std::mt19937 rng(5);
-  d.init(rng);
-  const Eigen::MatrixXd W = d.weight.value.cast<double>();
   const int threads = omp_get_max_threads();
-  for (int columns = 2; columns <= 8; ++columns) {
-    const Matrix dy = Matrix::Random(300, columns);
-    Matrix one, two;
-    omp_set_num_threads(1);
-    d.input_gradient(dy, &one);
-    omp_set_num_threads(2);
-    d.input_gradient(dy, &two);
-    EXPECT_TRUE((one.array() == two.array()).all()) << columns << " columns";
-    // float sums of 300 products, |w| about 0.08 (He), |dy| < 1: rounding of about
-    // sqrt(300) x 6e-8 x 2 = 2e-6, so 1e-5 leaves 5x; a misplaced half errs by 0.1 or more
-    EXPECT_LT((two.cast<double>() - W.transpose() * dy.cast<double>()).cwiseAbs().maxCoeff(), 1e-5)
-        << columns << " columns";
+  for (const auto& [inputs, outputs] : {std::pair{250, 300}, std::pair{251, 300}, std::pair{12, 3000}}) {
+    Dense d(inputs, outputs, "d");
+    std::mt19937 rng(5);
+    d.init(rng);
+    const Eigen::MatrixXd W = d.weight.value.cast<double>();
+    for (int columns = 2; columns <= 8; ++columns) {
+      const Matrix dy = Matrix::Random(outputs, columns);
+      Matrix one, two;
+      omp_set_num_threads(1);
+      d.input_gradient(dy, &one);
+      omp_set_num_threads(2);
+      d.input_gradient(dy, &two);
+      EXPECT_TRUE((one.array() == two.array()).all()) << inputs << " x " << columns;
+      // float sums of R products (300 or 3,000), |w| about sqrt(2 / inputs) (He): 0.08 or 0.4,
+      // |dy| < 1: rounding of about sqrt(R) x 6e-8 x |w| sqrt(R) = 1.5e-6 or 7e-5 (R = 3,000), so
+      // 1e-3 of the largest entry leaves room; a misplaced half errs by a whole entry, 0.1 or more
+      const Eigen::MatrixXd want = W.transpose() * dy.cast<double>();
+      EXPECT_LT((two.cast<double>() - want).cwiseAbs().maxCoeff(), 1e-3 * want.cwiseAbs().maxCoeff())
+          << inputs << " x " << columns;
+    }
   }
   omp_set_num_threads(threads);
 }

@@ -250,9 +250,9 @@ class RolloutObjective {
   void set_data_term(std::unique_ptr<DataTerm> term);
   const DataTerm& data_term() const { return *data_; }
   // Threads for one rollout step: forward, the prior beside the decoder; backward, the halves of
-  // each large decoder layer's W^T dy. Eigen::nbThreads() at construction unless set here. 1 runs
-  // everything on the calling thread; more than 2 gain nothing here (the per-window loops of a
-  // batch of 8 or more windows use them all).
+  // each large decoder layer's W^T dy (2 to 8 windows). Eigen::nbThreads() at construction unless
+  // set here. 1 runs the networks on the calling thread; more than 2 gain nothing here (the
+  // per-window loops of a batch of 8 or more windows use them all).
   void set_step_threads(int n) { step_threads_ = n; }
 
   int windows() const { return data_->windows(); }
