@@ -8,9 +8,9 @@
 #include <vector>
 
 #include <Eigen/Geometry>
-#include <Eigen/SVD>
 
 #include "grammar/errors.h"
+#include "grammar/rotation.h"
 
 namespace grammar {
 
@@ -63,10 +63,7 @@ Mat3 best_turn(const std::vector<Vec3>& from, const std::vector<Vec3>& to) {
   if (pairs.size() == 1) return Eigen::Quaterniond::FromTwoVectors(pairs[0].first, pairs[0].second).toRotationMatrix();
   Mat3 H = Mat3::Zero();
   for (const auto& [a, b] : pairs) H += b * a.transpose();
-  Eigen::JacobiSVD<Mat3> svd(H, Eigen::ComputeFullU | Eigen::ComputeFullV);
-  Mat3 D = Mat3::Identity();
-  D(2, 2) = (svd.matrixU() * svd.matrixV().transpose()).determinant() < 0 ? -1 : 1;
-  return svd.matrixU() * D * svd.matrixV().transpose();
+  return project_to_rotation(H);
 }
 
 }  // namespace

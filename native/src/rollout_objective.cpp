@@ -382,6 +382,9 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
   const bool gi = model_->config().interaction;
   std::fill(gradient, gradient + num_parameters(), 0.0);
   data_->clear_gradient();
+  // The step threads, for the decoder's products below (its per-window loops and those here run in
+  // parallel only from 8 windows, when the fit has given the pass those threads already).
+  const fit_internal::ScopedThreads threads(step_threads_);
   Adjoint a(B);
   for (int t = T - 1; t >= 0; --t) {
     a.dx_hat.setZero();
@@ -395,7 +398,7 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
     // gradients came with its forward pass; the decoder's layers split their W^T dy between the
     // step's threads (nn_small_product.h), which the rest of the backward pass leaves idle.
     const Step& s = steps_[t];
-    const MotionModel::DecodeGradient dd = decode_backward_on_step_threads(s.cache, a);
+    const MotionModel::DecodeGradient dd = model_->decode_backward(s.cache, a.dx_hat, gi ? a.dg_hat : Matrix(), a.dlogits);
     const nn::Scalar wp = static_cast<nn::Scalar>(weights_.motion_prior);
     a.dx = dd.x_prev + wp * s.prior.x_prev;
     if (gi) a.dg = dd.g_prev + wp * s.prior.g_prev;
@@ -412,13 +415,6 @@ void RolloutObjective::backward(const double* params, int T, double* gradient) {
   }
   timings_.backward += seconds_since(start);
   timings_.backward_steps += static_cast<int64_t>(B) * (T - 1);
-}
-
-MotionModel::DecodeGradient RolloutObjective::decode_backward_on_step_threads(const MotionModel::DecodeCache& cache,
-                                                                          const Adjoint& a) const {
-  const fit_internal::ScopedThreads threads(step_threads_);
-  const bool gi = model_->config().interaction;
-  return model_->decode_backward(cache, a.dx_hat, gi ? a.dg_hat : Matrix(), a.dlogits);
 }
 
 void RolloutObjective::backward_window(const double* params, int t, int b, Adjoint* a, double* gp) {

@@ -297,8 +297,6 @@ class RolloutObjective {
   struct Adjoint;
   void backward(const double* parameters, int frames, double* gradient);
   void backward_window(const double* parameters, int t, int b, Adjoint* adjoint, double* window_gradient);
-  MotionModel::DecodeGradient decode_backward_on_step_threads(const MotionModel::DecodeCache& cache,
-                                                              const Adjoint& adjoint) const;
   JointPositions world_gradient(int t, int b, Adjoint* adjoint);
   void decoded_state_backward(int t, int b, const double* x_hat, const double* lengths, double* dx_hat,
                               JointPositions* dfk, double* dlengths, Adjoint* adjoint) const;

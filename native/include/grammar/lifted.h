@@ -1,6 +1,6 @@
 // A track lifted to 3D by the lifter (lifter.h), and what the 2D fit reads from it: the body's
-// size, each frame's pose (the initialiser's start) and the up direction. Free of the networks (no nn.h), so
-// the initialiser and the ground estimate can take it.
+// size, each frame's pose (the initialiser's start) and the up direction. Free of the networks
+// (no nn.h), so the initialiser and the ground estimate can take it.
 #pragma once
 
 #include <Eigen/Core>
