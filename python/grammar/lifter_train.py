@@ -4,7 +4,8 @@ its training data, `grammar train-lifter` and its model card.
 Training data: every epoch, each training clip (CMU weighted up, as the motion prior's recipe) is
 augmented anew (mirrored, re-posed on another body of 1.45 to 2.0 m, replayed at 0.8 to 1.25x),
 cut into WINDOW-frame sequences, and each sequence is seen by a random static camera of
-`grammar eval video`'s ranges (eval/video.random_camera) as a detector would see it (keypoints):
+`grammar eval video`'s ranges (eval/video.random_camera), or a NEAR_SHARE of the time by a near
+one (NEAR_CAMERAS), as a detector would see it (keypoints):
 a keypoint format drawn from FORMATS with its own joint placement (FORMAT_OFFSETS), Gaussian noise,
 outliers, missing joints and frames. The seeds are SeedSequences of (SEED_OFFSET, seed, epoch,
 clip, VIEWS) and (SEED_OFFSET, seed, epoch, 0, SHUFFLE): five words, none zero at the end, which no
@@ -42,6 +43,14 @@ SOURCE_WEIGHTS = train.SOURCE_WEIGHTS
 # ahead of SMPL's toe joint; the ears' midpoint (the head keypoint) and the ankles are jittered.
 FORMAT_OFFSETS = dict(hip_up=(0.0, 0.08), hip_out=(0.0, 0.05), shoulder_up=(0.0, 0.04),
                       shoulder_out=(0.0, 0.03), toe_forward=(0.0, 0.06), head=0.03, ankle=0.02)
+# Cameras nearer than the benchmark's: real webcams stand 1.3 to 1.6 m from the person and look up
+# at them (caliscope's; docs/RESULTS.md), where the lifter trained on the benchmark's 2 to 8 m alone
+# put the up direction 29 to 40 degrees off. Their focal lengths are short enough (at 1920 x 1080)
+# for a whole body to fit in the picture from 1.2 m; where none sees a stretch whole, the stretch
+# gets a benchmark camera instead.
+NEAR_SHARE = 0.3
+NEAR_CAMERAS = dict(video.CAMERA_RANGES, height=(0.3, 2.5), distance=(1.2, 3.0), pitch=(-30.0, 40.0),
+                    focal=(450.0, 1400.0))
 # Detector noise per clip: Gaussian sigma (px), outlier rate, missing keypoints and frames.
 NOISE = dict(sigma=(1.0, 10.0), outliers=(0.0, 0.08), missing=(0.0, 0.06), missing_frames=(0.0, 0.04))
 
@@ -110,9 +119,20 @@ def target(joints: np.ndarray, contacts: np.ndarray, camera: dict) -> np.ndarray
     return out
 
 
+def training_camera(rng: np.random.Generator, joints: np.ndarray) -> dict:
+    """A random camera that sees the whole sequence: a near one NEAR_SHARE of the time where one
+    does, else one of the benchmark's ranges."""
+    if rng.random() < NEAR_SHARE:
+        try:
+            return video.random_camera(rng, joints, ranges=NEAR_CAMERAS)
+        except RuntimeError:
+            pass
+    return video.random_camera(rng, joints)
+
+
 def view(rng: np.random.Generator, joints: np.ndarray, contacts: np.ndarray):
     """(input F x 90, target F x 76) of one sequence, through a random camera and detector."""
-    camera = video.random_camera(rng, joints)
+    camera = training_camera(rng, joints)
     points, confidence = keypoints(rng, joints, camera, FORMATS[rng.integers(len(FORMATS))])
     return _native.lifter_input(points, confidence, camera["K"]), target(joints, contacts, camera)
 
@@ -233,8 +253,9 @@ def train_lifter(data_path: str, out: str, epochs: int = 30, seed: int = 1, chan
     net = _native.Lifter(channels, blocks)
     net.init(seed)
     trainer = _native.LifterTrainer(net, learning_rate=learning_rate)
-    meta = dict(recipe="lifter v1: augment " + ",".join(f"{k}={v}" for k, v in AUGMENT.items()) +
-                f"; CMU weights {SOURCE_WEIGHTS}; formats {','.join(FORMATS)}; offsets {FORMAT_OFFSETS}; noise {NOISE}",
+    meta = dict(recipe="lifter v2: augment " + ",".join(f"{k}={v}" for k, v in AUGMENT.items()) +
+                f"; CMU weights {SOURCE_WEIGHTS}; formats {','.join(FORMATS)}; offsets {FORMAT_OFFSETS}; noise {NOISE}"
+                f"; cameras {video.CAMERA_RANGES}, near ones {NEAR_CAMERAS} {NEAR_SHARE:.0%} of the time",
                 seed=str(seed), epochs=str(epochs), window=str(WINDOW), data=os.path.basename(data_path),
                 command=command, commit=train._git_commit())
     done, best, elapsed, rows = 0, float("inf"), 0.0, []
