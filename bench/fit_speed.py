@@ -1,4 +1,4 @@
-"""Speed of the fitter: `python bench/fit_speed.py [--long 3000] [--huge 20000] [--no-torch]`.
+"""Speed of the fitter: `python bench/fit_speed.py [--long 3000] [--huge 20000] [--repeats 3] [--no-torch]`.
 
 Prints, in one run on this machine:
   0. the machine's float32 limits through the networks' Eigen build: a GEMM (256 x 320 by
@@ -8,7 +8,8 @@ Prints, in one run on this machine:
      keypoints (beside its initialiser's old iteration count, OLD_SCHEDULE_2D), and the 3D fit
      on a long track (frames per second, and where the time goes: initialiser, rollout forward,
      backward, the rest in Ceres), and the GFLOP/s the rollout reached forward and backward
-     (step_flops: two FLOPs a weight of each network run per window-step);
+     (step_flops: two FLOPs a weight of each network run per window-step). Each 90-frame fit
+     runs --repeats times (3), in turn with its old schedule, and the median run is reported;
   2. one objective-plus-gradient evaluation of the same 90-frame rollout and loss, ours against
      PyTorch autograd on the CPU (bench/fit_speed_torch.py mirrors fit.cpp term by term), and the ratio;
   3. peak resident memory and time of a 20,000-frame track (11 minutes), in a child process, and
@@ -85,6 +86,27 @@ def timed_fit_2d(frames: int = 90, options: dict | None = None) -> dict:
     return dict(frames=frames, wall=wall, fps=frames / wall, **r.timings)
 
 
+def alternate(first, second, repeats: int) -> tuple[list[dict], list[dict]]:
+    """repeats runs each of two timed fits, taken in turn (first, second, first, ...), so that a
+    change in this machine's speed during the run (it swings by half here from one quarter hour to
+    the next) falls on both alike."""
+    a, b = [], []
+    for _ in range(repeats):
+        a.append(first())
+        b.append(second())
+    return a, b
+
+
+def median(runs: list[dict]) -> dict:
+    """The run of median wall time (the lower middle one for an even count)."""
+    return sorted(runs, key=lambda r: r["wall"])[(len(runs) - 1) // 2]
+
+
+def spread(runs: list[dict]) -> str:
+    walls = ", ".join(f"{r['wall']:.2f}" for r in runs)
+    return f" (median of {len(runs)}: {walls} s)" if len(runs) > 1 else ""
+
+
 def step_flops(prior: str = "grammar") -> tuple[float, float]:
     """FLOPs of one window-step of the rollout, forward and backward, at 2 a weight: forward runs
     the decoder and both priors, and the priors' input gradients too (MotionModel::prior_nll, for
@@ -146,6 +168,7 @@ def main(argv=None) -> int:
     p.add_argument("--long", type=int, default=3000)
     p.add_argument("--huge", type=int, default=20000, help="0 to skip")
     p.add_argument("--no-torch", action="store_true")
+    p.add_argument("--repeats", type=int, default=3, help="runs of each 90-frame fit, their median reported")
     p.add_argument("--child", type=int, default=0, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.child:
@@ -160,16 +183,16 @@ def main(argv=None) -> int:
     flops = step_flops()
     print(f"rollout: {flops[0] / 1e6:.2f} MFLOP per window-step forward, {flops[1] / 1e6:.2f} backward")
     clip = track(90)
-    old = timed_fit(clip, options=OLD_SCHEDULE)
-    short = timed_fit(clip)
-    print(row("90-frame clip, old schedule", old, flops))
-    print(row("90-frame clip (target 2 s)", short, flops))
-    print(f"90-frame clip: {old['wall'] / short['wall']:.2f}x faster than the old schedule in this run")
-    old_2d = timed_fit_2d(options=OLD_SCHEDULE_2D)
-    fit_2d = timed_fit_2d()
-    print(row("90-frame 2D fit, 30 init. its", old_2d, flops))
-    print(row("90-frame 2D fit (target 4 s)", fit_2d, flops))
-    print(f"90-frame 2D fit: {old_2d['wall'] / fit_2d['wall']:.2f}x faster than 30 initialiser iterations a pass")
+    old, short = alternate(lambda: timed_fit(clip, options=OLD_SCHEDULE), lambda: timed_fit(clip), a.repeats)
+    print(row("90-frame clip, old schedule", median(old), flops) + spread(old))
+    print(row("90-frame clip (target 2 s)", median(short), flops) + spread(short))
+    print(f"90-frame clip: {median(old)['wall'] / median(short)['wall']:.2f}x faster than the old schedule in this "
+          f"run (medians of {a.repeats})")
+    old_2d, fit_2d = alternate(lambda: timed_fit_2d(options=OLD_SCHEDULE_2D), timed_fit_2d, a.repeats)
+    print(row("90-frame 2D fit, 30 init. its", median(old_2d), flops) + spread(old_2d))
+    print(row("90-frame 2D fit (target 4 s)", median(fit_2d), flops) + spread(fit_2d))
+    print(f"90-frame 2D fit: {median(old_2d)['wall'] / median(fit_2d)['wall']:.2f}x faster than 30 initialiser "
+          f"iterations a pass (medians of {a.repeats})")
     long = timed_fit(track(a.long))
     print(row(f"{a.long}-frame track", long, flops))
     if not a.no_torch:
