@@ -5,7 +5,7 @@ Training data: every epoch, each training clip (CMU weighted up, as the motion p
 augmented anew (mirrored, re-posed on another body of 1.45 to 2.0 m, replayed at 0.8 to 1.25x),
 cut into WINDOW-frame sequences, and each sequence is seen by a random static camera of
 `grammar eval video`'s ranges (eval/video.random_camera), or a NEAR_SHARE of the time by a near
-one (NEAR_CAMERAS), as a detector would see it (keypoints):
+one in portrait (NEAR_CAMERAS), as a detector would see it (keypoints):
 a keypoint format drawn from FORMATS with its own joint placement (FORMAT_OFFSETS), Gaussian noise,
 outliers, missing joints and frames. The seeds are SeedSequences of (SEED_OFFSET, seed, epoch,
 clip, VIEWS) and (SEED_OFFSET, seed, epoch, 0, SHUFFLE): five words, none zero at the end, which no
@@ -43,14 +43,15 @@ SOURCE_WEIGHTS = train.SOURCE_WEIGHTS
 # ahead of SMPL's toe joint; the ears' midpoint (the head keypoint) and the ankles are jittered.
 FORMAT_OFFSETS = dict(hip_up=(0.0, 0.08), hip_out=(0.0, 0.05), shoulder_up=(0.0, 0.04),
                       shoulder_out=(0.0, 0.03), toe_forward=(0.0, 0.06), head=0.03, ankle=0.02)
-# Cameras nearer than the benchmark's: real webcams stand 1.3 to 1.6 m from the person and look up
-# at them (caliscope's; docs/RESULTS.md), where the lifter trained on the benchmark's 2 to 8 m alone
-# put the up direction 29 to 40 degrees off. Their focal lengths are short enough (at 1920 x 1080)
-# for a whole body to fit in the picture from 1.2 m; where none sees a stretch whole, the stretch
-# gets a benchmark camera instead.
+# Cameras nearer than the benchmark's, in portrait: real webcams and phones stand about 1 m from the
+# person and look up at them (caliscope's two full-body webcams: the pelvis 0.98 and 1.03 m away,
+# 1280 x 720 turned upright, focal 706 and 634 px, pitched up 13 and 24 degrees), where the lifter
+# trained on the benchmark's 2 to 8 m alone turns the legs 27 and 30 degrees off. A whole body fits
+# the picture from 0.9 m at the shorter focal lengths; where no near camera sees a stretch whole,
+# it gets a benchmark camera instead.
 NEAR_SHARE = 0.3
-NEAR_CAMERAS = dict(video.CAMERA_RANGES, height=(0.3, 2.5), distance=(1.2, 3.0), pitch=(-30.0, 40.0),
-                    focal=(450.0, 1400.0))
+NEAR_CAMERAS = dict(video.CAMERA_RANGES, height=(0.3, 2.5), distance=(0.7, 2.2), pitch=(-30.0, 40.0),
+                    focal=(400.0, 1400.0), size=(1080, 1920))
 # Detector noise per clip: Gaussian sigma (px), outlier rate, missing keypoints and frames.
 NOISE = dict(sigma=(1.0, 10.0), outliers=(0.0, 0.08), missing=(0.0, 0.06), missing_frames=(0.0, 0.04))
 
@@ -101,7 +102,8 @@ def keypoints(rng: np.random.Generator, joints: np.ndarray, camera: dict, layout
     confidence[rng.random((T, 22)) < rng.uniform(*n["missing"])] = 0.0
     confidence[rng.random(T) < rng.uniform(*n["missing_frames"])] = 0.0
     confidence[:, [k for k, (src, _) in enumerate(mapping(layout)) if not src]] = 0.0
-    inside = (points[..., 0] >= 0) & (points[..., 0] < video.WIDTH) & (points[..., 1] >= 0) & (points[..., 1] < video.HEIGHT)
+    W, H = camera["size"]
+    inside = (points[..., 0] >= 0) & (points[..., 0] < W) & (points[..., 1] >= 0) & (points[..., 1] < H)
     confidence[~inside] = 0.0
     points[confidence <= 0] = np.nan
     return points, confidence
