@@ -4,9 +4,11 @@ fitted on its own with grammar.fit_keypoints2d, knowing only its intrinsics (its
 removed from the landmarks first, and cameras mounted on their side are turned upright). Each
 result is then mapped through the calibration into caliscope's world, where we report:
 
-  normals    the angle between the ground normals the views found, pair by pair, and against the
-             triangulated body's mean leg direction (mid-ankles to mid-hips; a proxy for the
-             vertical: the recording has no measured floor)
+  normals    the angle between the ground normals the views found, pair by pair, and against two
+             proxies for the vertical (the recording has no measured floor): the triangulated
+             body's mean leg direction (mid-ankles to the pelvis) and its spine (pelvis to neck).
+             Each holds for a person standing upright only; `posture` says how far this one
+             bends (knees, and legs against spine), so how far the proxies can be trusted
   motion     joint distance between the views' motions, and to caliscope's triangulation
              (xyz_HOLISTIC.csv, on the SMPL joints the landmarks map to): as fitted (metres in
              the default body size), after one similarity for the whole clip (the monocular scale
@@ -25,7 +27,7 @@ import tomllib
 
 import numpy as np
 
-from .. import api
+from .. import _native, api
 from ..io.keypoints import mapping, to_smpl
 from . import metrics
 from .harness import write_results
@@ -99,6 +101,30 @@ def triangulated_smpl(tri: np.ndarray):
     return out
 
 
+def unit_mean(v: np.ndarray) -> np.ndarray:
+    """The mean direction of the rows of v (N x 3) that are finite and not zero."""
+    v = v[np.isfinite(v).all(axis=1)]
+    v = v[np.linalg.norm(v, axis=1) > 0]
+    m = (v / np.linalg.norm(v, axis=1, keepdims=True)).mean(axis=0)
+    return m / np.linalg.norm(m)
+
+
+def posture(truth: np.ndarray) -> dict:
+    """The triangulated body's vertical proxies and how far it bends (S x 22 x 3, NaN where
+    unseen): legs and spine (unit mean directions, mid-ankles to pelvis and pelvis to neck), the
+    angle between them, and each knee's median bend (0 for a straight leg), degrees."""
+    J = {n: k for k, n in enumerate(_native.JOINT_NAMES)}
+    legs = unit_mean(truth[:, J["pelvis"]] - 0.5 * (truth[:, J["left_ankle"]] + truth[:, J["right_ankle"]]))
+    spine = unit_mean(truth[:, J["neck"]] - truth[:, J["pelvis"]])
+    bend = {}
+    for side in ("left", "right"):
+        thigh = truth[:, J[f"{side}_knee"]] - truth[:, J[f"{side}_hip"]]
+        shin = truth[:, J[f"{side}_ankle"]] - truth[:, J[f"{side}_knee"]]
+        ok = np.isfinite(thigh).all(axis=1) & np.isfinite(shin).all(axis=1)
+        bend[side] = float(np.median([metrics.angle_deg(a, b) for a, b in zip(thigh[ok], shin[ok])])) if ok.any() else float("nan")
+    return dict(legs=legs, spine=spine, legs_vs_spine=metrics.angle_deg(legs, spine), knee_bend=bend)
+
+
 def fit_view(port: int, camera: dict, raw: np.ndarray, prior: str, quality: str) -> dict:
     K = np.array(camera["matrix"], dtype=np.float64)
     seen = raw[..., 2] > 0
@@ -151,9 +177,8 @@ def evaluate(folder: str, prior: str = "grammar", quality: str = "standard", sch
     from .. import batch
     cameras, raw, tri = read_views(folder)
     truth = triangulated_smpl(tri)
-    legs = truth[:, 0] - 0.5 * (truth[:, 7] + truth[:, 8])  # pelvis - mid-ankles
-    legs = legs[~np.isnan(legs).any(axis=1)]
-    vertical = (legs / np.linalg.norm(legs, axis=1, keepdims=True)).mean(axis=0)
+    body = posture(truth)
+    vertical = body["legs"]
     views, failed = [], {}
     jobs = [(p, cameras[p], raw[p], prior, quality) for p in sorted(cameras)]
     for port, view, error in batch.map_in_order(fit_view_or_error, jobs, scheduler=scheduler, workers=max(1, workers)):
@@ -166,28 +191,35 @@ def evaluate(folder: str, prior: str = "grammar", quality: str = "standard", sch
                     for i, a in enumerate(views) for b in views[i + 1:]}
     pair_motion = {f"{a['port']}-{b['port']}": joint_distances(a["joints"], b["joints"])
                    for i, a in enumerate(views) for b in views[i + 1:]}
-    per_view = {v["port"]: dict(normal_vs_legs=metrics.angle_deg(v["normal"], vertical), camera_height=v["camera_height"],
+    per_view = {v["port"]: dict(normal_vs_legs=metrics.angle_deg(v["normal"], vertical),
+                                 normal_vs_spine=metrics.angle_deg(v["normal"], body["spine"]), camera_height=v["camera_height"],
                                  to_triangulation=joint_distances(v["joints"], truth), fallbacks=v["fallbacks"],
                                  windows=v["windows"], seconds=v["seconds"], frames_seen=v["frames_seen"],
                                  frames_with_feet=v["frames_with_feet"], normal=v["normal"].tolist())
                 for v in views}
     return dict(prior=prior, ports=ports, failed=failed, frames=len(tri), per_view=per_view, pair_normals=pair_normals,
-                pair_motion=pair_motion, vertical=vertical.tolist())
+                pair_motion=pair_motion, vertical=vertical.tolist(),
+                posture=dict(body, legs=body["legs"].tolist(), spine=body["spine"].tolist()))
 
 
 def markdown(results: dict) -> str:
     lines = []
     for prior, r in results.items():
-        lines += [f"**{prior}** ({r['frames']} frames at 24 fps, 4 views fitted one by one):", "",
-                  "| view | frames seen | with feet | normal vs legs ° | to triangulation mm (as fitted / "
-                  "similarity / PA) | scale | windows kept |", "|---|---|---|---|---|---|---|"]
+        b = r["posture"]
+        lines += [f"**{prior}** ({r['frames']} frames at 24 fps, 4 views fitted one by one). The triangulated "
+                  f"body's knees bend {b['knee_bend']['left']:.0f} and {b['knee_bend']['right']:.0f} degrees "
+                  f"(median) and its legs are {b['legs_vs_spine']:.0f} degrees off its spine: neither proxy for "
+                  "the vertical is one of a person standing upright.", "",
+                  "| view | frames seen | with feet | normal vs legs ° | normal vs spine ° | to triangulation mm "
+                  "(as fitted / similarity / PA) | scale | windows kept |", "|---|---|---|---|---|---|---|---|"]
         for p, v in r["per_view"].items():
             t = v["to_triangulation"]
             lines.append(f"| camera {p} | {v['frames_seen']} | {v['frames_with_feet']} | {v['normal_vs_legs']:.1f} | "
+                         f"{v['normal_vs_spine']:.1f} | "
                          f"{t['raw']:.0f} / {t['similarity']:.0f} / {t['pa']:.0f} | {t['scale']:.2f} | "
                          f"{v['windows'] - v['fallbacks']} of {v['windows']} |")
         for p, why in r["failed"].items():
-            lines.append(f"| camera {p} | not fitted: {why} | | | | | |")
+            lines.append(f"| camera {p} | not fitted: {why} | | | | | | |")
         lines += ["", "| views | normals apart ° | motions apart mm (as fitted / similarity / PA) |", "|---|---|---|"]
         for k in r["pair_normals"]:
             m = r["pair_motion"][k]
