@@ -4,8 +4,7 @@ its training data, `grammar train-lifter` and its model card.
 Training data: every epoch, each training clip (CMU weighted up, as the motion prior's recipe) is
 augmented anew (mirrored, re-posed on another body of 1.45 to 2.0 m, replayed at 0.8 to 1.25x),
 cut into WINDOW-frame sequences, and each sequence is seen by a random static camera of
-`grammar eval video`'s ranges (eval/video.random_camera), or a NEAR_SHARE of the time by a near
-one in portrait (NEAR_CAMERAS), as a detector would see it (keypoints):
+`grammar eval video`'s ranges (eval/video.random_camera) as a detector would see it (keypoints):
 a keypoint format drawn from FORMATS with its own joint placement (FORMAT_OFFSETS), Gaussian noise,
 outliers, missing joints and frames. The seeds are SeedSequences of (SEED_OFFSET, seed, epoch,
 clip, VIEWS) and (SEED_OFFSET, seed, epoch, 0, SHUFFLE): five words, none zero at the end, which no
@@ -43,15 +42,6 @@ SOURCE_WEIGHTS = train.SOURCE_WEIGHTS
 # ahead of SMPL's toe joint; the ears' midpoint (the head keypoint) and the ankles are jittered.
 FORMAT_OFFSETS = dict(hip_up=(0.0, 0.08), hip_out=(0.0, 0.05), shoulder_up=(0.0, 0.04),
                       shoulder_out=(0.0, 0.03), toe_forward=(0.0, 0.06), head=0.03, ankle=0.02)
-# Cameras nearer than the benchmark's, in portrait: real webcams and phones stand about 1 m from the
-# person and look up at them (caliscope's two full-body webcams: the pelvis 0.98 and 1.03 m away,
-# 1280 x 720 turned upright, focal 706 and 634 px, pitched up 13 and 24 degrees), where the lifter
-# trained on the benchmark's 2 to 8 m alone turns the legs 27 and 30 degrees off. A whole body fits
-# the picture from 0.9 m at the shorter focal lengths; where no near camera sees a stretch whole,
-# it gets a benchmark camera instead.
-NEAR_SHARE = 0.3
-NEAR_CAMERAS = dict(video.CAMERA_RANGES, height=(0.3, 2.5), distance=(0.7, 2.2), pitch=(-30.0, 40.0),
-                    focal=(400.0, 1400.0), size=(1080, 1920))
 # Detector noise per clip: Gaussian sigma (px), outlier rate, missing keypoints and frames.
 NOISE = dict(sigma=(1.0, 10.0), outliers=(0.0, 0.08), missing=(0.0, 0.06), missing_frames=(0.0, 0.04))
 
@@ -102,8 +92,7 @@ def keypoints(rng: np.random.Generator, joints: np.ndarray, camera: dict, layout
     confidence[rng.random((T, 22)) < rng.uniform(*n["missing"])] = 0.0
     confidence[rng.random(T) < rng.uniform(*n["missing_frames"])] = 0.0
     confidence[:, [k for k, (src, _) in enumerate(mapping(layout)) if not src]] = 0.0
-    W, H = camera["size"]
-    inside = (points[..., 0] >= 0) & (points[..., 0] < W) & (points[..., 1] >= 0) & (points[..., 1] < H)
+    inside = (points[..., 0] >= 0) & (points[..., 0] < video.WIDTH) & (points[..., 1] >= 0) & (points[..., 1] < video.HEIGHT)
     confidence[~inside] = 0.0
     points[confidence <= 0] = np.nan
     return points, confidence
@@ -121,20 +110,9 @@ def target(joints: np.ndarray, contacts: np.ndarray, camera: dict) -> np.ndarray
     return out
 
 
-def training_camera(rng: np.random.Generator, joints: np.ndarray) -> dict:
-    """A random camera that sees the whole sequence: a near one NEAR_SHARE of the time where one
-    does, else one of the benchmark's ranges."""
-    if rng.random() < NEAR_SHARE:
-        try:
-            return video.random_camera(rng, joints, ranges=NEAR_CAMERAS)
-        except RuntimeError:
-            pass
-    return video.random_camera(rng, joints)
-
-
 def view(rng: np.random.Generator, joints: np.ndarray, contacts: np.ndarray):
     """(input F x 90, target F x 76) of one sequence, through a random camera and detector."""
-    camera = training_camera(rng, joints)
+    camera = video.random_camera(rng, joints)
     points, confidence = keypoints(rng, joints, camera, FORMATS[rng.integers(len(FORMATS))])
     return _native.lifter_input(points, confidence, camera["K"]), target(joints, contacts, camera)
 
@@ -255,9 +233,8 @@ def train_lifter(data_path: str, out: str, epochs: int = 30, seed: int = 1, chan
     net = _native.Lifter(channels, blocks)
     net.init(seed)
     trainer = _native.LifterTrainer(net, learning_rate=learning_rate)
-    meta = dict(recipe="lifter v2: augment " + ",".join(f"{k}={v}" for k, v in AUGMENT.items()) +
-                f"; CMU weights {SOURCE_WEIGHTS}; formats {','.join(FORMATS)}; offsets {FORMAT_OFFSETS}; noise {NOISE}"
-                f"; cameras {video.CAMERA_RANGES}, near ones {NEAR_CAMERAS} {NEAR_SHARE:.0%} of the time",
+    meta = dict(recipe="lifter v1: augment " + ",".join(f"{k}={v}" for k, v in AUGMENT.items()) +
+                f"; CMU weights {SOURCE_WEIGHTS}; formats {','.join(FORMATS)}; offsets {FORMAT_OFFSETS}; noise {NOISE}",
                 seed=str(seed), epochs=str(epochs), window=str(WINDOW), data=os.path.basename(data_path),
                 command=command, commit=train._git_commit())
     done, best, elapsed, rows = 0, float("inf"), 0.0, []

@@ -54,34 +54,9 @@ def test_epoch_data_is_reproducible_and_every_epoch_new(walk_data):
     assert not np.array_equal(y[0, :, :63], other[0, :, :63])  # another body, camera and detector
     assert np.allclose(np.linalg.norm(y[..., 64:67], axis=-1), 1.0, atol=1e-6)
     assert set(np.unique(y[..., 67:])) <= {0.0, 1.0}
-    # The camera looks at the person from the evaluation's distances, 2 to 8 m, or a near one's, 0.7
-    # to 2.2 m (a little more or less along the clip), and no joint is nearer than 0.5 m.
-    assert np.all((np.exp(y[..., 63]) > 0.5) & (np.exp(y[..., 63]) < 12.0))
-
-
-def test_training_cameras_are_the_benchmarks_and_a_share_of_near_ones_in_portrait(walk):
-    joints = np.asarray(walk.clip.joints)[:90]
-    rng = np.random.default_rng(7)
-    cameras = [lifter.training_camera(rng, joints) for _ in range(200)]
-    is_near = [tuple(c["size"]) == lifter.NEAR_CAMERAS["size"] for c in cameras]
-    near = [c for c, n in zip(cameras, is_near) if n]
-    assert abs(len(near) / len(cameras) - lifter.NEAR_SHARE) < 0.1
-    for c, n in zip(cameras, is_near):
-        ranges = lifter.NEAR_CAMERAS if n else video.CAMERA_RANGES
-        lo, hi = ranges["distance"]
-        assert lo <= c["distance"] <= hi and ranges["focal"][0] <= c["K"][0, 0] <= ranges["focal"][1]
-        W, H = c["size"]
-        assert c["K"][0, 2] == W / 2 and c["K"][1, 2] == H / 2
-        uv, depth = video.project(joints, c["K"], c["R"], c["t"])
-        inside = (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
-        assert inside.mean() >= 0.97 and depth.min() > 0.5
-    assert min(c["distance"] for c in near) < 1.2  # as near as the webcams the range is for
-    # A near camera's keypoints are cut at its portrait picture's edges, not the benchmark's.
-    c = min(near, key=lambda c: c["distance"])
-    points, confidence = lifter.keypoints(rng, joints, c, "openpose")
-    seen = confidence > 0
-    assert np.all(points[seen][:, 0] < c["size"][0]) and np.all(points[seen][:, 1] < c["size"][1])
-    assert np.any(points[seen][:, 1] >= video.HEIGHT)  # below the benchmark picture's bottom edge
+    # The camera looks at the person from the evaluation's distances, 2 to 8 m (a little more at the
+    # clip's far end).
+    assert np.all((np.exp(y[..., 63]) > 1.0) & (np.exp(y[..., 63]) < 12.0))
 
 
 def test_keypoints_follow_the_format_and_its_joint_placement(walk):

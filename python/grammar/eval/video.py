@@ -64,33 +64,23 @@ def project(joints: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray):
     return uv[..., :2] / uv[..., 2:3], c[..., 2]
 
 
-# The benchmark's cameras (module text): each a uniform range, metres, degrees and pixels, and the
-# picture's size (width, height), its principal point at the centre.
-CAMERA_RANGES = dict(height=(0.5, 2.5), distance=(2.0, 8.0), pitch=(-30.0, 20.0), roll=(-10.0, 10.0),
-                     focal=(800.0, 2000.0), size=(WIDTH, HEIGHT))
-
-
-def random_camera(rng: np.random.Generator, joints: np.ndarray, attempts: int = 200,
-                  ranges: dict = CAMERA_RANGES) -> dict:
-    """A camera from `ranges` (the benchmark's unless given) that sees the whole clip: every joint
-    at least 0.5 m in front and at least 97% of the joint projections inside the image."""
+def random_camera(rng: np.random.Generator, joints: np.ndarray, attempts: int = 200) -> dict:
+    """A camera from the benchmark's ranges that sees the whole clip: every joint at least 0.5 m
+    in front and at least 97% of the joint projections inside the image."""
     centre = joints[:, 0, :2].mean(axis=0)
-    r = ranges
-    W, H = r["size"]
     for _ in range(attempts):
-        h, dist = rng.uniform(*r["height"]), rng.uniform(*r["distance"])
-        pitch, roll = np.radians(rng.uniform(*r["pitch"])), np.radians(rng.uniform(*r["roll"]))
-        focal, azimuth = rng.uniform(*r["focal"]), rng.uniform(0.0, 2 * np.pi)
+        h, dist = rng.uniform(0.5, 2.5), rng.uniform(2.0, 8.0)
+        pitch, roll = np.radians(rng.uniform(-30.0, 20.0)), np.radians(rng.uniform(-10.0, 10.0))
+        focal, azimuth = rng.uniform(800.0, 2000.0), rng.uniform(0.0, 2 * np.pi)
         C = np.array([*(centre + dist * np.array([np.cos(azimuth), np.sin(azimuth)])), h])
         R = look_rotation(centre - C[:2], pitch, roll)
         t = -R @ C
-        K = np.array([[focal, 0.0, W / 2], [0.0, focal, H / 2], [0.0, 0.0, 1.0]])
+        K = np.array([[focal, 0.0, WIDTH / 2], [0.0, focal, HEIGHT / 2], [0.0, 0.0, 1.0]])
         uv, depth = project(joints, K, R, t)
-        inside = (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
+        inside = (uv[..., 0] >= 0) & (uv[..., 0] < WIDTH) & (uv[..., 1] >= 0) & (uv[..., 1] < HEIGHT)
         if depth.min() > 0.5 and inside.mean() >= 0.97:
-            return dict(K=K, R=R, t=t, height=h, pitch=np.degrees(pitch), roll=np.degrees(roll), distance=dist,
-                        size=(W, H))
-    raise RuntimeError("no camera of the given ranges sees this clip")
+            return dict(K=K, R=R, t=t, height=h, pitch=np.degrees(pitch), roll=np.degrees(roll), distance=dist)
+    raise RuntimeError("no camera of the benchmark's ranges sees this clip")
 
 
 def detector_track(rng: np.random.Generator, joints: np.ndarray, camera: dict):
