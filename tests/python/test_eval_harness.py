@@ -4,7 +4,6 @@ and the video benchmark's true height (--height)."""
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 import pytest
@@ -67,18 +66,18 @@ def test_the_torso_lean_is_what_a_side_view_shows(cmu_01_01_capture):
         np.testing.assert_allclose(metrics.torso_lean_deg(pitched), lean + angle, atol=0.5)
 
 
-def test_the_caliscope_posture_says_when_the_legs_are_no_vertical(cmu_01_01_capture):
+def test_the_caliscope_posture_says_when_the_legs_are_no_vertical(cmu_01_01_capture, repo_root):
     from grammar.eval import caliscope
     # CMU 01_01 walks and jumps upright: its knees bend 32 and 34 degrees (median) and its legs are
     # near its spine, so either proxy is near the vertical.
     walk = caliscope.posture(np.asarray(cmu_01_01_capture.clip.joints))
     assert max(walk["knee_bend"].values()) < 45.0 and walk["legs_vs_spine"] < 15.0
     assert abs(metrics.angle_deg(walk["legs"], [0.0, 0.0, 1.0])) < 15.0
-    folder = caliscope.DEFAULT_DIR
-    if not os.path.exists(os.path.join(folder, "config.toml")):
+    folder = repo_root.parent / "shared" / "data" / "caliscope-holistic"
+    if not (folder / "config.toml").exists():
         pytest.skip("needs ../shared/data")
     # The caliscope person's knees bend 90 and 107 degrees and the legs are 39 degrees off the
     # spine (measured): the body is seated or crouched, and the legs' direction is not the vertical.
-    _, _, tri = caliscope.read_views(folder)
+    _, _, tri = caliscope.read_views(str(folder))
     seated = caliscope.posture(caliscope.triangulated_smpl(tri))
     assert min(seated["knee_bend"].values()) > 60.0 and seated["legs_vs_spine"] > 25.0
