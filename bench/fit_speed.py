@@ -9,7 +9,8 @@ Prints, in one run on this machine:
      on a long track (frames per second, and where the time goes: initialiser, rollout forward,
      backward, the rest in Ceres), and the GFLOP/s the rollout reached forward and backward
      (step_flops: two FLOPs a weight of each network run per window-step). Each 90-frame fit
-     runs --repeats times (3), in turn with its old schedule, and the median run is reported;
+     runs --repeats times (3) in pairs with its old schedule, the median run is reported, and
+     the speed-up as the median of the pairs' ratios;
   2. one objective-plus-gradient evaluation of the same 90-frame rollout and loss, ours against
      PyTorch autograd on the CPU (bench/fit_speed_torch.py mirrors fit.cpp term by term), and the ratio;
   3. peak resident memory and time of a 20,000-frame track (11 minutes), in a child process, and
@@ -87,14 +88,23 @@ def timed_fit_2d(frames: int = 90, options: dict | None = None) -> dict:
 
 
 def alternate(first, second, repeats: int) -> tuple[list[dict], list[dict]]:
-    """repeats runs each of two timed fits, taken in turn (first, second, first, ...), so that a
-    change in this machine's speed during the run (it swings by half here from one quarter hour to
-    the next) falls on both alike."""
+    """repeats pairs of runs of two timed fits, one right after the other and the order swapped
+    from pair to pair (first, second; second, first; ...), so that a change in this machine's speed
+    during the run (it swings by half here from one quarter hour to the next) falls on both alike."""
     a, b = [], []
-    for _ in range(repeats):
-        a.append(first())
-        b.append(second())
+    for k in range(repeats):
+        if k % 2:
+            b.append(second())
+            a.append(first())
+        else:
+            a.append(first())
+            b.append(second())
     return a, b
+
+
+def paired_ratio(slow: list[dict], fast: list[dict]) -> float:
+    """The median over pairs of the two runs' wall-time ratio."""
+    return float(np.median([s["wall"] / f["wall"] for s, f in zip(slow, fast)]))
 
 
 def median(runs: list[dict]) -> dict:
@@ -174,6 +184,8 @@ def main(argv=None) -> int:
     if a.child:
         child(a.child)
         return 0
+    if a.repeats < 1:
+        p.error(f"--repeats must be at least 1, not {a.repeats}")
     if not a.no_torch and importlib.util.find_spec("torch") is None:
         print("bench/fit_speed.py: the comparison with PyTorch needs torch (pip install torch==2.13.0+cpu, "
               "the CPU build), or pass --no-torch", file=sys.stderr)
@@ -186,13 +198,13 @@ def main(argv=None) -> int:
     old, short = alternate(lambda: timed_fit(clip, options=OLD_SCHEDULE), lambda: timed_fit(clip), a.repeats)
     print(row("90-frame clip, old schedule", median(old), flops) + spread(old))
     print(row("90-frame clip (target 2 s)", median(short), flops) + spread(short))
-    print(f"90-frame clip: {median(old)['wall'] / median(short)['wall']:.2f}x faster than the old schedule in this "
-          f"run (medians of {a.repeats})")
+    print(f"90-frame clip: {paired_ratio(old, short):.2f}x faster than the old schedule in this run (the median "
+          f"of {a.repeats} pairs' ratios)")
     old_2d, fit_2d = alternate(lambda: timed_fit_2d(options=OLD_SCHEDULE_2D), timed_fit_2d, a.repeats)
     print(row("90-frame 2D fit, 30 init. its", median(old_2d), flops) + spread(old_2d))
     print(row("90-frame 2D fit (target 4 s)", median(fit_2d), flops) + spread(fit_2d))
-    print(f"90-frame 2D fit: {median(old_2d)['wall'] / median(fit_2d)['wall']:.2f}x faster than 30 initialiser "
-          f"iterations a pass (medians of {a.repeats})")
+    print(f"90-frame 2D fit: {paired_ratio(old_2d, fit_2d):.2f}x faster than 30 initialiser iterations a pass "
+          f"(the median of {a.repeats} pairs' ratios)")
     long = timed_fit(track(a.long))
     print(row(f"{a.long}-frame track", long, flops))
     if not a.no_torch:
