@@ -71,7 +71,8 @@ def test_the_caliscope_posture_says_when_the_legs_are_no_vertical(cmu_01_01_capt
     # CMU 01_01 walks and jumps upright: its knees bend 32 and 34 degrees (median) and its legs are
     # near its spine, so either proxy is near the vertical.
     walk = caliscope.posture(np.asarray(cmu_01_01_capture.clip.joints))
-    assert max(walk["knee_bend"].values()) < 45.0 and walk["legs_vs_spine"] < 15.0
+    assert max(walk["knee_bend"].values()) < caliscope.UPRIGHT_KNEE_DEG
+    assert walk["legs_vs_spine"] < caliscope.UPRIGHT_LEGS_VS_SPINE_DEG
     assert abs(metrics.angle_deg(walk["legs"], [0.0, 0.0, 1.0])) < 15.0
     folder = repo_root.parent / "shared" / "data" / "caliscope-holistic"
     if not (folder / "config.toml").exists():
@@ -81,3 +82,17 @@ def test_the_caliscope_posture_says_when_the_legs_are_no_vertical(cmu_01_01_capt
     _, _, tri = caliscope.read_views(str(folder))
     seated = caliscope.posture(caliscope.triangulated_smpl(tri))
     assert min(seated["knee_bend"].values()) > 60.0 and seated["legs_vs_spine"] > 25.0
+
+
+def test_the_caliscope_table_says_what_the_posture_allows():
+    from grammar.eval import caliscope
+    view = dict(frames_seen=90, frames_with_feet=80, normal_vs_legs=3.0, normal_vs_spine=4.0, windows=5, fallbacks=1,
+                to_triangulation=dict(raw=100.0, similarity=60.0, pa=40.0, scale=1.1))
+    for bend, said in ((30.0, "as a person standing upright's"), (100.0, "neither proxy for the vertical")):
+        results = {"grammar": dict(frames=90, per_view={1: view}, failed={0: "no hips"}, pair_normals={}, pair_motion={},
+                                   posture=dict(knee_bend=dict(left=bend, right=20.0), legs_vs_spine=5.0))}
+        md = caliscope.markdown(results)
+        assert said in md
+        rows = [line for line in md.splitlines() if line.startswith("| camera")]
+        assert len(rows) == 2 and all(line.count("|") == 9 for line in rows)  # 8 cells each, as the header
+        assert "| camera 1 | 90 | 80 | 3.0 | 4.0 | 100 / 60 / 40 | 1.10 | 4 of 5 |" in md

@@ -109,10 +109,16 @@ def unit_mean(v: np.ndarray) -> np.ndarray:
     return m / np.linalg.norm(m)
 
 
+# Past these a body does not stand upright, and neither of its directions is a proxy for the
+# vertical (CMU 01_01, walking and jumping: knees 32 and 34 degrees, legs 4 off the spine).
+UPRIGHT_KNEE_DEG, UPRIGHT_LEGS_VS_SPINE_DEG = 45.0, 15.0
+
+
 def posture(truth: np.ndarray) -> dict:
     """The triangulated body's vertical proxies and how far it bends (S x 22 x 3, NaN where
-    unseen): legs and spine (unit mean directions, mid-ankles to pelvis and pelvis to neck), the
-    angle between them, and each knee's median bend (0 for a straight leg), degrees."""
+    unseen): legs and spine (unit mean directions, mid-ankles to pelvis and pelvis to neck, each
+    over the frames that see it), the angle between them, and each knee's median bend (0 for a
+    straight leg), degrees."""
     J = {n: k for k, n in enumerate(_native.JOINT_NAMES)}
     legs = unit_mean(truth[:, J["pelvis"]] - 0.5 * (truth[:, J["left_ankle"]] + truth[:, J["right_ankle"]]))
     spine = unit_mean(truth[:, J["neck"]] - truth[:, J["pelvis"]])
@@ -206,10 +212,12 @@ def markdown(results: dict) -> str:
     lines = []
     for prior, r in results.items():
         b = r["posture"]
+        bent = max(b["knee_bend"].values()) > UPRIGHT_KNEE_DEG or b["legs_vs_spine"] > UPRIGHT_LEGS_VS_SPINE_DEG
         lines += [f"**{prior}** ({r['frames']} frames at 24 fps, 4 views fitted one by one). The triangulated "
                   f"body's knees bend {b['knee_bend']['left']:.0f} and {b['knee_bend']['right']:.0f} degrees "
-                  f"(median) and its legs are {b['legs_vs_spine']:.0f} degrees off its spine: neither proxy for "
-                  "the vertical is one of a person standing upright.", "",
+                  f"(median) and its legs are {b['legs_vs_spine']:.0f} degrees off its spine" +
+                  (": neither proxy for the vertical is one of a person standing upright." if bent else
+                   ", as a person standing upright's."), "",
                   "| view | frames seen | with feet | normal vs legs ° | normal vs spine ° | to triangulation mm "
                   "(as fitted / similarity / PA) | scale | windows kept |", "|---|---|---|---|---|---|---|---|"]
         for p, v in r["per_view"].items():
