@@ -68,12 +68,12 @@ def test_the_torso_lean_is_what_a_side_view_shows(cmu_01_01_capture):
 
 def test_the_caliscope_posture_says_when_the_legs_are_no_vertical(cmu_01_01_capture, repo_root):
     from grammar.eval import caliscope
-    # CMU 01_01 walks and jumps upright: its knees bend 32 and 34 degrees (median) and its legs are
-    # near its spine, so either proxy is near the vertical.
+    # CMU 01_01 walks and jumps upright: its knees bend 32 and 34 degrees (median), its legs are 4
+    # degrees off its spine and 1.1 off the vertical (measured), so either proxy is near the vertical.
     walk = caliscope.posture(np.asarray(cmu_01_01_capture.clip.joints))
     assert max(walk["knee_bend"].values()) < caliscope.UPRIGHT_KNEE_DEG
     assert walk["legs_vs_spine"] < caliscope.UPRIGHT_LEGS_VS_SPINE_DEG
-    assert abs(metrics.angle_deg(walk["legs"], [0.0, 0.0, 1.0])) < 15.0
+    assert metrics.angle_deg(walk["legs"], [0.0, 0.0, 1.0]) < caliscope.UPRIGHT_LEGS_VS_SPINE_DEG
     folder = repo_root.parent / "shared" / "data" / "caliscope-holistic"
     if not (folder / "config.toml").exists():
         pytest.skip("needs ../shared/data")

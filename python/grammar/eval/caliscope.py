@@ -127,7 +127,8 @@ def posture(truth: np.ndarray) -> dict:
         thigh = truth[:, J[f"{side}_knee"]] - truth[:, J[f"{side}_hip"]]
         shin = truth[:, J[f"{side}_ankle"]] - truth[:, J[f"{side}_knee"]]
         ok = np.isfinite(thigh).all(axis=1) & np.isfinite(shin).all(axis=1)
-        bend[side] = float(np.median([metrics.angle_deg(a, b) for a, b in zip(thigh[ok], shin[ok])])) if ok.any() else float("nan")
+        angles = [metrics.angle_deg(a, b) for a, b in zip(thigh[ok], shin[ok])]
+        bend[side] = float(np.median(angles)) if angles else float("nan")
     return dict(legs=legs, spine=spine, legs_vs_spine=metrics.angle_deg(legs, spine), knee_bend=bend)
 
 
@@ -184,7 +185,6 @@ def evaluate(folder: str, prior: str = "grammar", quality: str = "standard", sch
     cameras, raw, tri = read_views(folder)
     truth = triangulated_smpl(tri)
     body = posture(truth)
-    vertical = body["legs"]
     views, failed = [], {}
     jobs = [(p, cameras[p], raw[p], prior, quality) for p in sorted(cameras)]
     for port, view, error in batch.map_in_order(fit_view_or_error, jobs, scheduler=scheduler, workers=max(1, workers)):
@@ -197,14 +197,15 @@ def evaluate(folder: str, prior: str = "grammar", quality: str = "standard", sch
                     for i, a in enumerate(views) for b in views[i + 1:]}
     pair_motion = {f"{a['port']}-{b['port']}": joint_distances(a["joints"], b["joints"])
                    for i, a in enumerate(views) for b in views[i + 1:]}
-    per_view = {v["port"]: dict(normal_vs_legs=metrics.angle_deg(v["normal"], vertical),
-                                 normal_vs_spine=metrics.angle_deg(v["normal"], body["spine"]), camera_height=v["camera_height"],
+    per_view = {v["port"]: dict(normal_vs_legs=metrics.angle_deg(v["normal"], body["legs"]),
+                                 normal_vs_spine=metrics.angle_deg(v["normal"], body["spine"]),
+                                 camera_height=v["camera_height"],
                                  to_triangulation=joint_distances(v["joints"], truth), fallbacks=v["fallbacks"],
                                  windows=v["windows"], seconds=v["seconds"], frames_seen=v["frames_seen"],
                                  frames_with_feet=v["frames_with_feet"], normal=v["normal"].tolist())
                 for v in views}
     return dict(prior=prior, ports=ports, failed=failed, frames=len(tri), per_view=per_view, pair_normals=pair_normals,
-                pair_motion=pair_motion, vertical=vertical.tolist(),
+                pair_motion=pair_motion, vertical=body["legs"].tolist(),
                 posture=dict(body, legs=body["legs"].tolist(), spine=body["spine"].tolist()))
 
 
