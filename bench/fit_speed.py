@@ -13,10 +13,13 @@ Prints, in one run on this machine:
      the speed-up as the median of the pairs' ratios;
   2. one objective-plus-gradient evaluation of the same 90-frame rollout and loss, ours against
      PyTorch autograd on the CPU (bench/fit_speed_torch.py mirrors fit.cpp term by term), and the ratio;
-  3. peak resident memory and time of a 20,000-frame track (11 minutes), in a child process, and
-     the time per frame against the long track's (linear time means a ratio near 1).
-Tracks are test-split capture with sigma 0.04 m noise (needs build/data/motion_v1.grmd), repeated
-end to end to reach the long lengths.
+  3. peak resident memory and time of a 20,000-frame track (5 to 11 minutes), in a child process,
+     and its time per frame against the long track's, run again right after it and the two runs
+     averaged (linear time means a ratio near 1). The huge track is the long one's motion repeated,
+     so that the two differ in length alone: a track of other clips has other work per frame
+     (other contacts to clean up, other windows falling back).
+Tracks are test-split capture with sigma 0.04 m noise (needs build/data/motion_v1.grmd), clip after
+clip, each continuing where the last one ended.
 """
 from __future__ import annotations
 
@@ -39,21 +42,26 @@ import grammar  # noqa: E402
 from grammar import _native, dataset  # noqa: E402
 
 
-def track(frames: int, seed: int = 0, data: str = "build/data/motion_v1.grmd") -> np.ndarray:
+def track(frames: int, seed: int = 0, data: str = "build/data/motion_v1.grmd", period: int = 0) -> np.ndarray:
+    """frames of test-split capture, clip after clip, each continuing where the last ended (no
+    jumps), with sigma 0.04 m noise. period > 0: the track's first `period` frames repeated, so
+    that a longer track has the same motion, and so the same work per frame, as a shorter one."""
     d = dataset.read(data)
     parts, n = [], 0
     for i, c in enumerate(d.clips):
         if c.split == "test" and c.frames >= 90:
-            j = d.clip_arrays(i)["joints"].astype(np.float64)
-            if parts:  # continue where the last clip ended, so the track has no jumps
-                j = j - j[:1, :1] + parts[-1][-1:, :1]
-            parts.append(j)
-            n += len(j)
-            if n >= frames:
+            parts.append(d.clip_arrays(i)["joints"].astype(np.float64))
+            n += len(parts[-1])
+            if n >= (period or frames):
                 break
+    if period:
+        parts = [np.concatenate(parts)[:period]]
+        n = period
     while n < frames:
         parts += parts
         n *= 2
+    for k in range(1, len(parts)):
+        parts[k] = parts[k] - parts[k][:1, :1] + parts[k - 1][-1:, :1]
     truth = np.concatenate(parts)[:frames]
     return truth + np.random.default_rng(seed).normal(0, 0.04, truth.shape)
 
@@ -166,8 +174,13 @@ def evaluation_ratio(windows: int = 1, repeats: int = 20) -> tuple[float, float]
     return t_ours, t_torch
 
 
-def child(frames: int) -> None:
-    joints = track(frames)
+def per_frame(run: dict) -> float:
+    """A timed fit's milliseconds a frame."""
+    return run["wall"] / run["frames"] * 1000
+
+
+def child(frames: int, period: int) -> None:
+    joints = track(frames, period=period)
     r = timed_fit(joints)
     r["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps(r))
@@ -180,9 +193,10 @@ def main(argv=None) -> int:
     p.add_argument("--no-torch", action="store_true")
     p.add_argument("--repeats", type=int, default=3, help="runs of each 90-frame fit, their median reported")
     p.add_argument("--child", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--period", type=int, default=0, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.child:
-        child(a.child)
+        child(a.child, a.period)
         return 0
     if a.repeats < 1:
         p.error(f"--repeats must be at least 1, not {a.repeats}")
@@ -213,15 +227,23 @@ def main(argv=None) -> int:
             print(f"objective + gradient, {b} x 90 frames: ours {ours * 1000:.1f} ms, PyTorch autograd "
                   f"{torch_s * 1000:.1f} ms, ratio {torch_s / ours:.1f}x (target 10x)")
     if a.huge:
-        out = subprocess.run([sys.executable, __file__, "--child", str(a.huge)], capture_output=True, text=True)
+        out = subprocess.run([sys.executable, __file__, "--child", str(a.huge), "--period", str(a.long)],
+                             capture_output=True, text=True)
         if out.returncode != 0:
             print(out.stderr[-2000:])
             return 1
         r = json.loads(out.stdout.strip().splitlines()[-1])
         print(row(f"{a.huge}-frame track", r, flops))
+        # The long track again, right after: the huge one is compared with the mean of the two, so
+        # that a steady change in this machine's speed over its minutes falls on both sides alike.
+        again = timed_fit(track(a.long))
+        print(row(f"{a.long}-frame track, again", again, flops))
+        long_ms = 0.5 * (per_frame(long) + per_frame(again))
         print(f"peak resident memory {r['peak_rss_mb']:.0f} MB (target < 1024); time per frame "
-              f"{r['wall'] / r['frames'] * 1000:.2f} ms vs {long['wall'] / long['frames'] * 1000:.2f} ms at "
-              f"{a.long} frames (ratio {(r['wall'] / r['frames']) / (long['wall'] / long['frames']):.2f}; 1 is linear)")
+              f"{per_frame(r):.2f} ms vs {long_ms:.2f} ms at {a.long} frames (the mean of {per_frame(long):.2f} "
+              f"before and {per_frame(again):.2f} after; ratio {per_frame(r) / long_ms:.2f}, target within 1.1; "
+              f"1 is linear); evaluations a frame {r['evaluations'] / r['frames']:.2f} vs "
+              f"{long['evaluations'] / long['frames']:.2f}")
     return 0
 
 
