@@ -123,6 +123,16 @@ def test_help_exits_0():
     assert "--out" in run.stdout and "--fps" in run.stdout
 
 
+def test_python_m_grammar_is_the_cli(tmp_path):
+    run = subprocess.run([sys.executable, "-m", "grammar", "data", "convert", "--help"], capture_output=True,
+                         text=True, env=dict(os.environ), timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert "--out" in run.stdout
+    missing = subprocess.run([sys.executable, "-m", "grammar", "data", "convert", tmp_path / "none.bvh", "--out",
+                              tmp_path / "o.npz"], capture_output=True, text=True, env=dict(os.environ), timeout=120)
+    assert_one_line_error(missing)
+
+
 def test_main_in_process_returns_1_with_message(tmp_path, capsys):
     missing = tmp_path / "missing.bvh"
     assert cli.main(["data", "convert", str(missing), "--out", str(tmp_path / "o.npz")]) == 1
