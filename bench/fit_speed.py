@@ -14,8 +14,9 @@ Prints, in one run on this machine:
   2. one objective-plus-gradient evaluation of the same 90-frame rollout and loss, ours against
      PyTorch autograd on the CPU (bench/fit_speed_torch.py mirrors fit.cpp term by term), and the ratio;
   3. peak resident memory and time of a 20,000-frame track (5 to 11 minutes), in a child process,
-     and its time per frame against the long track's, run again right after it and the two runs
-     averaged (linear time means a ratio near 1). The huge track is the long one's motion repeated,
+     and its time per frame against the long track's, timed right before and right after it and
+     the two averaged (linear time means a ratio near 1); --repeats times, alternating with the
+     long track, and the median ratio reported. The huge track is the long one's motion repeated,
      so that the two differ in length alone: a track of other clips has other work per frame
      (other contacts to clean up, other windows falling back).
 Tracks are test-split capture with sigma 0.04 m noise (needs build/data/motion_v1.grmd), clip after
@@ -186,12 +187,48 @@ def child(frames: int, period: int) -> None:
     print(json.dumps(r))
 
 
+def huge_fit(frames: int, period: int) -> dict:
+    """A timed fit of `frames` frames of the `period`-frame track repeated, in a child process so
+    that its peak memory is its own."""
+    out = subprocess.run([sys.executable, __file__, "--child", str(frames), "--period", str(period)],
+                         capture_output=True, text=True)
+    if out.returncode != 0:
+        raise RuntimeError(f"the {frames}-frame child failed:\n{out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def length_scaling(a: argparse.Namespace, long: dict, flops: tuple[float, float]) -> int:
+    """Item 3: --repeats huge fits, each between two runs of the long track (the first of them the
+    long run already timed), each compared with the mean of its two neighbours, so that a steady
+    change in this machine's speed over the minutes falls on both sides alike; the median ratio."""
+    longs, huges = [long], []
+    for _ in range(a.repeats):
+        try:
+            huges.append(huge_fit(a.huge, a.long))
+        except RuntimeError as e:
+            print(e)
+            return 1
+        print(row(f"{a.huge}-frame track", huges[-1], flops))
+        longs.append(timed_fit(track(a.long)))
+        print(row(f"{a.long}-frame track, again", longs[-1], flops))
+    ratios = [per_frame(h) / (0.5 * (per_frame(b) + per_frame(f))) for h, b, f in zip(huges, longs, longs[1:])]
+    peak = max(h["peak_rss_mb"] for h in huges)
+    print(f"peak resident memory {peak:.0f} MB (target < 1024); time per frame at {a.huge} against {a.long} "
+          f"frames (each huge run against the mean of the long runs before and after it): "
+          f"{', '.join(f'{r:.2f}' for r in ratios)}; median {np.median(ratios):.2f} (target within 1.1; 1 is "
+          f"linear); ms a frame {', '.join(f'{per_frame(h):.2f}' for h in huges)} against "
+          f"{', '.join(f'{per_frame(r):.2f}' for r in longs)}; evaluations a frame "
+          f"{huges[0]['evaluations'] / huges[0]['frames']:.2f} against {long['evaluations'] / long['frames']:.2f}")
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--long", type=int, default=3000)
     p.add_argument("--huge", type=int, default=20000, help="0 to skip")
     p.add_argument("--no-torch", action="store_true")
-    p.add_argument("--repeats", type=int, default=3, help="runs of each 90-frame fit, their median reported")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="runs of each 90-frame fit and of the huge track, their medians reported")
     p.add_argument("--child", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--period", type=int, default=0, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
@@ -227,23 +264,7 @@ def main(argv=None) -> int:
             print(f"objective + gradient, {b} x 90 frames: ours {ours * 1000:.1f} ms, PyTorch autograd "
                   f"{torch_s * 1000:.1f} ms, ratio {torch_s / ours:.1f}x (target 10x)")
     if a.huge:
-        out = subprocess.run([sys.executable, __file__, "--child", str(a.huge), "--period", str(a.long)],
-                             capture_output=True, text=True)
-        if out.returncode != 0:
-            print(out.stderr[-2000:])
-            return 1
-        r = json.loads(out.stdout.strip().splitlines()[-1])
-        print(row(f"{a.huge}-frame track", r, flops))
-        # The long track again, right after: the huge one is compared with the mean of the two, so
-        # that a steady change in this machine's speed over its minutes falls on both sides alike.
-        again = timed_fit(track(a.long))
-        print(row(f"{a.long}-frame track, again", again, flops))
-        long_ms = 0.5 * (per_frame(long) + per_frame(again))
-        print(f"peak resident memory {r['peak_rss_mb']:.0f} MB (target < 1024); time per frame "
-              f"{per_frame(r):.2f} ms vs {long_ms:.2f} ms at {a.long} frames (the mean of {per_frame(long):.2f} "
-              f"before and {per_frame(again):.2f} after; ratio {per_frame(r) / long_ms:.2f}, target within 1.1; "
-              f"1 is linear); evaluations a frame {r['evaluations'] / r['frames']:.2f} vs "
-              f"{long['evaluations'] / long['frames']:.2f}")
+        return length_scaling(a, long, flops)
     return 0
 
 
