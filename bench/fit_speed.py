@@ -13,14 +13,14 @@ Prints, in one run on this machine:
      the speed-up as the median of the pairs' ratios;
   2. one objective-plus-gradient evaluation of the same 90-frame rollout and loss, ours against
      PyTorch autograd on the CPU (bench/fit_speed_torch.py mirrors fit.cpp term by term), and the ratio;
-  3. peak resident memory and time of a 20,000-frame track (5 to 11 minutes), in a child process,
-     and its time per frame against the long track's, timed right before and right after it and
-     the two averaged (linear time means a ratio near 1); --repeats times, alternating with the
-     long track, and the median ratio reported. The huge track is the long one's motion repeated,
-     so that the two differ in length alone: a track of other clips has other work per frame
-     (other contacts to clean up, other windows falling back).
+  3. peak resident memory and time of a 20,000-frame track (5 to 11 minutes a run), in a child
+     process, and its time per frame against the mean of the long track's runs before and after
+     it (linear time means a ratio near 1); --repeats times (20 to 30 minutes in all), alternating
+     with the long track, and the median of the ratios reported. The huge track is the long
+     one's motion repeated, so that the two differ in length alone: a track of other clips has
+     other work per frame (other contacts to clean up, other windows falling back).
 Tracks are test-split capture with sigma 0.04 m noise (needs build/data/motion_v1.grmd), clip after
-clip, each continuing where the last one ended.
+clip, each moved horizontally to continue where the last one ended, the floor kept at z = 0.
 """
 from __future__ import annotations
 
@@ -43,27 +43,31 @@ import grammar  # noqa: E402
 from grammar import _native, dataset  # noqa: E402
 
 
+def chain(parts: list[np.ndarray]) -> np.ndarray:
+    """Joint tracks (frames, joints, 3) end to end, each moved horizontally to start where the last
+    one's root ended, so that the track has no jumps; heights are kept, so the floor stays at z = 0."""
+    out = [parts[0]]
+    for p in parts[1:]:
+        q = p.copy()
+        q[..., :2] += out[-1][-1, 0, :2] - p[0, 0, :2]
+        out.append(q)
+    return np.concatenate(out)
+
+
 def track(frames: int, seed: int = 0, data: str = "build/data/motion_v1.grmd", period: int = 0) -> np.ndarray:
-    """frames of test-split capture, clip after clip, each continuing where the last ended (no
-    jumps), with sigma 0.04 m noise. period > 0: the track's first `period` frames repeated, so
+    """frames of test-split capture, clip after clip, chained (no jumps), with sigma 0.04 m noise.
+    period > 0: the chained track's first `period` frames, chained again as often as needed, so
     that a longer track has the same motion, and so the same work per frame, as a shorter one."""
     d = dataset.read(data)
-    parts, n = [], 0
+    clips, n = [], 0
     for i, c in enumerate(d.clips):
         if c.split == "test" and c.frames >= 90:
-            parts.append(d.clip_arrays(i)["joints"].astype(np.float64))
-            n += len(parts[-1])
+            clips.append(d.clip_arrays(i)["joints"].astype(np.float64))
+            n += len(clips[-1])
             if n >= (period or frames):
                 break
-    if period:
-        parts = [np.concatenate(parts)[:period]]
-        n = period
-    while n < frames:
-        parts += parts
-        n *= 2
-    for k in range(1, len(parts)):
-        parts[k] = parts[k] - parts[k][:1, :1] + parts[k - 1][-1:, :1]
-    truth = np.concatenate(parts)[:frames]
+    base = chain(clips)[:period or None]
+    truth = chain([base] * -(-frames // len(base)))[:frames]
     return truth + np.random.default_rng(seed).normal(0, 0.04, truth.shape)
 
 
@@ -228,7 +232,7 @@ def main(argv=None) -> int:
     p.add_argument("--huge", type=int, default=20000, help="0 to skip")
     p.add_argument("--no-torch", action="store_true")
     p.add_argument("--repeats", type=int, default=3,
-                   help="runs of each 90-frame fit and of the huge track, their medians reported")
+                   help="runs of each 90-frame fit (the median reported) and of the huge track (the median ratio)")
     p.add_argument("--child", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--period", type=int, default=0, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
