@@ -4,4 +4,5 @@ import sys
 
 from .cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # importing grammar.__main__ (tests, tools) runs nothing
+    sys.exit(main())
