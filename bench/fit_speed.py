@@ -13,7 +13,7 @@ Prints, in one run on this machine:
      the speed-up as the median of the pairs' ratios;
   2. one objective-plus-gradient evaluation of the same 90-frame rollout and loss, ours against
      PyTorch autograd on the CPU (bench/fit_speed_torch.py mirrors fit.cpp term by term), and the ratio;
-  3. peak resident memory and time of a 20,000-frame track (5 to 11 minutes a run), in a child
+  3. peak resident memory and time of a 20,000-frame track (4 to 11 minutes a run), in a child
      process, and its time per frame against the mean of the long track's runs before and after
      it (linear time means a ratio near 1); --repeats times (20 to 30 minutes in all), alternating
      with the long track, and the median of the ratios reported. The huge track is the long
@@ -45,7 +45,8 @@ from grammar import _native, dataset  # noqa: E402
 
 def chain(parts: list[np.ndarray]) -> np.ndarray:
     """Joint tracks (frames, joints, 3) end to end, each moved horizontally to start where the last
-    one's root ended, so that the track has no jumps; heights are kept, so the floor stays at z = 0."""
+    one's root ended, so that the root does not jump across the floor (the pose still changes where
+    two parts meet); heights are kept, so the floor stays at z = 0."""
     out = [parts[0]]
     for p in parts[1:]:
         q = p.copy()
@@ -55,7 +56,7 @@ def chain(parts: list[np.ndarray]) -> np.ndarray:
 
 
 def track(frames: int, seed: int = 0, data: str = "build/data/motion_v1.grmd", period: int = 0) -> np.ndarray:
-    """frames of test-split capture, clip after clip, chained (no jumps), with sigma 0.04 m noise.
+    """frames of test-split capture, clip after clip, chained (chain()), with sigma 0.04 m noise.
     period > 0: the chained track's first `period` frames, chained again as often as needed, so
     that a longer track has the same motion, and so the same work per frame, as a shorter one."""
     d = dataset.read(data)
