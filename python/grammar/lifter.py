@@ -24,9 +24,10 @@ def load(path: str):
     return _LOADED[key]
 
 
-def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path: str,
-         weights: np.ndarray | None = None, upright: bool = True) -> dict:
-    """A keypoint track (T x 22 x 2 pixels, T x 22 confidences) lifted by the lifter at `path`:
+def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path,
+         weights: np.ndarray | None = None, upright: bool = True, mirrored: bool | None = None) -> dict:
+    """A keypoint track (T x 22 x 2 pixels, T x 22 confidences) lifted by the lifter at `path` (a
+    weight file, or several whose lifts are averaged as _average does):
     dict of joints T x 22 x 3 (root-relative, camera frame, m), depth T (m), up T x 3, contacts
     T x 9, and roll (degrees: how far the keypoints were turned, see upright). weights (22, as
     grammar.read_keypoints gives them): joints of weight 0 have no detector counterpart and are
@@ -36,15 +37,21 @@ def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path: str,
     about its optical axis, exact for square pixels): the lifter was trained on cameras rolled by
     at most that much, and a camera mounted on a slant is rolled by far more. Within the range the
     keypoints are left as they are: there the lean tells the lifter about the camera (turning every
-    track upright made the up direction 0.4 degrees worse on validation views)."""
+    track upright made the up direction 0.4 degrees worse on validation views). mirrored: also lift
+    the track mirrored about the principal point's column (left and right swapped, as the training's
+    mirroring shows it), mirror that result back and average the two; None: MIRRORED_AVERAGE."""
     confidence = np.asarray(confidence, float)
     if weights is not None:
         confidence = np.where(np.asarray(weights, float)[None, :] > 0, confidence, 0.0)
     lean = body_roll(points, confidence, K) if upright else 0.0
     roll = np.sign(lean) * max(0.0, abs(lean) - np.radians(TRAINED_ROLL_DEG))
     turned = _turn(points, K, -roll)
-    out = load(path).lift(_native.lifter_input(turned, confidence, np.asarray(K, float)))
-    out = {k: np.asarray(v) for k, v in out.items()}
+    paths = [path] if isinstance(path, (str, os.PathLike)) else list(path)
+    lifts = [_lift_once(turned, confidence, K, p) for p in paths]
+    if MIRRORED_AVERAGE if mirrored is None else mirrored:
+        flipped = _mirror_points(turned, K)[:, MIRROR]
+        lifts += [_mirror(_lift_once(flipped, confidence[:, MIRROR], K, p)) for p in paths]
+    out = _average(lifts) if len(lifts) > 1 else lifts[0]
     if roll:
         c, s = np.cos(roll), np.sin(roll)
         Q = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # the turn back, about the optical axis
@@ -54,23 +61,62 @@ def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path: str,
     return out
 
 
+def _lift_once(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path: str) -> dict:
+    out = load(path).lift(_native.lifter_input(points, confidence, np.asarray(K, float)))
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+# Each joint's mirror partner: left and right swapped.
+MIRROR = np.array([_native.JOINT_NAMES.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
+                   for n in _native.JOINT_NAMES])
+
+
+def _mirror_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pixels mirrored about the principal point's column: the picture a mirrored world gives."""
+    out = np.array(points, float)
+    out[..., 0] = 2 * K[0, 2] - out[..., 0] - 2 * K[0, 1] / K[1, 1] * (out[..., 1] - K[1, 2])  # skew kept
+    return out
+
+
+def _mirror(lifted: dict) -> dict:
+    """A lift of the mirrored track brought back: the camera's x negated, left and right swapped."""
+    flip = np.array([-1.0, 1.0, 1.0])
+    return dict(lifted, joints=lifted["joints"][:, MIRROR] * flip, up=lifted["up"] * flip,
+                contacts=np.asarray(_native.mirror_contacts(lifted["contacts"])))
+
+
+def _average(lifts: list) -> dict:
+    """Lifts of one track averaged: joints and contact probabilities by their means, the depth by
+    its geometric mean, the up direction by its normalised mean."""
+    up = np.mean([a["up"] for a in lifts], axis=0)
+    return dict(joints=np.mean([a["joints"] for a in lifts], axis=0),
+                depth=np.exp(np.mean([np.log(a["depth"]) for a in lifts], axis=0)),
+                up=up / np.maximum(np.linalg.norm(up, axis=-1, keepdims=True), 1e-12),
+                contacts=np.mean([a["contacts"] for a in lifts], axis=0))
+
+
+MIRRORED_AVERAGE = False  # lift() averages each track's lift with its mirrored one's (measured in docs/MODEL.md)
 TRAINED_ROLL_DEG = 10.0  # the training cameras' largest roll (eval/video.random_camera)
 _HIPS, _ANKLES, _SHOULDERS = (1, 2), (7, 8), (16, 17)
 
 
 def body_roll(points: np.ndarray, confidence: np.ndarray, K: np.ndarray) -> float:
-    """The angle (radians, clockwise in the picture) of the body's axis from the image's vertical:
-    the median over frames of the direction from the ankles' midpoint to the hips' (the legs stay
-    nearer the vertical than the spine does), else from the hips' to the shoulders', in normalised
-    camera coordinates; 0 where fewer than 10 frames show either."""
+    """The angle (radians, clockwise in the picture) by which the camera looks rolled: of the
+    body's two axes, the legs (the ankles' midpoint to the hips') and the spine (the hips' midpoint
+    to the shoulders'), the one nearer the image's vertical, each the median over the frames that
+    show it, in normalised camera coordinates; 0 where fewer than 10 frames show either. A rolled
+    camera leans both; a seated or crouching body leans its legs only (caliscope's seated person:
+    legs 38 and 34 degrees, spine 7 and 10, where the triangulated spine is rolled by 3 and 9 in
+    those cameras), and a body bending over its spine only."""
     p = _normalised(points, K)
     seen = np.asarray(confidence) > 0
+    rolls = []
     for low, high in ((_ANKLES, _HIPS), (_HIPS, _SHOULDERS)):
         ok = seen[:, low].all(axis=1) & seen[:, high].all(axis=1)
         if ok.sum() >= 10:
             axis = p[ok][:, high].mean(axis=1) - p[ok][:, low].mean(axis=1)
-            return float(np.median(np.arctan2(axis[:, 0], -axis[:, 1])))
-    return 0.0
+            rolls.append(float(np.median(np.arctan2(axis[:, 0], -axis[:, 1]))))
+    return min(rolls, key=abs) if rolls else 0.0
 
 
 def _normalised(points: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -95,6 +95,26 @@ def test_training_learns_and_a_resumed_run_repeats_it(walk_data, tmp_path):
         _native.Lifter.load(str(tmp_path / "a.csv"))
 
 
+def test_a_second_stage_starts_from_the_first_and_records_its_recipe(walk_data, tmp_path):
+    first, second = str(tmp_path / "a.grmw"), str(tmp_path / "b.grmw")
+    lifter.train_lifter(walk_data, first, epochs=2, channels=16, blocks=1, quiet=True)
+    start = _native.Lifter.load(first)
+    b = lifter.train_lifter(walk_data, second, epochs=1, init_from=first, learning_rate=1e-4,
+                            loss_weights={"up": 1000.0}, quiet=True)
+    meta = _native.read_weight_file(second)["metadata"]
+    assert meta["init_from"] == "a.grmw" and meta["loss_weights"] == "{'up': 1000.0}" and meta["learning_rate"] == "0.0001"
+    assert _native.Lifter.load(second).architecture == start.architecture  # the first stage's, not the defaults
+    assert b["log"][0]["val_up"] > 0
+    card = open(str(tmp_path / "b.md")).read()
+    assert "started from the weights of `a.grmw`" in card and "{'up': 1000.0}, the others 100" in card
+    with pytest.raises(ValueError, match="loss_weights"):  # a resumed run keeps its loss
+        lifter.train_lifter(walk_data, second, epochs=1, init_from=first, learning_rate=1e-4,
+                            loss_weights={"up": 10.0}, quiet=True)
+    with pytest.raises(ValueError, match="lifter loss weight: unknown key 'arms'"):
+        lifter.train_lifter(walk_data, str(tmp_path / "c.grmw"), epochs=1, channels=16, blocks=1,
+                            loss_weights={"arms": 1.0}, quiet=True)
+
+
 def test_a_bad_lifted_track_is_refused_with_a_clear_error(walk):
     clip = walk.clip
     T = len(clip)
@@ -162,6 +182,46 @@ def test_a_camera_on_a_slant_is_lifted_as_one_turned_back(walk, tmp_path):
     plain = grammar_lifter.lift(points, confidence, K, path, weights)
     assert abs(np.degrees(grammar_lifter.body_roll(points, confidence, K))) < grammar_lifter.TRAINED_ROLL_DEG
     assert plain["roll"] == 0.0
+
+
+def test_the_mirrored_average_lifts_a_mirrored_track_as_the_mirror_of_its_lift(walk, shipped_lifter):
+    joints = np.asarray(walk.clip.joints)[:60]
+    rng = np.random.default_rng(5)
+    camera = video.random_camera(rng, joints)
+    points, confidence, weights, _ = video.detector_track(rng, joints, camera)
+    K = camera["K"]
+    M = grammar_lifter.MIRROR
+    flipped = grammar_lifter._mirror_points(points, K)[:, M]
+    a = grammar_lifter.lift(points, confidence, K, shipped_lifter, weights, mirrored=True)
+    b = grammar_lifter.lift(flipped, confidence[:, M], K, shipped_lifter, weights[M], mirrored=True)
+    back = grammar_lifter._mirror(b)
+    for key in ("joints", "up", "depth", "contacts"):  # float32 network: equal to its rounding
+        np.testing.assert_allclose(back[key], a[key], atol=2e-5, err_msg=key)
+    plain = grammar_lifter.lift(points, confidence, K, shipped_lifter, weights)
+    assert np.abs(plain["joints"] - a["joints"]).max() > 1e-3  # the lifter alone is not symmetric
+    two = grammar_lifter.lift(points, confidence, K, [shipped_lifter, shipped_lifter], weights)
+    np.testing.assert_allclose(two["joints"], plain["joints"], atol=1e-6)  # one lifter twice is itself
+
+
+def test_the_camera_roll_is_read_off_the_body_axis_nearest_the_vertical():
+    # A body seated side-on in the picture: the spine upright, the legs 40 degrees off it (shins
+    # and thighs folded forward). Its camera is not rolled; turned 30 degrees, it is, by 30.
+    K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 360.0], [0.0, 0.0, 1.0]])
+    J = lifter.J
+    frame = np.full((22, 2), np.nan)
+    frame[[J["left_hip"], J["right_hip"]]] = [[630.0, 400.0], [650.0, 400.0]]
+    frame[[J["left_shoulder"], J["right_shoulder"]]] = [[625.0, 200.0], [655.0, 200.0]]
+    lean = np.radians(40.0)
+    frame[[J["left_ankle"], J["right_ankle"]]] = frame[[J["left_hip"], J["right_hip"]]] + 250 * np.array(
+        [-np.sin(lean), np.cos(lean)])
+    points = np.repeat(frame[None], 12, axis=0)
+    confidence = np.where(np.isfinite(points[..., 0]), 1.0, 0.0)
+    assert np.degrees(grammar_lifter.body_roll(points, confidence, K)) == pytest.approx(0.0, abs=1e-9)
+    turned = grammar_lifter._turn(points, K, np.radians(30.0))
+    assert np.degrees(grammar_lifter.body_roll(turned, confidence, K)) == pytest.approx(30.0, abs=1e-6)
+    legs_only = confidence.copy()
+    legs_only[:, [J["left_shoulder"], J["right_shoulder"]]] = 0.0  # no spine: the legs' lean is all there is
+    assert abs(np.degrees(grammar_lifter.body_roll(points, legs_only, K))) == pytest.approx(40.0, abs=1e-6)
 
 
 def test_a_track_too_sparse_to_score_keeps_the_default_focal_length(shipped_lifter):
