@@ -59,8 +59,16 @@ def _cmd_train_lifter(args) -> int:
     _native.set_num_threads(args.threads or 1)
     if not os.path.exists(args.data):
         raise ValueError(f"{args.data}: no such data set; run `grammar data build` first")
+    weights = {}
+    for item in args.loss_weight:
+        key, _, value = item.partition("=")
+        try:
+            weights[key] = float(value)
+        except ValueError:
+            raise ValueError(f"--loss-weight {item!r}: expected NAME=NUMBER, e.g. up=1000") from None
     s = lifter_train.train_lifter(args.data, args.out, epochs=args.epochs, seed=args.seed, resume=args.resume,
-                            max_clips=args.max_clips, command="grammar " + shlex.join(args.argv))
+                                  max_clips=args.max_clips, command="grammar " + shlex.join(args.argv),
+                                  learning_rate=args.learning_rate, init_from=args.init_from, loss_weights=weights)
     print(f"{args.out}: {s['epochs']} epochs in {s['elapsed'] / 60:.1f} min, best validation loss "
           f"{s['best_validation']:.3f}")
     return 0
@@ -308,6 +316,11 @@ def parser() -> argparse.ArgumentParser:
     tl.add_argument("--threads", type=int, default=1, help="threads of the network (default 1; one more draws "
                                                            "the next epoch's data)")
     tl.add_argument("--max-clips", type=int, default=None, help="use only the first N clips of each split")
+    tl.add_argument("--learning-rate", type=float, default=1e-3, help="Adam's first learning rate, decayed to a "
+                                                                       "twentieth (default 1e-3)")
+    tl.add_argument("--init-from", default=None, help="a lifter weight file to start from (a second stage)")
+    tl.add_argument("--loss-weight", action="append", default=[], metavar="NAME=W",
+                    help="a loss weight other than 100: joints, depth, up or contacts (repeatable)")
     tl.set_defaults(func=_cmd_train_lifter)
     s = sub.add_parser("sample", help="generate motion by sampling a model's conditional priors")
     s.add_argument("model", help="weight file (.grmw)")

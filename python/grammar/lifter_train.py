@@ -175,8 +175,8 @@ def _resumed(trainer, checkpoint: str, log_path: str, meta: dict) -> tuple:
     """(epochs done, best validation loss, seconds trained, log rows) of a checkpoint, checked to be
     of the same run (seed and epochs: the learning rate's schedule depends on them)."""
     saved = trainer.resume(checkpoint)
-    for key in ("seed", "epochs"):
-        if saved.get(key) != meta[key]:
+    for key in ("seed", "epochs", "learning_rate", "loss_weights", "init_from"):
+        if key in saved and saved.get(key) != meta[key]:
             raise ValueError(f"{checkpoint}: the checkpoint is of a run with {key} {saved.get(key)}, this one has "
                              f"{meta[key]}; give the same, or another --out")
     done = int(saved["epoch"])
@@ -217,12 +217,16 @@ def _validate(trainer, x: np.ndarray, y: np.ndarray, chunk: int = 64) -> dict:
 
 def train_lifter(data_path: str, out: str, epochs: int = 30, seed: int = 1, channels: int = 256, blocks: int = 3,
                  learning_rate: float = 1e-3, resume: bool = True, max_clips: int | None = None,
-                 command: str = "", quiet: bool = False, max_epochs: int | None = None) -> dict:
+                 command: str = "", quiet: bool = False, max_epochs: int | None = None,
+                 init_from: str | None = None, loss_weights: dict | None = None) -> dict:
     """Trains a lifter on the data set's training split (module text), keeping the weights of the
     lowest validation loss at `out`; OUT.ckpt (after every epoch) resumes it, OUT.csv logs it, and
     OUT.md is its model card once every epoch is done. max_epochs stops this run after that many
-    epochs (a session's share of a longer run). Returns dict(out, epochs, best_validation, elapsed,
-    log, trained: the epochs this call trained)."""
+    epochs (a session's share of a longer run). init_from: a lifter weight file to start from (a
+    second stage; its architecture replaces channels and blocks) instead of seed's He
+    initialisation. loss_weights: the loss's weights by name (joints, depth, up, contacts; lifter.h's
+    LifterLossWeights, 100 each) that differ from the defaults. Returns dict(out, epochs,
+    best_validation, elapsed, log, trained: the epochs this call trained)."""
     from concurrent.futures import ThreadPoolExecutor
     from .atomic import atomic_write
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
@@ -230,13 +234,19 @@ def train_lifter(data_path: str, out: str, epochs: int = 30, seed: int = 1, chan
     checkpoint, log_path = stem + ".ckpt", stem + ".csv"
     data = dataset.read(data_path)
     val_x, val_y = epoch_data(data, "val", seed, VALIDATION_EPOCH, augment=False, max_clips=max_clips)
-    net = _native.Lifter(channels, blocks)
-    net.init(seed)
-    trainer = _native.LifterTrainer(net, learning_rate=learning_rate)
+    loss_weights = dict(loss_weights or {})
+    if init_from:
+        net = _native.Lifter.load(init_from)
+    else:
+        net = _native.Lifter(channels, blocks)
+        net.init(seed)
+    trainer = _native.LifterTrainer(net, learning_rate=learning_rate, weights=loss_weights)
     meta = dict(recipe="lifter v1: augment " + ",".join(f"{k}={v}" for k, v in AUGMENT.items()) +
                 f"; CMU weights {SOURCE_WEIGHTS}; formats {','.join(FORMATS)}; offsets {FORMAT_OFFSETS}; noise {NOISE}",
                 seed=str(seed), epochs=str(epochs), window=str(WINDOW), data=os.path.basename(data_path),
-                command=command, commit=train._git_commit())
+                learning_rate=repr(learning_rate), loss_weights=repr(loss_weights),
+                init_from=os.path.basename(init_from) if init_from else "", command=command,
+                commit=train._git_commit())
     done, best, elapsed, rows = 0, float("inf"), 0.0, []
     if resume and os.path.exists(checkpoint):
         done, best, elapsed, rows = _resumed(trainer, checkpoint, log_path, meta)
@@ -288,6 +298,9 @@ def model_card(path: str, rows: list) -> str:
     net = _native.Lifter.load(path)
     best = next(r for r in rows if int(r["epoch"]) == int(meta["epoch"]))
     f = lambda r, k, d=1: f"{float(r[k]):.{d}f}"  # noqa: E731
+    lr = float(meta.get("learning_rate", "1e-3"))
+    weights = meta.get("loss_weights", "{}")
+    weights = "as lifter.h's defaults (100 each)" if weights in ("{}", "") else weights + ", the others 100"
     return "\n".join([
         f"# Model card: `{os.path.basename(path)}`", "",
         f"{meta['architecture']}: {net.parameter_count:,} parameters, receptive field {net.receptive_field} frames "
@@ -302,7 +315,8 @@ def model_card(path: str, rows: list) -> str:
         f"{float(rows[-1]['elapsed']) / 60:.0f} min on one core (a second draws the next epoch's data)",
         f"- Data: {meta.get('recipe')}",
         f"- Sequences of {meta.get('window')} frames at 30 Hz, {rows[-1]['sequences']} in the last epoch; Adam, "
-        "cosine decay of the learning rate from 1e-3 to 5e-5",
+        f"cosine decay of the learning rate from {lr:g} to {lr / 20:g}; loss weights {weights}" +
+        (f"; started from the weights of `{meta['init_from']}`" if meta.get("init_from") else ""),
         f"- The weights are those of epoch {meta['epoch']}, the lowest validation loss", "",
         "## Validation (the validation split, one random camera per sequence, no augmentation)", "",
         "| root-relative joint error mm | up direction error ° | root depth error % | loss |",

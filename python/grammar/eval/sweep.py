@@ -8,7 +8,8 @@ benchmark).
     python -m grammar.eval.sweep video '{"data16": {"weights": {"data": 0.016}}}' --every 17 --offset 8
 
 A setting is fit_joints3d's or fit_keypoints2d's `options` (FitOptions fields; "optimise_ground"
-for video). The weights of docs/RESULTS.md ("The fit's weights") were chosen this way."""
+and "lifter", a weight file, for video: a setting with its own lifter gets its own initialiser
+row, NAME:initialiser). The weights of docs/RESULTS.md ("The fit's weights") were chosen this way."""
 from __future__ import annotations
 
 import argparse
@@ -38,13 +39,14 @@ def _fit_noisy(piece, seed, options):
 def _fit_video(piece, seed, options):
     options = dict(options)
     optimise_ground = options.pop("optimise_ground", True)
+    lifter = options.pop("lifter", "auto")
     rng = np.random.default_rng(seed)
     truth, labels = piece["joints"], piece["contacts"]
     camera = video.random_camera(rng, truth)
     points, confidence, weights, _ = video.detector_track(rng, truth, camera)
     up = camera["R"] @ np.array([0.0, 0.0, 1.0])
     r = api.fit_keypoints2d(points, intrinsics=camera["K"], prior="grammar", options=options, confidence=confidence,
-                            weights=weights, optimise_ground=optimise_ground)
+                            weights=weights, optimise_ground=optimise_ground, lifter=lifter)
     fitted = video.row_metrics(r.joints, truth, labels, r.camera_R @ [0.0, 0.0, 1.0], up)
     init = video.row_metrics(r.initial, truth, labels, r.initial_ground_camera[:3], up)
     return fitted, init, r.timings["fallbacks"]
@@ -57,7 +59,10 @@ def _fit_piece(args) -> dict:
     out = {}
     for name, options in settings.items():
         start = time.perf_counter()
-        out[name], out["initialiser"], fallbacks = fit(piece, seed, options)
+        out[name], initialiser, fallbacks = fit(piece, seed, options)
+        out.setdefault("initialiser", initialiser)  # the first setting's
+        if "lifter" in options:  # another lifter starts another initialiser
+            out[name + ":initialiser"] = initialiser
         out[name]["fallbacks"] = fallbacks
         out[name]["seconds"] = time.perf_counter() - start
     return out
@@ -85,13 +90,14 @@ def main(argv=None) -> int:
             json.dump(rows, f, default=float)
     keys = METRICS[a.setting]
     print(f"{len(pieces)} validation pieces ({a.setting}); means:")
-    print(f"{'':14s}" + "".join(f"{k:>12s}" for k in keys) + f"{'fallbacks':>12s}{'seconds':>10s}")
-    for name in ["initialiser", *settings]:
+    print(f"{'':24s}" + "".join(f"{k:>12s}" for k in keys) + f"{'fallbacks':>12s}{'seconds':>10s}")
+    names = ["initialiser"] + [n for s in settings for n in (s, s + ":initialiser") if n in rows[0]]
+    for name in names:
         means = [np.mean([r[name][k] for r in rows]) for k in keys]
-        fitted = name != "initialiser"
+        fitted = not name.endswith("initialiser")
         falls = sum(r[name]["fallbacks"] for r in rows) if fitted else "-"
         seconds = f"{np.mean([r[name]['seconds'] for r in rows]):10.2f}" if fitted else f"{'-':>10s}"
-        print(f"{name:14s}" + "".join(f"{m:12.2f}" for m in means) + f"{falls:>12}" + seconds)
+        print(f"{name:24s}" + "".join(f"{m:12.2f}" for m in means) + f"{falls:>12}" + seconds)
     return 0
 
 
