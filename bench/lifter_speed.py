@@ -4,8 +4,10 @@ Lifts tracks of 90, 1,000 and 20,000 frames (random inputs of the right layout: 
 does not depend on the values) with one thread, best of 5 runs, and prints frames per second beside
 the network's multiply-adds per frame and the GFLOP/s they reach. The baseline, timed in the same
 run: the 2D initialiser alone on a 90-frame synthetic view, per frame, which is what the lifter's
-time is added to. The issue asks for at least 1,000 frames/s on one core. Prints the machine's load
-(what else ran) with the figures.
+time is added to. Then the whole of `grammar.lifter.lift`, what a fit calls: the input built from
+pixels, the roll checked and, with MIRRORED_AVERAGE, the mirrored track lifted too, on that view
+repeated to 1,000 and 20,000 frames, with every lifter the fit would use. The issue asks for at
+least 1,000 frames/s on one core. Prints the machine's load (what else ran) with the figures.
 """
 from __future__ import annotations
 
@@ -66,6 +68,14 @@ def main() -> int:
     lift = best_of(lambda: net.lift(x))
     print(f"baseline: the 2D initialiser on 90 frames {init:.2f} s ({90 / init:.0f} frames/s); the lifter adds "
           f"{lift * 1e3:.1f} ms, {lift / init * 100:.2f}% of it")
+    from grammar import lifter as lifter_module
+    paths = [a.weights] if a.weights else api.shipped_lifters()
+    for T in (1000, 20000):
+        reps = -(-T // 90)
+        p_, c_ = np.tile(points, (reps, 1, 1))[:T], np.tile(confidence, (reps, 1))[:T]
+        s = best_of(lambda: lifter_module.lift(p_, c_, camera["K"], paths, weights), runs=3)
+        print(f"grammar.lifter.lift {T:6d} frames ({len(paths)} lifter(s), mirrored average "
+              f"{'on' if lifter_module.MIRRORED_AVERAGE else 'off'}): {s * 1e3:8.1f} ms, {T / s:8.0f} frames/s")
     print(f"load after: {os.getloadavg()[0]:.2f}")
     return 0
 

@@ -75,7 +75,7 @@ from ._native import (  # noqa: E402, F401
 )
 from .mocap import CaptureClip, convert_bvh  # noqa: F401
 from .api import (QUALITY, FitResult, estimate_ground, fit_joints3d, fit_keypoints2d, fit_video,  # noqa: F401
-                  intrinsics_matrix, load_prior, models_dir)
+                  intrinsics_matrix, load_prior, models_dir, shipped_lifters)
 from .io.errors import KeypointFormatError, TrackFormatError  # noqa: F401
 from .io.tracks import Track, read_track  # noqa: F401
 from .io.keypoints import Keypoints2D, read_keypoints  # noqa: F401

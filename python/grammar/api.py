@@ -333,7 +333,7 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
                     height: float | None = None, prior: str = "grammar", options: dict | None = None,
                     progress: Callable[[dict], object] | None = None, cancel=None, quality: str = "standard",
                     optimise_ground: bool = True, confidence=None, weights=None, seed: int | None = 0,
-                    lifter: str | None = "auto") -> FitResult:
+                    lifter="auto") -> FitResult:
     """Fits 3D motion, the ground plane and the camera's pose to a 2D keypoint track from a static
     camera (the ground unknown).
 
@@ -348,9 +348,9 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     looking along +y; camera_K, camera_R, camera_t place the camera, ground_camera and
     initial_ground_camera are the fitted and the first ground in the camera's frame. seed as
     fit_joints3d's (recorded). lifter: the 2D-to-3D lifter whose pose and up direction guide the
-    initialiser and the first ground estimate: "auto" (the shipped models/lifter.grmw, or none with
-    a warning where it is missing), a weight file's path, or None / "none" (off); the result's
-    `lifter` records which. Without intrinsics and with a lifter, the focal length is the one of
+    initialiser and the first ground estimate: "auto" (the shipped ones, shipped_lifters(), or none
+    with a warning where they are missing), a weight file's path or a list of them (their lifts
+    averaged), or None / "none" (off); the result's `lifter` records which (paths joined by " + "). Without intrinsics and with a lifter, the focal length is the one of
     grammar.lifter.FOCAL_FACTORS (times the image's larger side) under which the lifted track
     reprojects best, weighed against a typical lens (grammar.lifter.choose_focal); the result's
     `focal` says where camera_K's came from ("given", "lifter" or "image size"). Raises ValueError."""
@@ -379,7 +379,7 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     resampled = abs(fps - FIT_RATE) > 1e-9 and T_in >= 2
     if resampled:
         points, conf = _resample_keypoints(points, conf, fps)
-    lifter_path = _lifter_path(lifter)
+    lifter_path = _lifter_paths(lifter)
     focal = "given" if intrinsics is not None else "image size"
     if intrinsics is None and lifter_path:
         from . import lifter as lifter_module
@@ -389,29 +389,40 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     lifted = _lift(lifter_path, points, conf, K, w) if lifter_path else None
     r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel), lifted)
     return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior, seed=seed,
-                   lifter=lifter_path or "none", focal=focal,
+                   lifter=" + ".join(lifter_path) if lifter_path else "none", focal=focal,
                    camera_K=np.asarray(r["camera_K"]), camera_R=np.asarray(r["camera_R"]),
                    camera_t=np.asarray(r["camera_t"]).reshape(3), ground_camera=np.asarray(r["ground_camera"]),
                    initial_ground_camera=np.asarray(r["initial_ground_camera"]))
 
 
-def _lifter_path(lifter) -> str | None:
-    """The lifter weight file a 2D fit uses (fit_keypoints2d's `lifter`), or None."""
-    if lifter is None or lifter == "none":
+def shipped_lifters() -> list[str]:
+    """The shipped lifter weight files (grammar.lifter.SHIPPED in models_dir()) that are there."""
+    from . import lifter
+    return [p for p in (os.path.join(models_dir(), name) for name in lifter.SHIPPED) if os.path.exists(p)]
+
+
+def _lifter_paths(lifter) -> list[str] | None:
+    """The lifter weight files a 2D fit uses (fit_keypoints2d's `lifter`), or None."""
+    if lifter is None or (isinstance(lifter, str) and lifter == "none"):
         return None
-    if lifter == "auto":
-        path = os.path.join(models_dir(), "lifter.grmw")
-        if os.path.exists(path):
-            return path
-        warnings.warn(f"no lifter at {path}: the 2D initialiser runs without its 3D pose and the first "
+    if isinstance(lifter, str) and lifter == "auto":
+        paths = shipped_lifters()
+        if paths:
+            return paths
+        warnings.warn(f"no lifter in {models_dir()}: the 2D initialiser runs without its 3D pose and the first "
                       "ground comes from the legs' direction", RuntimeWarning, stacklevel=3)
         return None
-    if not os.path.exists(str(lifter)):
-        raise ValueError(f"lifter {lifter!r}: no such weight file (expected 'auto', 'none' or a .grmw path)")
-    return str(lifter)
+    paths = [lifter] if isinstance(lifter, (str, os.PathLike)) else list(lifter)
+    for p in paths:
+        if not isinstance(p, (str, os.PathLike)) or not os.path.exists(str(p)):
+            raise ValueError(f"lifter {p!r}: no such weight file (expected 'auto', 'none', a .grmw path or a list "
+                             "of them)")
+    if not paths:
+        raise ValueError("lifter: an empty list (expected 'auto', 'none', a .grmw path or a list of them)")
+    return [str(p) for p in paths]
 
 
-def _lift(path: str, points: np.ndarray, confidence: np.ndarray, K: np.ndarray, weights: np.ndarray) -> dict:
+def _lift(path: list, points: np.ndarray, confidence: np.ndarray, K: np.ndarray, weights: np.ndarray) -> dict:
     from . import lifter
     return lifter.lift(points, confidence, K, path, weights=weights)
 

@@ -182,7 +182,8 @@ def item_key(item: Item) -> str:
     prior = item.options.get("prior", "grammar")
     weights = ["pose_prior.grmw"] + ([f"{prior}.grmw"] if prior != "none" else [])
     if item.format != "joints3d":
-        weights.append("lifter.grmw")  # the 2D fit's initialiser and first ground read it
+        from . import lifter
+        weights += list(lifter.SHIPPED)  # the 2D fit's initialiser and first ground read them
     for name in weights:
         path = os.path.join(api.models_dir(), name)
         if os.path.exists(path):

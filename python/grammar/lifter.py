@@ -95,7 +95,9 @@ def _average(lifts: list) -> dict:
                 contacts=np.mean([a["contacts"] for a in lifts], axis=0))
 
 
-MIRRORED_AVERAGE = False  # lift() averages each track's lift with its mirrored one's (measured in docs/MODEL.md)
+# The shipped lifters (grammar.api.shipped_lifters finds them in models/); a fit averages their lifts.
+SHIPPED = ("lifter.grmw",)
+MIRRORED_AVERAGE = True  # lift() averages each track's lift with its mirrored one's (docs/MODEL.md "Lifter")
 TRAINED_ROLL_DEG = 10.0  # the training cameras' largest roll (eval/video.random_camera)
 _HIPS, _ANKLES, _SHOULDERS = (1, 2), (7, 8), (16, 17)
 

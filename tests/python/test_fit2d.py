@@ -120,9 +120,10 @@ def test_the_tilt_prior_holds_the_camera_near_the_first_ground(example):
         return angle(r.camera_R @ [0, 0, 1], r.initial_ground_camera[:3])
 
     # Without the lifted pose (which holds the torso in the first camera's frame, and so the tilt
-    # as well: 0.28 degrees with it) and free (the default), the rollout fit turns the camera 1.32
-    # degrees from the first ground here (0.17 at 1e3); at 1e6 it stays within 0.04.
-    assert moved(0.0) > 0.6
+    # as well: 0.28 degrees with it) and free (the default), the rollout fit turns the camera 0.56
+    # degrees from the first ground here (1.32 before the lifter's mirrored average); at 1e6 it
+    # stays within 0.04.
+    assert moved(0.0) > 0.3
     assert moved(1e6) < 0.1
 
 
@@ -184,12 +185,26 @@ def fitted_without_intrinsics(example):
 def test_without_intrinsics_the_lifter_picks_the_lens_and_finds_the_ground(fitted_without_intrinsics, example):
     _, camera = example
     r = fitted_without_intrinsics
-    assert os.path.basename(r.lifter) == "lifter.grmw" and r.focal == "lifter"
+    assert [os.path.basename(p) for p in r.lifter.split(" + ")] == list(grammar_lifter.SHIPPED) and r.focal == "lifter"
     assert r.camera_K[0, 0] in [f * 1920 for f in grammar_lifter.FOCAL_FACTORS]
     assert angle(r.camera_R @ [0, 0, 1], camera["R"] @ [0, 0, 1]) < GROUND_WITHOUT_INTRINSICS_DEG
     # The rollout windows keep the prior's motion: the lifter's start is one the prior can follow
     # (measured: 7 of 7 at draft quality and at standard).
     assert r.prior_kept >= len(r.window_kept) - 1 > 0
+
+
+def test_a_fit_takes_several_lifters_and_refuses_a_missing_one(example, tmp_path):
+    kp, _ = example
+    short = first(kp, 20)
+    shipped = grammar.shipped_lifters()
+    two = grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="none", lifter=[shipped[0], shipped[0]])
+    one = grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="none", lifter=shipped[0])
+    assert two.lifter == f"{shipped[0]} + {shipped[0]}" and one.lifter == shipped[0]
+    np.testing.assert_allclose(two.joints, one.joints, atol=1e-5)  # one lifter twice lifts as itself
+    for bad, message in ((str(tmp_path / "none.grmw"), "no such weight file"), ([], "an empty list"),
+                         ([shipped[0], 3], "no such weight file")):
+        with pytest.raises(ValueError, match=message):
+            grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="none", lifter=bad)
 
 
 def test_the_command_line_says_which_focal_length_it_chose(tmp_path, capsys):

@@ -197,9 +197,9 @@ def test_the_mirrored_average_lifts_a_mirrored_track_as_the_mirror_of_its_lift(w
     back = grammar_lifter._mirror(b)
     for key in ("joints", "up", "depth", "contacts"):  # float32 network: equal to its rounding
         np.testing.assert_allclose(back[key], a[key], atol=2e-5, err_msg=key)
-    plain = grammar_lifter.lift(points, confidence, K, shipped_lifter, weights)
+    plain = grammar_lifter.lift(points, confidence, K, shipped_lifter, weights, mirrored=False)
     assert np.abs(plain["joints"] - a["joints"]).max() > 1e-3  # the lifter alone is not symmetric
-    two = grammar_lifter.lift(points, confidence, K, [shipped_lifter, shipped_lifter], weights)
+    two = grammar_lifter.lift(points, confidence, K, [shipped_lifter, shipped_lifter], weights, mirrored=False)
     np.testing.assert_allclose(two["joints"], plain["joints"], atol=1e-6)  # one lifter twice is itself
 
 

@@ -9,7 +9,6 @@ best reprojection alone) and for the fixed typical lens.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 import numpy as np
@@ -28,7 +27,7 @@ def main(argv=None) -> int:
     data = dataset.read(a.data)
     clips = [i for i, c in enumerate(data.clips) if c.split == "val" and c.frames >= 90]
     clips = clips[::max(1, len(clips) // a.views)][:a.views]
-    path = os.path.join(api.models_dir(), "lifter.grmw")
+    path = api.shipped_lifters()
     size = (video.WIDTH, video.HEIGHT)
     weights = np.array([w for _, w in mapping("openpose")])
     rng = np.random.default_rng(a.seed)
