@@ -8,6 +8,7 @@ install(TARGETS _native DESTINATION grammar)
 # The shipped weights travel with the package (grammar.models_dir() finds them there).
 install(FILES ${PROJECT_SOURCE_DIR}/models/grammar.grmw ${PROJECT_SOURCE_DIR}/models/humor.grmw
               ${PROJECT_SOURCE_DIR}/models/pose_prior.grmw ${PROJECT_SOURCE_DIR}/models/lifter.grmw
+              ${PROJECT_SOURCE_DIR}/models/lifter_2.grmw
         DESTINATION grammar/models)
 # The CPU level it was compiled for (GRAMMAR_MARCH, cmake/grammar_arch.cmake), which grammar/_cpu.py
 # checks before the module loads.

@@ -95,8 +95,9 @@ def _average(lifts: list) -> dict:
                 contacts=np.mean([a["contacts"] for a in lifts], axis=0))
 
 
-# The shipped lifters (grammar.api.shipped_lifters finds them in models/); a fit averages their lifts.
-SHIPPED = ("lifter.grmw",)
+# The shipped lifters (grammar.api.shipped_lifters finds them in models/): one recipe, seeds 1 and 2
+# (scripts/train_lifter.sh); a fit averages their lifts (docs/MODEL.md "Lifter").
+SHIPPED = ("lifter.grmw", "lifter_2.grmw")
 MIRRORED_AVERAGE = True  # lift() averages each track's lift with its mirrored one's (docs/MODEL.md "Lifter")
 TRAINED_ROLL_DEG = 10.0  # the training cameras' largest roll (eval/video.random_camera)
 _HIPS, _ANKLES, _SHOULDERS = (1, 2), (7, 8), (16, 17)

@@ -22,8 +22,8 @@ from grammar.eval import metrics
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..")
 EXAMPLE = os.path.join(ROOT, "examples", "cmu_01_01_openpose")
 INTRINSICS = (1400.0, 1400.0, 960.0, 540.0)
-# Without the intrinsics the lifter picks the focal length (1152 px for the true 1400) and the
-# ground comes within 1.11 degrees here at draft quality, 1.28 at standard; issue 15 asks for 2.
+# Without the intrinsics the lifters pick the focal length (1536 px for the true 1400) and the
+# ground comes within 0.81 degrees here at draft quality, 1.11 at standard; issue 15 asks for 2.
 GROUND_WITHOUT_INTRINSICS_DEG = 2.0
 # The truth's torso leans 5.4 degrees forward on average over these 150 frames (CMU 01_01 as
 # `grammar data convert examples/cmu_01_01_walk.bvh` gives it; it swings from -14 to +27 degrees);
