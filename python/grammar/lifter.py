@@ -74,7 +74,7 @@ MIRROR = np.array([_native.JOINT_NAMES.index(n.replace("left_", "@").replace("ri
 def _mirror_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Pixels mirrored about the principal point's column: the picture a mirrored world gives."""
     out = np.array(points, float)
-    out[..., 0] = 2 * K[0, 2] - out[..., 0] - 2 * K[0, 1] / K[1, 1] * (out[..., 1] - K[1, 2])  # skew kept
+    out[..., 0] = 2 * K[0, 2] - out[..., 0] + 2 * K[0, 1] / K[1, 1] * (out[..., 1] - K[1, 2])  # skew kept
     return out
 
 

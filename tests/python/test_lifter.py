@@ -184,6 +184,14 @@ def test_a_camera_on_a_slant_is_lifted_as_one_turned_back(walk, tmp_path):
     assert plain["roll"] == 0.0
 
 
+def test_the_mirrored_picture_is_the_picture_of_the_mirrored_world():
+    K = np.array([[1000.0, 30.0, 640.0], [0.0, 900.0, 360.0], [0.0, 0.0, 1.0]])  # skewed, off-centre
+    X = np.random.default_rng(2).uniform([-1, -1, 2], [1, 1, 6], (50, 3))
+    project = lambda P: (P @ K.T)[:, :2] / (P @ K.T)[:, 2:]  # noqa: E731
+    np.testing.assert_allclose(grammar_lifter._mirror_points(project(X), K), project(X * [-1.0, 1.0, 1.0]),
+                               atol=1e-9)
+
+
 def test_the_mirrored_average_lifts_a_mirrored_track_as_the_mirror_of_its_lift(walk, shipped_lifter):
     joints = np.asarray(walk.clip.joints)[:60]
     rng = np.random.default_rng(5)
