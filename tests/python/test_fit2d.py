@@ -223,7 +223,7 @@ def test_the_lifted_pose_keeps_the_torso_leaning_as_the_truth_does(example):
         r = grammar.fit_keypoints2d(kp, image_size=(1920, 1080), prior="grammar", options=options)
         return metrics.torso_lean_deg(r.joints).mean()
 
-    # As the README runs it (standard quality, no intrinsics): measured 6.2 degrees. Without the
+    # As the README runs it (standard quality, no intrinsics): measured 5.2 to 5.3 degrees. Without the
     # lifted pose in the rollout the prior and the camera's tilt lean it 12.4.
     assert abs(lean(None) - TRUE_LEAN_DEG) < 3.0
     assert lean({"lifted_weight": 0.0}) - TRUE_LEAN_DEG > 3.0
