@@ -102,7 +102,8 @@ def test_a_second_stage_starts_from_the_first_and_records_its_recipe(walk_data, 
     b = lifter.train_lifter(walk_data, second, epochs=1, init_from=first, learning_rate=1e-4,
                             loss_weights={"up": 1000.0}, quiet=True)
     meta = _native.read_weight_file(second)["metadata"]
-    assert meta["init_from"] == "a.grmw" and meta["loss_weights"] == "{'up': 1000.0}" and meta["learning_rate"] == "0.0001"
+    assert meta["init_from"] == "a.grmw" and meta["learning_rate"] == "0.0001"
+    assert meta["loss_weights"] == "{'up': 1000.0}"
     assert _native.Lifter.load(second).architecture == start.architecture  # the first stage's, not the defaults
     assert b["log"][0]["val_up"] > 0
     card = open(str(tmp_path / "b.md")).read()
