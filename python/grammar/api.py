@@ -407,6 +407,11 @@ def _lifter_paths(lifter) -> list[str] | None:
         return None
     if isinstance(lifter, str) and lifter == "auto":
         paths = shipped_lifters()
+        from . import lifter as lifter_module
+        if paths and len(paths) < len(lifter_module.SHIPPED):
+            missing = sorted(set(lifter_module.SHIPPED) - {os.path.basename(p) for p in paths})
+            warnings.warn(f"{', '.join(missing)} missing from {models_dir()}: the 2D fit lifts with "
+                          f"{', '.join(os.path.basename(p) for p in paths)} alone", RuntimeWarning, stacklevel=3)
         if paths:
             return paths
         warnings.warn(f"no lifter in {models_dir()}: the 2D initialiser runs without its 3D pose and the first "

@@ -193,7 +193,7 @@ def test_without_intrinsics_the_lifter_picks_the_lens_and_finds_the_ground(fitte
     assert r.prior_kept >= len(r.window_kept) - 1 > 0
 
 
-def test_a_fit_takes_several_lifters_and_refuses_a_missing_one(example, tmp_path):
+def test_a_fit_takes_several_lifters_and_refuses_a_missing_one(example, tmp_path, monkeypatch):
     kp, _ = example
     short = first(kp, 20)
     shipped = grammar.shipped_lifters()
@@ -201,6 +201,14 @@ def test_a_fit_takes_several_lifters_and_refuses_a_missing_one(example, tmp_path
     one = grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="none", lifter=shipped[0])
     assert two.lifter == f"{shipped[0]} + {shipped[0]}" and one.lifter == shipped[0]
     np.testing.assert_allclose(two.joints, one.joints, atol=1e-5)  # one lifter twice lifts as itself
+    alone = tmp_path / "models"
+    alone.mkdir()
+    for name in ("grammar.grmw", "pose_prior.grmw", grammar_lifter.SHIPPED[0]):  # a partial install
+        os.symlink(os.path.abspath(os.path.join(grammar.models_dir(), name)), alone / name)
+    monkeypatch.setenv("GRAMMAR_MODELS", str(alone))
+    with pytest.warns(RuntimeWarning, match=f"{grammar_lifter.SHIPPED[1]} missing from .* alone"):
+        partial = grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="none")
+    assert partial.lifter == str(alone / grammar_lifter.SHIPPED[0])
     for bad, message in ((str(tmp_path / "none.grmw"), "no such weight file"), ([], "an empty list"),
                          ([shipped[0], 3], "no such weight file")):
         with pytest.raises(ValueError, match=message):
