@@ -18,6 +18,7 @@ import bpy
 import numpy as np
 
 import grammar
+from grammar import lifter as grammar_lifter
 
 from . import refit
 from . import scene as scene_writer
@@ -170,9 +171,16 @@ def prior_report(collection) -> tuple[str, bool]:
     if "grammar_prior_summary" in collection:
         parts.append(str(collection["grammar_prior_summary"]))
         warn = collection["grammar_prior_kept"] < collection["grammar_windows"]
-    if collection.get("grammar_lifter") == "none":
-        parts.append("the 2D initialiser ran without a lifter (models/lifter.grmw is missing), so the ground and the "
-                     "legs' depths are less sure")
+    lifter = collection.get("grammar_lifter")
+    shipped = grammar_lifter.SHIPPED
+    if lifter == "none":
+        parts.append(f"the 2D initialiser ran without a lifter (models/ has none of {', '.join(shipped)}), so the "
+                     "ground and the legs' depths are less sure")
+        warn = True
+    elif lifter is not None and len(str(lifter).split(" + ")) < len(shipped):
+        used = [os.path.basename(p) for p in str(lifter).split(" + ")]
+        parts.append(f"lifted by {', '.join(used)} alone ({', '.join(sorted(set(shipped) - set(used)))} missing), "
+                     "so the ground is less sure")
         warn = True
     if collection.get("grammar_focal") == "lifter":
         parts.append(f"focal length {collection['grammar_focal_px']:.0f} px, chosen by the lifter (set the focal "

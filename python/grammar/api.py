@@ -419,12 +419,14 @@ def _lifter_paths(lifter) -> list[str] | None:
         return None
     paths = [lifter] if isinstance(lifter, (str, os.PathLike)) else list(lifter)
     for p in paths:
-        if not isinstance(p, (str, os.PathLike)) or not os.path.exists(str(p)):
-            raise ValueError(f"lifter {p!r}: no such weight file (expected 'auto', 'none', a .grmw path or a list "
-                             "of them)")
+        if not isinstance(p, (str, os.PathLike)):
+            raise ValueError(f"lifter {p!r}: expected a .grmw path (or 'auto', 'none', or a list of paths)")
+        if not os.path.exists(p):
+            raise ValueError(f"lifter {os.fspath(p)!r}: no such weight file (expected 'auto', 'none', a .grmw path "
+                             "or a list of them)")
     if not paths:
         raise ValueError("lifter: an empty list (expected 'auto', 'none', a .grmw path or a list of them)")
-    return [str(p) for p in paths]
+    return [os.fspath(p) for p in paths]
 
 
 def _lift(path: list, points: np.ndarray, confidence: np.ndarray, K: np.ndarray, weights: np.ndarray) -> dict:

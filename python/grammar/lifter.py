@@ -18,6 +18,7 @@ _LOADED: dict = {}
 def load(path: str):
     """The lifter of a weight file, loaded once per process and file version (grammar.api finds
     the shipped one)."""
+    path = os.fspath(path)
     key = (os.path.abspath(path), os.stat(path).st_mtime_ns)
     if key not in _LOADED:
         _LOADED[key] = _native.Lifter.load(path)
@@ -47,6 +48,8 @@ def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path,
     roll = np.sign(lean) * max(0.0, abs(lean) - np.radians(TRAINED_ROLL_DEG))
     turned = _turn(points, K, -roll)
     paths = [path] if isinstance(path, (str, os.PathLike)) else list(path)
+    if not paths:
+        raise ValueError("lift: no lifter weight file given (grammar.shipped_lifters() lists the shipped ones)")
     lifts = [_lift_once(turned, confidence, K, p) for p in paths]
     if MIRRORED_AVERAGE if mirrored is None else mirrored:
         flipped = _mirror_points(turned, K)[:, MIRROR]
@@ -110,7 +113,10 @@ def body_roll(points: np.ndarray, confidence: np.ndarray, K: np.ndarray) -> floa
     show it, in normalised camera coordinates; 0 where fewer than 10 frames show either. A rolled
     camera leans both; a seated or crouching body leans its legs only (caliscope's seated person:
     legs 38 and 34 degrees, spine 7 and 10, where the triangulated spine is rolled by 3 and 9 in
-    those cameras), and a body bending over its spine only."""
+    those cameras), and a body bending over its spine only. Where the body leans against a
+    camera's roll the nearer axis can undo it (legs seated at +38 degrees in a camera rolled by -30
+    read 8 degrees, the spine -23): such a view is not turned and is lifted at a roll the lifter
+    was not trained on."""
     p = _normalised(points, K)
     seen = np.asarray(confidence) > 0
     rolls = []
@@ -182,13 +188,13 @@ def reprojection_score(points: np.ndarray, confidence: np.ndarray, K: np.ndarray
     return float(np.median(errors)) if errors else np.inf
 
 
-def choose_focal(points: np.ndarray, confidence: np.ndarray, image_size, path: str,
+def choose_focal(points: np.ndarray, confidence: np.ndarray, image_size, path,
                  weights: np.ndarray | None = None, factors=FOCAL_FACTORS) -> dict:
     """The focal length, among `factors` times the image's larger side, under which the lifter's
     track reprojects best onto the keypoints (reprojection_score), weighed against the typical lens
     (FOCAL_TYPICAL, FOCAL_PRIOR_WEIGHT), for a camera whose intrinsics are unknown (the principal
     point at the image's centre). Scored on the middle FOCAL_SCORED_FRAMES frames. Returns
-    dict(focal px, K, candidates px, scores, chosen); where no frame shows six joints, no candidate
+    dict(focal px, K, candidates px, scores, chosen); path as lift's. Where no frame shows six joints, no candidate
     scores and the focal length is the larger side (chosen False)."""
     width, height = (float(v) for v in image_size)
     T = len(points)

@@ -171,12 +171,31 @@ def _learning_rate(base: float, progress: float) -> float:
     return base / 20 + (base - base / 20) * 0.5 * (1 + np.cos(np.pi * min(1.0, progress)))
 
 
+# What a checkpoint written before the trainer took these options was trained with.
+RUN_DEFAULTS = dict(learning_rate=repr(1e-3), loss_weights="{}", init_from="")
+
+
+def _loss_weights_text(weights: dict) -> str:
+    """The loss weights that differ from lifter.h's defaults (100), as the metadata records them:
+    sorted, as floats, so that one choice always reads the same."""
+    return repr({k: float(v) for k, v in sorted(weights.items()) if float(v) != 100.0})
+
+
+def _weights_id(path: str) -> str:
+    """A weight file as the metadata names it: its name and the start of its SHA-256."""
+    import hashlib
+    with open(path, "rb") as f:
+        return f"{os.path.basename(path)} sha256:{hashlib.sha256(f.read()).hexdigest()[:12]}"
+
+
 def _resumed(trainer, checkpoint: str, log_path: str, meta: dict) -> tuple:
     """(epochs done, best validation loss, seconds trained, log rows) of a checkpoint, checked to be
-    of the same run (seed and epochs: the learning rate's schedule depends on them)."""
-    saved = trainer.resume(checkpoint)
-    for key in ("seed", "epochs", "learning_rate", "loss_weights", "init_from"):
-        if key in saved and saved.get(key) != meta[key]:
+    of the same run: seed and epochs (the learning rate's schedule depends on them), the learning
+    rate, the loss weights and the starting weights (a checkpoint older than these three was of
+    the defaults)."""
+    saved = dict(RUN_DEFAULTS, **trainer.resume(checkpoint))
+    for key in ("seed", "epochs", *RUN_DEFAULTS):
+        if saved.get(key) != meta[key]:
             raise ValueError(f"{checkpoint}: the checkpoint is of a run with {key} {saved.get(key)}, this one has "
                              f"{meta[key]}; give the same, or another --out")
     done = int(saved["epoch"])
@@ -244,8 +263,8 @@ def train_lifter(data_path: str, out: str, epochs: int = 30, seed: int = 1, chan
     meta = dict(recipe="lifter v1: augment " + ",".join(f"{k}={v}" for k, v in AUGMENT.items()) +
                 f"; CMU weights {SOURCE_WEIGHTS}; formats {','.join(FORMATS)}; offsets {FORMAT_OFFSETS}; noise {NOISE}",
                 seed=str(seed), epochs=str(epochs), window=str(WINDOW), data=os.path.basename(data_path),
-                learning_rate=repr(learning_rate), loss_weights=repr(loss_weights),
-                init_from=os.path.basename(init_from) if init_from else "", command=command,
+                learning_rate=repr(float(learning_rate)), loss_weights=_loss_weights_text(loss_weights),
+                init_from=_weights_id(init_from) if init_from else "", command=command,
                 commit=train._git_commit())
     done, best, elapsed, rows = 0, float("inf"), 0.0, []
     if resume and os.path.exists(checkpoint):
@@ -300,7 +319,7 @@ def model_card(path: str, rows: list) -> str:
     f = lambda r, k, d=1: f"{float(r[k]):.{d}f}"  # noqa: E731
     lr = float(meta.get("learning_rate", "1e-3"))
     weights = meta.get("loss_weights", "{}")
-    weights = "as lifter.h's defaults (100 each)" if weights in ("{}", "") else weights + ", the others 100"
+    weights = "as lifter.h's defaults (100 each)" if weights in ("{}", "") else weights + ", any other 100"
     return "\n".join([
         f"# Model card: `{os.path.basename(path)}`", "",
         f"{meta['architecture']}: {net.parameter_count:,} parameters, receptive field {net.receptive_field} frames "
@@ -316,7 +335,8 @@ def model_card(path: str, rows: list) -> str:
         f"- Data: {meta.get('recipe')}",
         f"- Sequences of {meta.get('window')} frames at 30 Hz, {rows[-1]['sequences']} in the last epoch; Adam, "
         f"cosine decay of the learning rate from {lr:g} to {lr / 20:g}; loss weights {weights}" +
-        (f"; started from the weights of `{meta['init_from']}`" if meta.get("init_from") else ""),
+        (f"; started from the weights of `{meta['init_from'].split()[0]}` ({meta['init_from'].split()[-1]})"
+         if meta.get("init_from") else ""),
         f"- The weights are those of epoch {meta['epoch']}, the lowest validation loss", "",
         "## Validation (the validation split, one random camera per sequence, no augmentation)", "",
         "| root-relative joint error mm | up direction error ° | root depth error % | loss |",

@@ -73,8 +73,11 @@ def test_a_2d_fit_without_a_lifter_is_a_warning(empty_scene, addon):
     collection = bpy.data.collections.new("take")
     collection["grammar_windows"], collection["grammar_prior_kept"] = 2, 2
     collection["grammar_prior_summary"] = "prior kept on 2 of 2 windows"
-    collection["grammar_lifter"] = "/models/lifter.grmw"
+    collection["grammar_lifter"] = "/models/lifter.grmw + /models/lifter_2.grmw"
     assert addon.api.prior_report(collection) == ("prior kept on 2 of 2 windows", False)
+    collection["grammar_lifter"] = "/models/lifter.grmw"  # a partial install
+    summary, warn = addon.api.prior_report(collection)
+    assert warn and summary.endswith("lifted by lifter.grmw alone (lifter_2.grmw missing), so the ground is less sure")
     collection["grammar_lifter"] = "none"
     summary, warn = addon.api.prior_report(collection)
     assert warn and summary.startswith("prior kept on 2 of 2 windows; the 2D initialiser ran without a lifter")

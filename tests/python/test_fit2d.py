@@ -210,7 +210,7 @@ def test_a_fit_takes_several_lifters_and_refuses_a_missing_one(example, tmp_path
         partial = grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="none")
     assert partial.lifter == str(alone / grammar_lifter.SHIPPED[0])
     for bad, message in ((str(tmp_path / "none.grmw"), "no such weight file"), ([], "an empty list"),
-                         ([shipped[0], 3], "no such weight file")):
+                         ([shipped[0], 3], "lifter 3: expected a .grmw path")):
         with pytest.raises(ValueError, match=message):
             grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="none", lifter=bad)
 

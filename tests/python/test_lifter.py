@@ -102,12 +102,19 @@ def test_a_second_stage_starts_from_the_first_and_records_its_recipe(walk_data, 
     b = lifter.train_lifter(walk_data, second, epochs=1, init_from=first, learning_rate=1e-4,
                             loss_weights={"up": 1000.0}, quiet=True)
     meta = _native.read_weight_file(second)["metadata"]
-    assert meta["init_from"] == "a.grmw" and meta["learning_rate"] == "0.0001"
+    assert meta["init_from"].startswith("a.grmw sha256:") and meta["learning_rate"] == "0.0001"
     assert meta["loss_weights"] == "{'up': 1000.0}"
+    # one choice reads one way: sorted, as floats, the defaults (100) left out
+    assert lifter._loss_weights_text({"up": 1000, "depth": 100, "contacts": 5}) == "{'contacts': 5.0, 'up': 1000.0}"
     assert _native.Lifter.load(second).architecture == start.architecture  # the first stage's, not the defaults
     assert b["log"][0]["val_up"] > 0
     card = open(str(tmp_path / "b.md")).read()
-    assert "started from the weights of `a.grmw`" in card and "{'up': 1000.0}, the others 100" in card
+    assert "started from the weights of `a.grmw` (sha256:" in card and "{'up': 1000.0}, any other 100" in card
+    old = str(tmp_path / "old.grmw")  # a checkpoint from before these options: it was of the defaults
+    trainer = _native.LifterTrainer(_native.Lifter.load(first))
+    trainer.save_checkpoint(str(tmp_path / "old.ckpt"), dict(seed="1", epochs="1", epoch="1", best="1.0", elapsed="1.0"))
+    with pytest.raises(ValueError, match="learning_rate 0.001, this one has 0.0003"):
+        lifter.train_lifter(walk_data, old, epochs=1, channels=16, blocks=1, learning_rate=3e-4, quiet=True)
     with pytest.raises(ValueError, match="loss_weights"):  # a resumed run keeps its loss
         lifter.train_lifter(walk_data, second, epochs=1, init_from=first, learning_rate=1e-4,
                             loss_weights={"up": 10.0}, quiet=True)
@@ -208,6 +215,13 @@ def test_the_mirrored_average_lifts_a_mirrored_track_as_the_mirror_of_its_lift(w
         np.testing.assert_allclose(back[key], a[key], atol=2e-5, err_msg=key)
     plain = grammar_lifter.lift(points, confidence, K, shipped_lifter, weights, mirrored=False)
     assert np.abs(plain["joints"] - a["joints"]).max() > 1e-3  # the lifter alone is not symmetric
+    # The mirrored track's lift, brought back, is the same body (measured: 0.036 m and 1.9 degrees
+    # off the plain lift; without the left-right swap, or not brought back, 0.16 m and 12 degrees).
+    c = np.where(weights[None, :] > 0, confidence, 0.0)
+    alone = grammar_lifter._mirror(grammar_lifter._lift_once(flipped, c[:, M], K, shipped_lifter))
+    assert np.linalg.norm(alone["joints"] - plain["joints"], axis=-1).mean() < 0.08
+    up = (alone["up"] * plain["up"]).sum(-1)
+    assert np.degrees(np.arccos(np.clip(up, -1, 1))).mean() < 5.0
     two = grammar_lifter.lift(points, confidence, K, [shipped_lifter, shipped_lifter], weights, mirrored=False)
     np.testing.assert_allclose(two["joints"], plain["joints"], atol=1e-6)  # one lifter twice is itself
 

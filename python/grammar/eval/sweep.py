@@ -29,6 +29,8 @@ METRICS = {"noisy": ("mpjpe_g", "pa_mpjpe", "accel", "contact_acc", "skating"),
 
 
 def _fit_noisy(piece, seed, options):
+    if "lifter" in options:
+        raise ValueError("a noisy 3D sweep has no lifter: 'lifter' is a video setting")
     truth, labels = piece["joints"], piece["contacts"]
     x = truth + np.random.default_rng(seed).normal(0.0, noisy.SIGMA, truth.shape)
     r = api.fit_joints3d(x, 30.0, prior="grammar", options=options)
@@ -60,9 +62,10 @@ def _fit_piece(args) -> dict:
     for name, options in settings.items():
         start = time.perf_counter()
         out[name], initialiser, fallbacks = fit(piece, seed, options)
-        out.setdefault("initialiser", initialiser)  # the first setting's
         if "lifter" in options:  # another lifter starts another initialiser
             out[name + ":initialiser"] = initialiser
+        else:
+            out.setdefault("initialiser", initialiser)  # the shipped lifters' (the same for every setting)
         out[name]["fallbacks"] = fallbacks
         out[name]["seconds"] = time.perf_counter() - start
     return out
@@ -91,7 +94,7 @@ def main(argv=None) -> int:
     keys = METRICS[a.setting]
     print(f"{len(pieces)} validation pieces ({a.setting}); means:")
     print(f"{'':24s}" + "".join(f"{k:>12s}" for k in keys) + f"{'fallbacks':>12s}{'seconds':>10s}")
-    names = ["initialiser"] + [n for s in settings for n in (s, s + ":initialiser") if n in rows[0]]
+    names = [n for n in ["initialiser"] + [m for s in settings for m in (s, s + ":initialiser")] if n in rows[0]]
     for name in names:
         means = [np.mean([r[name][k] for r in rows]) for k in keys]
         fitted = not name.endswith("initialiser")

@@ -7,7 +7,7 @@ detector-like noise: Gaussian 3 to 8 px (per clip), 5% outliers (20 to 150 px of
 keypoints and 2% of the frames dropped, confidences 0.6 to 1 (outliers 0.3 to 0.9), and the
 OpenPose BODY_25 joint weights (keypoints.mapping: no spine or collars, hips and toes at half
 weight). Rows: the 2D initialiser (on its first ground estimate) without the lifter and with it
-(the shipped models/lifter.grmw), the HuMoR baseline and GraMMaR, all through
+(the shipped lifters, grammar.shipped_lifters()), the HuMoR baseline and GraMMaR, all through
 grammar.fit_keypoints2d with the same seed. Metrics, per clip then averaged:
 
   normal     angle between the fitted ground normal and the true one, in the camera (degrees);
