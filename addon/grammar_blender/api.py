@@ -177,8 +177,8 @@ def prior_report(collection) -> tuple[str, bool]:
         parts.append(f"the 2D initialiser ran without a lifter (models/ has none of {', '.join(shipped)}), so the "
                      "ground and the legs' depths are less sure")
         warn = True
-    elif lifter is not None and len(str(lifter).split(" + ")) < len(shipped):
-        used = [os.path.basename(p) for p in str(lifter).split(" + ")]
+    elif lifter is not None and len(str(lifter).split(grammar_lifter.SEPARATOR)) < len(shipped):
+        used = [os.path.basename(p) for p in str(lifter).split(grammar_lifter.SEPARATOR)]
         parts.append(f"lifted by {', '.join(used)} alone ({', '.join(sorted(set(shipped) - set(used)))} missing), "
                      "so the ground is less sure")
         warn = True

@@ -350,7 +350,7 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     fit_joints3d's (recorded). lifter: the 2D-to-3D lifter whose pose and up direction guide the
     initialiser and the first ground estimate: "auto" (the shipped ones, shipped_lifters(), or none
     with a warning where they are missing), a weight file's path or a list of them (their lifts
-    averaged), or None / "none" (off); the result's `lifter` records which (paths joined by " + "). Without intrinsics and with a lifter, the focal length is the one of
+    averaged), or None / "none" (off); the result's `lifter` records which (paths joined by grammar.lifter.SEPARATOR). Without intrinsics and with a lifter, the focal length is the one of
     grammar.lifter.FOCAL_FACTORS (times the image's larger side) under which the lifted track
     reprojects best, weighed against a typical lens (grammar.lifter.choose_focal); the result's
     `focal` says where camera_K's came from ("given", "lifter" or "image size"). Raises ValueError."""
@@ -389,16 +389,20 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     lifted = _lift(lifter_path, points, conf, K, w) if lifter_path else None
     r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel), lifted)
     return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior, seed=seed,
-                   lifter=" + ".join(lifter_path) if lifter_path else "none", focal=focal,
+                   lifter=_lifter_module().SEPARATOR.join(lifter_path) if lifter_path else "none", focal=focal,
                    camera_K=np.asarray(r["camera_K"]), camera_R=np.asarray(r["camera_R"]),
                    camera_t=np.asarray(r["camera_t"]).reshape(3), ground_camera=np.asarray(r["ground_camera"]),
                    initial_ground_camera=np.asarray(r["initial_ground_camera"]))
 
 
+def _lifter_module():
+    from . import lifter  # imported on use: it loads the native lifter bindings' helpers
+    return lifter
+
+
 def shipped_lifters() -> list[str]:
     """The shipped lifter weight files (grammar.lifter.SHIPPED in models_dir()) that are there."""
-    from . import lifter
-    return [p for p in (os.path.join(models_dir(), name) for name in lifter.SHIPPED) if os.path.exists(p)]
+    return [p for p in (os.path.join(models_dir(), n) for n in _lifter_module().SHIPPED) if os.path.exists(p)]
 
 
 def _lifter_paths(lifter) -> list[str] | None:
@@ -407,9 +411,8 @@ def _lifter_paths(lifter) -> list[str] | None:
         return None
     if isinstance(lifter, str) and lifter == "auto":
         paths = shipped_lifters()
-        from . import lifter as lifter_module
-        if paths and len(paths) < len(lifter_module.SHIPPED):
-            missing = sorted(set(lifter_module.SHIPPED) - {os.path.basename(p) for p in paths})
+        missing = [n for n in _lifter_module().SHIPPED if os.path.join(models_dir(), n) not in paths]
+        if paths and missing:
             warnings.warn(f"{', '.join(missing)} missing from {models_dir()}: the 2D fit lifts with "
                           f"{', '.join(os.path.basename(p) for p in paths)} alone", RuntimeWarning, stacklevel=3)
         if paths:

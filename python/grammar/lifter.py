@@ -50,10 +50,12 @@ def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path,
     paths = [path] if isinstance(path, (str, os.PathLike)) else list(path)
     if not paths:
         raise ValueError("lift: no lifter weight file given (grammar.shipped_lifters() lists the shipped ones)")
-    lifts = [_lift_once(turned, confidence, K, p) for p in paths]
+    K = np.asarray(K, float)
+    x = _native.lifter_input(turned, confidence, K)
+    lifts = [_lift_once(x, p) for p in paths]
     if MIRRORED_AVERAGE if mirrored is None else mirrored:
-        flipped = _mirror_points(turned, K)[:, MIRROR]
-        lifts += [_mirror(_lift_once(flipped, confidence[:, MIRROR], K, p)) for p in paths]
+        x = _native.lifter_input(_mirror_points(turned, K)[:, MIRROR], confidence[:, MIRROR], K)
+        lifts += [_mirror(_lift_once(x, p)) for p in paths]
     out = _average(lifts) if len(lifts) > 1 else lifts[0]
     if roll:
         c, s = np.cos(roll), np.sin(roll)
@@ -64,9 +66,9 @@ def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path,
     return out
 
 
-def _lift_once(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path: str) -> dict:
-    out = load(path).lift(_native.lifter_input(points, confidence, np.asarray(K, float)))
-    return {k: np.asarray(v) for k, v in out.items()}
+def _lift_once(x: np.ndarray, path: str) -> dict:
+    """One lifter's lift of a track's lifter_input x."""
+    return {k: np.asarray(v) for k, v in load(path).lift(x).items()}
 
 
 # Each joint's mirror partner: left and right swapped.
@@ -101,6 +103,7 @@ def _average(lifts: list) -> dict:
 # The shipped lifters (grammar.api.shipped_lifters finds them in models/): one recipe, seeds 1 and 2
 # (scripts/train_lifter.sh); a fit averages their lifts (docs/MODEL.md "Lifter").
 SHIPPED = ("lifter.grmw", "lifter_2.grmw")
+SEPARATOR = " + "  # between the weight files a FitResult's `lifter` names
 MIRRORED_AVERAGE = True  # lift() averages each track's lift with its mirrored one's (docs/MODEL.md "Lifter")
 TRAINED_ROLL_DEG = 10.0  # the training cameras' largest roll (eval/video.random_camera)
 _HIPS, _ANKLES, _SHOULDERS = (1, 2), (7, 8), (16, 17)

@@ -185,7 +185,8 @@ def fitted_without_intrinsics(example):
 def test_without_intrinsics_the_lifter_picks_the_lens_and_finds_the_ground(fitted_without_intrinsics, example):
     _, camera = example
     r = fitted_without_intrinsics
-    assert [os.path.basename(p) for p in r.lifter.split(" + ")] == list(grammar_lifter.SHIPPED) and r.focal == "lifter"
+    assert [os.path.basename(p) for p in r.lifter.split(grammar_lifter.SEPARATOR)] == list(grammar_lifter.SHIPPED)
+    assert r.focal == "lifter"
     assert r.camera_K[0, 0] in [f * 1920 for f in grammar_lifter.FOCAL_FACTORS]
     assert angle(r.camera_R @ [0, 0, 1], camera["R"] @ [0, 0, 1]) < GROUND_WITHOUT_INTRINSICS_DEG
     # The rollout windows keep the prior's motion: the lifter's start is one the prior can follow
@@ -199,8 +200,10 @@ def test_a_fit_takes_several_lifters_and_refuses_a_missing_one(example, tmp_path
     shipped = grammar.shipped_lifters()
     two = grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="none", lifter=[shipped[0], shipped[0]])
     one = grammar.fit_keypoints2d(short, intrinsics=INTRINSICS, prior="none", lifter=shipped[0])
-    assert two.lifter == f"{shipped[0]} + {shipped[0]}" and one.lifter == shipped[0]
-    np.testing.assert_allclose(two.joints, one.joints, atol=1e-5)  # one lifter twice lifts as itself
+    assert two.lifter == grammar_lifter.SEPARATOR.join([shipped[0]] * 2) and one.lifter == shipped[0]
+    # One lifter twice lifts as itself: equal to the bit here; 1e-5 m allows the depth's exp-log
+    # rounding (1e-15) to move the initialiser's solve.
+    np.testing.assert_allclose(two.joints, one.joints, atol=1e-5)
     alone = tmp_path / "models"
     alone.mkdir()
     for name in ("grammar.grmw", "pose_prior.grmw", grammar_lifter.SHIPPED[0]):  # a partial install

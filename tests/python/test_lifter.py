@@ -211,19 +211,22 @@ def test_the_mirrored_average_lifts_a_mirrored_track_as_the_mirror_of_its_lift(w
     a = grammar_lifter.lift(points, confidence, K, shipped_lifter, weights, mirrored=True)
     b = grammar_lifter.lift(flipped, confidence[:, M], K, shipped_lifter, weights[M], mirrored=True)
     back = grammar_lifter._mirror(b)
-    for key in ("joints", "up", "depth", "contacts"):  # float32 network: equal to its rounding
+    # Equal to the bit here (mirroring the pixels twice is exact in doubles); 2e-5 leaves room for a
+    # pixel that rounds otherwise, whose float32 network output moves by about 1e-6.
+    for key in ("joints", "up", "depth", "contacts"):
         np.testing.assert_allclose(back[key], a[key], atol=2e-5, err_msg=key)
     plain = grammar_lifter.lift(points, confidence, K, shipped_lifter, weights, mirrored=False)
     assert np.abs(plain["joints"] - a["joints"]).max() > 1e-3  # the lifter alone is not symmetric
     # The mirrored track's lift, brought back, is the same body (measured: 0.036 m and 1.9 degrees
     # off the plain lift; without the left-right swap, or not brought back, 0.16 m and 12 degrees).
     c = np.where(weights[None, :] > 0, confidence, 0.0)
-    alone = grammar_lifter._mirror(grammar_lifter._lift_once(flipped, c[:, M], K, shipped_lifter))
+    alone = grammar_lifter._mirror(grammar_lifter._lift_once(_native.lifter_input(flipped, c[:, M], K), shipped_lifter))
     assert np.linalg.norm(alone["joints"] - plain["joints"], axis=-1).mean() < 0.08
     up = (alone["up"] * plain["up"]).sum(-1)
     assert np.degrees(np.arccos(np.clip(up, -1, 1))).mean() < 5.0
     two = grammar_lifter.lift(points, confidence, K, [shipped_lifter, shipped_lifter], weights, mirrored=False)
-    np.testing.assert_allclose(two["joints"], plain["joints"], atol=1e-6)  # one lifter twice is itself
+    # One lifter twice is itself: the mean of equal joints is exact (the depth's exp-log moves 1e-15).
+    np.testing.assert_allclose(two["joints"], plain["joints"], atol=1e-6)
 
 
 def test_the_camera_roll_is_read_off_the_body_axis_nearest_the_vertical():
