@@ -68,7 +68,8 @@ def _cmd_train_lifter(args) -> int:
             raise ValueError(f"--loss-weight {item!r}: expected NAME=NUMBER, e.g. up=1000") from None
     s = lifter_train.train_lifter(args.data, args.out, epochs=args.epochs, seed=args.seed, resume=args.resume,
                                   max_clips=args.max_clips, command="grammar " + shlex.join(args.argv),
-                                  learning_rate=args.learning_rate, init_from=args.init_from, loss_weights=weights)
+                                  learning_rate=args.learning_rate, init_from=args.init_from, loss_weights=weights,
+                                  seated_share=args.seated, near_share=args.near)
     print(f"{args.out}: {s['epochs']} epochs in {s['elapsed'] / 60:.1f} min, best validation loss "
           f"{s['best_validation']:.3f}")
     return 0
@@ -321,6 +322,11 @@ def parser() -> argparse.ArgumentParser:
     tl.add_argument("--init-from", default=None, help="a lifter weight file to start from (a second stage)")
     tl.add_argument("--loss-weight", action="append", default=[], metavar="NAME=W",
                     help="a loss weight other than 100: joints, depth, up or contacts (repeatable)")
+    tl.add_argument("--seated", type=float, default=0.0, metavar="SHARE",
+                    help="the share of training clips re-posed seated, 0 to 1 (default 0; docs/MODEL.md \"Seated bodies\")")
+    tl.add_argument("--near", type=float, default=0.0, metavar="SHARE",
+                    help="the share of training sequences seen by near cameras in portrait, as webcams and phones "
+                         "stand, 0 to 1 (default 0)")
     tl.set_defaults(func=_cmd_train_lifter)
     s = sub.add_parser("sample", help="generate motion by sampling a model's conditional priors")
     s.add_argument("model", help="weight file (.grmw)")

@@ -6,7 +6,9 @@ augmented anew (mirrored, re-posed on another body of 1.45 to 2.0 m, replayed at
 cut into WINDOW-frame sequences, and each sequence is seen by a random static camera of
 `grammar eval video`'s ranges (eval/video.random_camera) as a detector would see it (keypoints):
 a keypoint format drawn from FORMATS with its own joint placement (FORMAT_OFFSETS), Gaussian noise,
-outliers, missing joints and frames. The seeds are SeedSequences of (SEED_OFFSET, seed, epoch,
+outliers, missing joints and frames. Optionally (off by default, and in the shipped lifters) a
+share of the clips is re-posed seated (grammar.seated, `--seated`) and a share of the sequences is
+seen by near cameras in portrait (NEAR_CAMERAS, `--near`). The seeds are SeedSequences of (SEED_OFFSET, seed, epoch,
 clip, VIEWS) and (SEED_OFFSET, seed, epoch, 0, SHUFFLE): five words, none zero at the end, which no
 plain integer below 2^128 (what the evaluation draws its cameras from) gives.
 
@@ -22,6 +24,7 @@ import time
 import numpy as np
 
 from . import _native, dataset, train
+from .seated import SEATED, seated
 from .eval import video
 from .io.keypoints import mapping
 
@@ -42,12 +45,18 @@ SOURCE_WEIGHTS = train.SOURCE_WEIGHTS
 # ahead of SMPL's toe joint; the ears' midpoint (the head keypoint) and the ankles are jittered.
 FORMAT_OFFSETS = dict(hip_up=(0.0, 0.08), hip_out=(0.0, 0.05), shoulder_up=(0.0, 0.04),
                       shoulder_out=(0.0, 0.03), toe_forward=(0.0, 0.06), head=0.03, ankle=0.02)
+# Cameras nearer than the benchmark's, in portrait, as webcams and phones stand (`--near`):
+# caliscope's two full-body webcams see a seated person's pelvis from 0.98 and 1.03 m, 720 x 1280
+# upright, focal 706 and 634 px, and look up at them. Where no near camera sees a stretch whole, it
+# gets a benchmark camera instead.
+NEAR_CAMERAS = dict(video.CAMERA_RANGES, height=(0.3, 2.5), distance=(0.7, 2.2), pitch=(-30.0, 40.0),
+                    focal=(400.0, 1400.0), size=(1080, 1920))
 # Detector noise per clip: Gaussian sigma (px), outlier rate, missing keypoints and frames.
 NOISE = dict(sigma=(1.0, 10.0), outliers=(0.0, 0.08), missing=(0.0, 0.06), missing_frames=(0.0, 0.04))
 
 J = {name: k for k, name in enumerate(_native.JOINT_NAMES)}
-CONTACT_JOINTS = (J["pelvis"], J["left_knee"], J["right_knee"], J["left_ankle"], J["right_ankle"],
-                  J["left_foot"], J["right_foot"], J["left_wrist"], J["right_wrist"])
+CONTACT_JOINTS = tuple(_native.CONTACT_JOINTS)  # the contacts' columns
+
 
 
 def detector_joints(rng: np.random.Generator, joints: np.ndarray) -> np.ndarray:
@@ -92,7 +101,8 @@ def keypoints(rng: np.random.Generator, joints: np.ndarray, camera: dict, layout
     confidence[rng.random((T, 22)) < rng.uniform(*n["missing"])] = 0.0
     confidence[rng.random(T) < rng.uniform(*n["missing_frames"])] = 0.0
     confidence[:, [k for k, (src, _) in enumerate(mapping(layout)) if not src]] = 0.0
-    inside = (points[..., 0] >= 0) & (points[..., 0] < video.WIDTH) & (points[..., 1] >= 0) & (points[..., 1] < video.HEIGHT)
+    W, H = camera["size"]
+    inside = (points[..., 0] >= 0) & (points[..., 0] < W) & (points[..., 1] >= 0) & (points[..., 1] < H)
     confidence[~inside] = 0.0
     points[confidence <= 0] = np.nan
     return points, confidence
@@ -110,9 +120,20 @@ def target(joints: np.ndarray, contacts: np.ndarray, camera: dict) -> np.ndarray
     return out
 
 
-def view(rng: np.random.Generator, joints: np.ndarray, contacts: np.ndarray):
+def training_camera(rng: np.random.Generator, joints: np.ndarray, near_share: float = 0.0) -> dict:
+    """A random camera that sees the whole sequence: a near one (NEAR_CAMERAS) near_share of the
+    time where one does, else one of the benchmark's (at 0 no draw is made for it)."""
+    if near_share > 0 and rng.random() < near_share:
+        try:
+            return video.random_camera(rng, joints, ranges=NEAR_CAMERAS)
+        except RuntimeError:
+            pass
+    return video.random_camera(rng, joints)
+
+
+def view(rng: np.random.Generator, joints: np.ndarray, contacts: np.ndarray, near_share: float = 0.0):
     """(input F x 90, target F x 76) of one sequence, through a random camera and detector."""
-    camera = video.random_camera(rng, joints)
+    camera = training_camera(rng, joints, near_share)
     points, confidence = keypoints(rng, joints, camera, FORMATS[rng.integers(len(FORMATS))])
     return _native.lifter_input(points, confidence, camera["K"]), target(joints, contacts, camera)
 
@@ -127,8 +148,11 @@ def _sequences(joints: np.ndarray) -> list:
 
 
 def epoch_data(data: dataset.MotionDataset, split: str, seed: int, epoch: int, augment: bool = True,
-               max_clips: int | None = None):
-    """(inputs S x WINDOW x 90, targets S x WINDOW x 76) of one epoch of a split, from its seeds."""
+               max_clips: int | None = None, seated_share: float = 0.0, near_share: float = 0.0):
+    """(inputs S x WINDOW x 90, targets S x WINDOW x 76) of one epoch of a split, from its seeds;
+    seated_share of the clips' copies re-posed seated (seated(); at 0 no draw is made, so the
+    epochs are those of the recipe before it); near_share of the sequences seen by near cameras
+    (training_camera)."""
     inputs, targets = [], []
     for i, c in train._clips_of(data, split, max_clips):
         copies = SOURCE_WEIGHTS.get(c.rig, 1.0) if augment else 1.0
@@ -141,9 +165,11 @@ def epoch_data(data: dataset.MotionDataset, split: str, seed: int, epoch: int, a
                 a = _native.augment(clip, AUGMENT, int(rng.integers(2**63)))
                 clip, contacts = a["clip"], a["contacts"]
             joints = np.asarray(clip.joints).reshape(-1, 22, 3)
+            if seated_share > 0 and rng.random() < seated_share:
+                joints, contacts = seated(rng, joints, contacts)
             for s in _sequences(joints):
                 try:
-                    x, y = view(rng, joints[s:s + WINDOW], contacts[s:s + WINDOW])
+                    x, y = view(rng, joints[s:s + WINDOW], contacts[s:s + WINDOW], near_share)
                 except RuntimeError:  # no camera of the ranges sees this stretch whole: skipped
                     continue
                 inputs.append(x)
@@ -172,7 +198,8 @@ def _learning_rate(base: float, progress: float) -> float:
 
 
 # What a checkpoint written before the trainer took these options was trained with.
-RUN_DEFAULTS = dict(learning_rate=repr(1e-3), loss_weights="{}", init_from="")
+RUN_DEFAULTS = dict(learning_rate=repr(1e-3), loss_weights="{}", init_from="", seated_share=repr(0.0),
+                    near_share=repr(0.0))
 
 
 def _loss_weights_text(weights: dict) -> str:
@@ -237,22 +264,29 @@ def _validate(trainer, x: np.ndarray, y: np.ndarray, chunk: int = 64) -> dict:
 def train_lifter(data_path: str, out: str, epochs: int = 30, seed: int = 1, channels: int = 256, blocks: int = 3,
                  learning_rate: float = 1e-3, resume: bool = True, max_clips: int | None = None,
                  command: str = "", quiet: bool = False, max_epochs: int | None = None,
-                 init_from: str | None = None, loss_weights: dict | None = None) -> dict:
+                 init_from: str | None = None, loss_weights: dict | None = None, seated_share: float = 0.0,
+                 near_share: float = 0.0) -> dict:
     """Trains a lifter on the data set's training split (module text), keeping the weights of the
     lowest validation loss at `out`; OUT.ckpt (after every epoch) resumes it, OUT.csv logs it, and
     OUT.md is its model card once every epoch is done. max_epochs stops this run after that many
     epochs (a session's share of a longer run). init_from: a lifter weight file to start from (a
     second stage; its architecture replaces channels and blocks) instead of seed's He
     initialisation. loss_weights: the loss's weights by name (joints, depth, up, contacts; lifter.h's
-    LifterLossWeights, 100 each) that differ from the defaults. Returns dict(out, epochs,
+    LifterLossWeights, 100 each) that differ from the defaults. seated_share: the share of the
+    training clips re-posed seated (seated(), SEATED; 0 to 1); near_share, of the sequences seen
+    by near cameras (NEAR_CAMERAS); both apply to the validation views too. Returns dict(out, epochs,
     best_validation, elapsed, log, trained: the epochs this call trained)."""
     from concurrent.futures import ThreadPoolExecutor
     from .atomic import atomic_write
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
     stem = out[:-5] if out.endswith(".grmw") else out
     checkpoint, log_path = stem + ".ckpt", stem + ".csv"
+    for name, share in (("seated_share", seated_share), ("near_share", near_share)):
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"train_lifter: {name} must be within 0 and 1, got {share}")
     data = dataset.read(data_path)
-    val_x, val_y = epoch_data(data, "val", seed, VALIDATION_EPOCH, augment=False, max_clips=max_clips)
+    val_x, val_y = epoch_data(data, "val", seed, VALIDATION_EPOCH, augment=False, max_clips=max_clips,
+                              seated_share=seated_share, near_share=near_share)
     loss_weights = dict(loss_weights or {})
     if init_from:
         net = _native.Lifter.load(init_from)
@@ -261,10 +295,14 @@ def train_lifter(data_path: str, out: str, epochs: int = 30, seed: int = 1, chan
         net.init(seed)
     trainer = _native.LifterTrainer(net, learning_rate=learning_rate, weights=loss_weights)
     meta = dict(recipe="lifter v1: augment " + ",".join(f"{k}={v}" for k, v in AUGMENT.items()) +
-                f"; CMU weights {SOURCE_WEIGHTS}; formats {','.join(FORMATS)}; offsets {FORMAT_OFFSETS}; noise {NOISE}",
+                f"; CMU weights {SOURCE_WEIGHTS}; formats {','.join(FORMATS)}; offsets {FORMAT_OFFSETS}; noise {NOISE}" +
+                (f"; seated {seated_share:g} of the clips, {SEATED}" if seated_share else "") +
+                (f"; near cameras {near_share:g} of the time, {NEAR_CAMERAS}" if near_share else ""),
                 seed=str(seed), epochs=str(epochs), window=str(WINDOW), data=os.path.basename(data_path),
                 learning_rate=repr(float(learning_rate)), loss_weights=_loss_weights_text(loss_weights),
-                init_from=_weights_id(init_from) if init_from else "", command=command,
+                init_from=_weights_id(init_from) if init_from else "", seated_share=repr(float(seated_share)),
+                near_share=repr(float(near_share)),
+                command=command,
                 commit=train._git_commit())
     done, best, elapsed, rows = 0, float("inf"), 0.0, []
     if resume and os.path.exists(checkpoint):
@@ -272,7 +310,8 @@ def train_lifter(data_path: str, out: str, epochs: int = 30, seed: int = 1, chan
         say(f"resumed {checkpoint} after epoch {done} of {epochs}")
     last = epochs if max_epochs is None else min(epochs, done + max_epochs)
     pool = ThreadPoolExecutor(1)
-    draw = lambda e: pool.submit(epoch_data, data, "train", seed, e, True, max_clips) if e < last else None  # noqa: E731
+    draw = lambda e: pool.submit(epoch_data, data, "train", seed, e, True, max_clips, seated_share,
+                                       near_share) if e < last else None  # noqa: E731
     upcoming, trained = draw(done), []
     try:
         for epoch in range(done, last):

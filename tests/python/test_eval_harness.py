@@ -1,6 +1,6 @@
 """The benchmarks' partial results (grammar.eval.harness): a run stopped part-way keeps the clips
 it finished, up to the line it was writing, for a run of the same settings, and none for others;
-and the video benchmark's true height (--height)."""
+and the video benchmark's true height (--height) and seated bodies (--seated)."""
 from __future__ import annotations
 
 import json
@@ -38,6 +38,21 @@ def test_the_video_benchmarks_true_height_is_the_skeletons(repo_root):
     # The capture's own skeleton: its bones point a little elsewhere than the template's in the rest
     # pose (measured 1.566 against 1.530 m; a 2.3% error in the scale the benchmark gives).
     assert video.true_height(np.asarray(walk.joints)) == pytest.approx(_native.skeleton_height(walk.offsets), rel=0.05)
+
+
+def test_the_seated_video_benchmark_fits_a_seated_truth(repo_root):
+    # --seated: the clip re-posed before the camera is drawn; the truth's feet are still and in
+    # contact, so its toes do not skate, and the fits run on it (the walk's 90 frames, 3 fits).
+    from grammar.eval import video
+    from grammar.mocap import convert_bvh
+    walk = convert_bvh(str(repo_root / "examples" / "cmu_01_01_walk.bvh"))
+    piece = dict(name="walk", joints=np.asarray(walk.clip.joints).reshape(-1, 22, 3)[:90],
+                 contacts=walk.contacts[:90].astype(float))
+    out = video._fit_one((piece, 3, {"seated": True}))
+    assert out["rows"]["truth"]["skating"] == pytest.approx(0.0, abs=1e-9)
+    assert np.isfinite(out["rows"]["grammar"]["normal"]) and out["lifter"]
+    walking = video.row_metrics(piece["joints"], piece["joints"], piece["contacts"])
+    assert walking["skating"] > 1.0  # the walk itself: a contact label's toe moves a little
 
 
 def _turned(joints, axis, angle, about):

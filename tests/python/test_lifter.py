@@ -76,6 +76,58 @@ def test_keypoints_follow_the_format_and_its_joint_placement(walk):
     assert seen.mean() > 0.5 and np.isfinite(points[seen]).all()
 
 
+def test_a_seated_body_keeps_its_bones_and_sits_on_its_feet(walk):
+    joints = np.asarray(walk.clip.joints).reshape(-1, 22, 3)
+    contacts = walk.contacts.astype(float)
+    J, up = lifter.J, np.array([0.0, 0.0, 1.0])
+    bone = lambda x, k: np.linalg.norm(x[:, k] - x[:, _native.PARENTS[k]], axis=-1)  # noqa: E731
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)  # noqa: E731
+    legs = [J[f"{s}_{n}"] for s in ("left", "right") for n in ("knee", "ankle", "foot")]
+    for seed in range(5):
+        sat, feet = lifter.seated(np.random.default_rng(seed), joints, contacts)
+        for k in range(1, 22):  # every bone its length in every frame (the legs' the clip's median)
+            want = np.median(bone(joints, k)) if k in legs else bone(joints, k)
+            assert np.allclose(bone(sat, k), want, atol=1e-9), _native.JOINT_NAMES[k]
+        for hip, knee, ankle in ((1, 4, 7), (2, 5, 8)):
+            thigh, shin = unit(sat[:, knee] - sat[:, hip]), unit(sat[:, ankle] - sat[:, knee])
+            # near the horizontal and the vertical (SEATED's ranges, and the hips' sway: 3 degrees)
+            assert np.all(np.abs(np.degrees(np.arcsin(thigh @ up))) <= 23.0)
+            assert np.all(np.degrees(np.arccos(-shin @ up)) <= 28.0)
+        assert np.ptp(sat[:, J["pelvis"]], axis=0).max() < 1e-9  # held in its place: walking, it sits
+        # the shin's length and the ankle's over the floor: a chair's height, well under standing
+        assert 0.3 < sat[0, J["pelvis"], 2] < np.median(joints[:, J["pelvis"], 2]) - 0.2
+        still = sat[:, [J["left_ankle"], J["right_ankle"], J["left_foot"], J["right_foot"]]]
+        assert np.ptp(still, axis=0).max() < 1e-9  # the feet do not slide
+        assert np.allclose(still[0, :2, 2].mean(), np.percentile(joints[:, [J["left_ankle"], J["right_ankle"]], 2], 5))
+        assert still[0, 2:, 2].min() > -0.02  # the toes on the floor, not in it
+        assert np.array_equal(feet.sum(axis=0) > 0, np.isin(lifter.CONTACT_JOINTS, [7, 8, 10, 11]))
+
+
+def test_seated_bodies_and_near_cameras_are_drawn_at_their_shares_and_recorded(walk_data, tmp_path):
+    data = dataset.read(walk_data)
+    standing = lifter.epoch_data(data, "train", 1, 0)[1]
+    sat = lifter.epoch_data(data, "train", 1, 0, seated_share=1.0)[1]
+    feet = [lifter.CONTACT_JOINTS.index(k) for k in (7, 8, 10, 11)]
+    assert np.all(sat[..., 67:][..., feet] == 1) and not np.delete(sat[..., 67:], feet, axis=-1).any()
+    assert not np.all(standing[..., 67:][..., feet] == 1)  # the walk lifts its feet
+    # near cameras: the pelvis within their 0.7 to 2.2 m (a little more at the sequence's ends),
+    # where the benchmark's stand 2 to 8 m away
+    near = np.exp(lifter.epoch_data(data, "train", 1, 0, seated_share=1.0, near_share=1.0)[1][..., 63])
+    assert np.median(near) < 2.2 < np.median(np.exp(sat[..., 63]))
+    walk = np.asarray(data.clip_arrays(0)["joints"]).reshape(-1, 22, 3)[:90]
+    camera = lifter.training_camera(np.random.default_rng(0), walk, 1.0)
+    assert camera["size"] == lifter.NEAR_CAMERAS["size"] and camera["K"][0, 2] == 540.0  # in portrait
+    out = str(tmp_path / "s.grmw")
+    lifter.train_lifter(walk_data, out, epochs=1, channels=16, blocks=1, seated_share=0.5, near_share=0.25, quiet=True)
+    meta = _native.read_weight_file(out)["metadata"]
+    assert (meta["seated_share"], meta["near_share"]) == ("0.5", "0.25")
+    assert "seated 0.5 of the clips" in meta["recipe"] and "near cameras 0.25 of the time" in meta["recipe"]
+    with pytest.raises(ValueError, match="seated_share 0.5, this one has 0.0"):
+        lifter.train_lifter(walk_data, out, epochs=1, channels=16, blocks=1, near_share=0.25, quiet=True)
+    with pytest.raises(ValueError, match="near_share must be within 0 and 1, got -0.1"):
+        lifter.train_lifter(walk_data, out, epochs=1, near_share=-0.1, quiet=True)
+
+
 def test_training_learns_and_a_resumed_run_repeats_it(walk_data, tmp_path):
     straight, split = str(tmp_path / "a.grmw"), str(tmp_path / "b.grmw")
     common = dict(channels=16, blocks=1, quiet=True)

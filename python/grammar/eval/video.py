@@ -23,7 +23,9 @@ grammar.fit_keypoints2d with the same seed. Metrics, per clip then averaged:
 The hardest 20% of clips are those where the initialiser's ground normal is furthest off. Each
 prior's "kept" is the share of clips where no rollout window fell back to the initialiser.
 --height gives every fit the person's true height (the truth's skeleton), which fixes the monocular
-scale; without it each fit has the default body's size.
+scale; without it each fit has the default body's size. --seated re-poses every clip as a person
+seated on a chair (grammar.seated: the upper body moving as it did, the feet on the floor): the
+training data holds hardly any seated bodies.
 """
 from __future__ import annotations
 
@@ -34,10 +36,12 @@ import numpy as np
 
 from .. import _native, api
 from ..io.keypoints import mapping
+from ..seated import seated
 from . import metrics
 from .harness import benchmark
 
 WIDTH, HEIGHT = 1920, 1080
+SEATED_STREAM = 7  # the first word of --seated's SeedSequences (seated, clip seed)
 ROWS = ("truth", "initialiser_no_lifter", "initialiser", "humor", "grammar")
 NAMES = dict(truth="ground truth", initialiser_no_lifter="initialiser without the lifter",
              initialiser="initialiser (2D fit + first ground estimate)", humor="HuMoR baseline", grammar="GraMMaR")
@@ -64,23 +68,33 @@ def project(joints: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray):
     return uv[..., :2] / uv[..., 2:3], c[..., 2]
 
 
-def random_camera(rng: np.random.Generator, joints: np.ndarray, attempts: int = 200) -> dict:
-    """A camera from the benchmark's ranges that sees the whole clip: every joint at least 0.5 m
-    in front and at least 97% of the joint projections inside the image."""
+# The benchmark's cameras (module text): each a uniform range, metres, degrees and pixels, and the
+# picture's size (width, height), its principal point at the centre.
+CAMERA_RANGES = dict(height=(0.5, 2.5), distance=(2.0, 8.0), pitch=(-30.0, 20.0), roll=(-10.0, 10.0),
+                     focal=(800.0, 2000.0), size=(WIDTH, HEIGHT))
+
+
+def random_camera(rng: np.random.Generator, joints: np.ndarray, attempts: int = 200,
+                  ranges: dict = CAMERA_RANGES) -> dict:
+    """A camera from `ranges` (the benchmark's by default) that sees the whole clip: every joint at
+    least 0.5 m in front and at least 97% of the joint projections inside the image."""
     centre = joints[:, 0, :2].mean(axis=0)
+    r = ranges
+    W, H = r["size"]
     for _ in range(attempts):
-        h, dist = rng.uniform(0.5, 2.5), rng.uniform(2.0, 8.0)
-        pitch, roll = np.radians(rng.uniform(-30.0, 20.0)), np.radians(rng.uniform(-10.0, 10.0))
-        focal, azimuth = rng.uniform(800.0, 2000.0), rng.uniform(0.0, 2 * np.pi)
+        h, dist = rng.uniform(*r["height"]), rng.uniform(*r["distance"])
+        pitch, roll = np.radians(rng.uniform(*r["pitch"])), np.radians(rng.uniform(*r["roll"]))
+        focal, azimuth = rng.uniform(*r["focal"]), rng.uniform(0.0, 2 * np.pi)
         C = np.array([*(centre + dist * np.array([np.cos(azimuth), np.sin(azimuth)])), h])
         R = look_rotation(centre - C[:2], pitch, roll)
         t = -R @ C
-        K = np.array([[focal, 0.0, WIDTH / 2], [0.0, focal, HEIGHT / 2], [0.0, 0.0, 1.0]])
+        K = np.array([[focal, 0.0, W / 2], [0.0, focal, H / 2], [0.0, 0.0, 1.0]])
         uv, depth = project(joints, K, R, t)
-        inside = (uv[..., 0] >= 0) & (uv[..., 0] < WIDTH) & (uv[..., 1] >= 0) & (uv[..., 1] < HEIGHT)
+        inside = (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
         if depth.min() > 0.5 and inside.mean() >= 0.97:
-            return dict(K=K, R=R, t=t, height=h, pitch=np.degrees(pitch), roll=np.degrees(roll), distance=dist)
-    raise RuntimeError("no camera of the benchmark's ranges sees this clip")
+            return dict(K=K, R=R, t=t, height=h, pitch=np.degrees(pitch), roll=np.degrees(roll), distance=dist,
+                        size=(W, H))
+    raise RuntimeError("no camera of the given ranges sees this clip")
 
 
 def detector_track(rng: np.random.Generator, joints: np.ndarray, camera: dict):
@@ -134,6 +148,8 @@ def _fit_one(args) -> dict:
     _native.set_num_threads(1)
     rng = np.random.default_rng(seed)
     truth, labels = piece["joints"], piece["contacts"]
+    if options.pop("seated", False):  # drawn from its own stream of the clip's seed
+        truth, labels = seated(np.random.default_rng([SEATED_STREAM, seed]), truth, labels)
     camera = random_camera(rng, truth)
     points, confidence, weights, sigma = detector_track(rng, truth, camera)
     true_normal = camera["R"] @ np.array([0.0, 0.0, 1.0])
@@ -220,7 +236,8 @@ def _describe(r: dict) -> str:
 
 def main(argv=None) -> int:
     return benchmark(argv, "video", __doc__, _fit_one, summarise, markdown, describe=_describe,
-                     flags=dict(height="give each fit the person's true height (the truth's skeleton)"))
+                     flags=dict(height="give each fit the person's true height (the truth's skeleton)",
+                                seated="re-pose every clip as a person seated on a chair (grammar.seated)"))
 
 
 if __name__ == "__main__":
