@@ -142,6 +142,8 @@ def write(result, name: str, frame_start: int, context=None, video: str = "", so
         collection["grammar_prior_summary"] = result.prior_summary()
     if result.lifter is not None:  # a 2D fit: which lifter guided its initialiser ("none": none)
         collection["grammar_lifter"] = result.lifter
+    if result.seated_share is not None:  # how much of the clip the lifted body sits or crouches
+        collection["grammar_seated_share"] = float(result.seated_share)
     if result.focal is not None:  # where the camera's focal length came from
         collection["grammar_focal"] = result.focal
         collection["grammar_focal_px"] = float(result.camera_K[0, 0])
@@ -165,7 +167,8 @@ def body_mesh(path: str, result):
 def prior_report(collection) -> tuple[str, bool]:
     """(the prior's summary line, whether the user should be warned) of a result written by
     write(): warned when some window fell back to the initialiser's motion, or when a 2D fit ran
-    without a lifter (the ground is then less sure); a focal length the lifter chose is said, not
+    without a lifter or on a person seated or crouching (grammar.lifter.seated_note: the ground is
+    then less sure); a focal length the lifter chose is said, not
     warned about. ("", False) where the result records none of these."""
     parts, warn = [], False
     if "grammar_prior_summary" in collection:
@@ -181,6 +184,9 @@ def prior_report(collection) -> tuple[str, bool]:
         used = [os.path.basename(p) for p in str(lifter).split(grammar_lifter.SEPARATOR)]
         parts.append(f"lifted by {', '.join(used)} alone ({', '.join(sorted(set(shipped) - set(used)))} missing), "
                      "so the ground is less sure")
+        warn = True
+    if grammar_lifter.seated_note(collection.get("grammar_seated_share")):
+        parts.append(grammar_lifter.seated_note(collection["grammar_seated_share"]))
         warn = True
     if collection.get("grammar_focal") == "lifter":
         parts.append(f"focal length {collection['grammar_focal_px']:.0f} px, chosen by the lifter (set the focal "

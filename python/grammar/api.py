@@ -353,7 +353,9 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
     averaged), or None / "none" (off); the result's `lifter` records which (paths joined by grammar.lifter.SEPARATOR). Without intrinsics and with a lifter, the focal length is the one of
     grammar.lifter.FOCAL_FACTORS (times the image's larger side) under which the lifted track
     reprojects best, weighed against a typical lens (grammar.lifter.choose_focal); the result's
-    `focal` says where camera_K's came from ("given", "lifter" or "image size"). Raises ValueError."""
+    `focal` says where camera_K's came from ("given", "lifter" or "image size"). Where the lifted
+    person sits or crouches in more than half of the frames (the result's `seated_share`), a
+    RuntimeWarning says that the ground is less sure (grammar.lifter.seated_note). Raises ValueError."""
     seed = _check_seed(seed)
     if isinstance(keypoints, Keypoints2D):
         points, conf, w = check_keypoints2d(keypoints.points, keypoints.confidence, keypoints.weights)
@@ -387,9 +389,13 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
         if choice["chosen"]:
             K, focal = choice["K"], "lifter"
     lifted = _lift(lifter_path, points, conf, K, w) if lifter_path else None
+    seated = _lifter_module().seated_share(lifted["joints"]) if lifted is not None else None
+    if _lifter_module().seated_note(seated):
+        warnings.warn(_lifter_module().seated_note(seated), RuntimeWarning, stacklevel=2)
     r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel), lifted)
     return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior, seed=seed,
                    lifter=_lifter_module().SEPARATOR.join(lifter_path) if lifter_path else "none", focal=focal,
+                   seated_share=seated,
                    camera_K=np.asarray(r["camera_K"]), camera_R=np.asarray(r["camera_R"]),
                    camera_t=np.asarray(r["camera_t"]).reshape(3), ground_camera=np.asarray(r["ground_camera"]),
                    initial_ground_camera=np.asarray(r["initial_ground_camera"]))

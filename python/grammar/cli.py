@@ -5,8 +5,10 @@ import argparse
 import os
 import shlex
 import sys
+import warnings
 
 from . import _native
+from . import lifter as grammar_lifter
 
 
 def _cmd_data_build(args) -> int:
@@ -250,7 +252,9 @@ def _cmd_fit(args) -> int:
             raise ValueError("--format, --intrinsics, --image-size, --height and --person are for --keypoints2d "
                              "or --video")
         item = batch.Item(args.joints3d, args.out, "joints3d", dict(given, ground=_parse_ground(args.ground)))
-    result = batch.fit_item(item, progress=progress, say=say)
+    with warnings.catch_warnings():  # the API's warning of a seated person: said once, below
+        warnings.filterwarnings("ignore", message=grammar_lifter.SEATED_NOTE_START, category=RuntimeWarning)
+        result = batch.fit_item(item, progress=progress, say=say)
     result.save(args.out)
     t = result.timings
     print(f"wrote {args.out}: {result.num_frames} frames in {t.get('total', 0):.1f} s "
@@ -269,6 +273,8 @@ def _cmd_fit(args) -> int:
             how = "the image's larger side (too few keypoints for the lifter to choose one)"
         print(f"fit: focal length {result.camera_K[0, 0]:.0f} px, {how}; give --intrinsics if you know it",
               file=sys.stderr)
+    if grammar_lifter.seated_note(result.seated_share):
+        print(f"fit: warning: {grammar_lifter.seated_note(result.seated_share)}", file=sys.stderr)
     return 0
 
 

@@ -107,6 +107,43 @@ SEPARATOR = " + "  # between the weight files a FitResult's `lifter` names
 MIRRORED_AVERAGE = True  # lift() averages each track's lift with its mirrored one's (docs/MODEL.md "Lifter")
 TRAINED_ROLL_DEG = 10.0  # the training cameras' largest roll (eval/video.random_camera)
 _HIPS, _ANKLES, _SHOULDERS = (1, 2), (7, 8), (16, 17)
+_NECK, _LEG_CHAINS = 12, ((1, 4, 7), (2, 5, 8))  # hip, knee, ankle
+
+
+# A lifted body sits or crouches where both thighs are this far off the trunk's downward direction
+# (hip flexion) and both knees bent this far. On 38 test clips through the benchmark's cameras, no
+# frame of the clips standing, walking or dancing is so, and 83% of the frames of the same clips
+# re-posed seated (grammar.seated; 32 of the 38 clips past SEATED_WARN_SHARE); caliscope's seated
+# person 100% and 70% in its two views. A jump's crouches count too: CMU 01_01's true joints 32%.
+SEATED_HIP_DEG, SEATED_KNEE_DEG = 40.0, 45.0
+SEATED_WARN_SHARE = 0.5  # of the frames: past it, a fit says that its ground is less sure (seated_note)
+SEATED_NOTE_START = "the person sits or crouches"
+
+
+def seated_share(joints: np.ndarray) -> float:
+    """The share of frames (lifted joints T x 22 x 3, root-relative, any frame) whose body sits or
+    crouches (SEATED_HIP_DEG, SEATED_KNEE_DEG): a posture the lifters hardly saw in training."""
+    j = np.asarray(joints, float)
+    if len(j) == 0:
+        return 0.0
+    unit = lambda v: v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)  # noqa: E731
+    down = unit(j[:, 0] - j[:, _NECK])
+    bent = np.ones(len(j), bool)
+    for hip, knee, ankle in _LEG_CHAINS:
+        thigh, shin = unit(j[:, knee] - j[:, hip]), unit(j[:, ankle] - j[:, knee])
+        bent &= np.degrees(np.arccos(np.clip((thigh * down).sum(-1), -1.0, 1.0))) > SEATED_HIP_DEG
+        bent &= np.degrees(np.arccos(np.clip((thigh * shin).sum(-1), -1.0, 1.0))) > SEATED_KNEE_DEG
+    return float(bent.mean())
+
+
+def seated_note(share: float | None) -> str | None:
+    """What a fit says when its person sits or crouches in more than SEATED_WARN_SHARE of the
+    frames (share: FitResult.seated_share), else None."""
+    if share is None or share <= SEATED_WARN_SHARE:
+        return None
+    return (f"{SEATED_NOTE_START} in {100 * share:.0f}% of the frames, which the lifters hardly saw in "
+            "training: the ground may be far off (16.9 degrees on average on seated test clips, 2.1 standing; "
+            "docs/RESULTS.md \"Seated bodies\"), so check it from the side")
 
 
 def body_roll(points: np.ndarray, confidence: np.ndarray, K: np.ndarray) -> float:

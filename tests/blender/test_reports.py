@@ -93,3 +93,14 @@ def test_a_focal_length_the_lifter_chose_is_reported(empty_scene, addon):
     summary, warn = addon.api.prior_report(collection)
     assert not warn and summary.endswith("focal length 1400 px, chosen by the lifter (set the focal length if you "
                                          "know it)")
+
+
+def test_a_seated_person_is_a_warning(empty_scene, addon):
+    collection = bpy.data.collections.new("take")
+    collection["grammar_windows"], collection["grammar_prior_kept"] = 2, 2
+    collection["grammar_prior_summary"] = "prior kept on 2 of 2 windows"
+    collection["grammar_seated_share"] = 0.25  # a jump's crouches
+    assert addon.api.prior_report(collection) == ("prior kept on 2 of 2 windows", False)
+    collection["grammar_seated_share"] = 0.8
+    summary, warn = addon.api.prior_report(collection)
+    assert warn and "the person sits or crouches in 80% of the frames" in summary and "check it from the side" in summary

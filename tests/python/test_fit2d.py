@@ -238,3 +238,41 @@ def test_the_lifted_pose_keeps_the_torso_leaning_as_the_truth_does(example):
     # lifted pose in the rollout the prior and the camera's tilt lean it 12.4.
     assert abs(lean(None) - TRUE_LEAN_DEG) < 3.0
     assert lean({"lifted_weight": 0.0}) - TRUE_LEAN_DEG > 3.0
+
+
+def _mediapipe_csv(path, points):
+    """A caliscope-style CSV of camera 0 whose MediaPipe landmarks reproduce `points` (T x 22 x 2
+    SMPL-22 pixels) through the reader's mapping (the ears both at the head)."""
+    from grammar.io.keypoints import mapping
+    rows = ["sync_index,port,frame_index,frame_time,point_id,img_loc_x,img_loc_y"]
+    for t, frame in enumerate(points):
+        for j, (sources, _) in enumerate(mapping("mediapipe")):
+            if len(sources) == 1 or j == grammar.JOINT_NAMES.index("head"):
+                rows += [f"{t},0,{t},{t / 30:.6f},{s},{frame[j, 0]:.2f},{frame[j, 1]:.2f}" for s in sources]
+    path.write_text("\n".join(rows) + "\n")
+    return str(path)
+
+
+def test_a_seated_person_is_told_that_the_ground_is_less_sure(fitted_without_intrinsics, tmp_path, capsys):
+    from grammar.eval import video
+    from grammar.seated import seated
+    assert fitted_without_intrinsics.seated_share == 0.0  # the walk stands
+    walk = grammar.convert_bvh(os.path.join(ROOT, "examples", "cmu_01_01_walk.bvh"))
+    sat, _ = seated(np.random.default_rng(0), np.asarray(walk.clip.joints)[:60], walk.contacts[:60].astype(float))
+    camera = video.random_camera(np.random.default_rng(1), sat)
+    points, _ = video.project(sat, camera["K"], camera["R"], camera["t"])
+    K = camera["K"]
+    intrinsics = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    csv = _mediapipe_csv(tmp_path / "xy.csv", points)
+    track = grammar.read_keypoints(csv, "mediapipe")
+    with pytest.warns(RuntimeWarning, match=grammar_lifter.SEATED_NOTE_START):
+        r = grammar.fit_keypoints2d(track, intrinsics=intrinsics, prior="none")
+    assert r.seated_share > grammar_lifter.SEATED_WARN_SHARE
+    out = str(tmp_path / "fit.npz")
+    r.save(out)
+    assert grammar.FitResult.load(out).seated_share == r.seated_share
+    assert cli.main(["fit", "--keypoints2d", csv, "--format", "mediapipe", "--intrinsics",
+                     ",".join(f"{v:.6f}" for v in intrinsics), "--prior", "none", "--quiet", "--out", out]) == 0
+    err = capsys.readouterr().err
+    assert err.count(grammar_lifter.SEATED_NOTE_START) == 1 and "fit: warning: the person sits" in err
+    assert grammar_lifter.seated_note(None) is None and grammar_lifter.seated_note(0.5) is None

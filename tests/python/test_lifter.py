@@ -103,6 +103,20 @@ def test_a_seated_body_keeps_its_bones_and_sits_on_its_feet(walk):
         assert np.array_equal(feet.sum(axis=0) > 0, np.isin(lifter.CONTACT_JOINTS, [7, 8, 10, 11]))
 
 
+def test_a_seated_body_is_told_from_a_standing_one(walk):
+    joints = np.asarray(walk.clip.joints).reshape(-1, 22, 3)
+    # the walk's jumps crouch, under the share that warns
+    assert 0.2 < grammar_lifter.seated_share(joints) < grammar_lifter.SEATED_WARN_SHARE
+    for seed in range(5):
+        sat, _ = lifter.seated(np.random.default_rng(seed), joints, walk.contacts.astype(float))
+        assert grammar_lifter.seated_share(sat - sat[:, :1]) == 1.0  # any frame: it turns with the body
+    standing = joints[:30] - joints[:30, :1]  # the walk's first second stands
+    assert grammar_lifter.seated_share(standing) == 0.0
+    half = np.concatenate([standing, lifter.seated(np.random.default_rng(0), joints, walk.contacts.astype(float))[0][:30]])
+    assert grammar_lifter.seated_share(half) == 0.5
+    assert grammar_lifter.seated_share(np.zeros((0, 22, 3))) == 0.0
+
+
 def test_seated_bodies_and_near_cameras_are_drawn_at_their_shares_and_recorded(walk_data, tmp_path):
     data = dataset.read(walk_data)
     standing = lifter.epoch_data(data, "train", 1, 0)[1]

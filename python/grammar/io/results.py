@@ -101,7 +101,11 @@ class FitResult:
     initialiser and the first ground estimate used, or "none"; None for 3D fits and older files.
     focal: for 2D keypoints, where camera_K's focal length came from: "given", "lifter" (chosen
     among candidates by the lifter's reprojection, grammar.lifter.choose_focal) or "image size"
-    (the default, the image's larger side); None for 3D fits and older files."""
+    (the default, the image's larger side); None for 3D fits and older files.
+    seated_share: for 2D keypoints with a lifter, the share of frames whose lifted body sits or
+    crouches (grammar.lifter.seated_share), which the lifters hardly saw in training;
+    grammar.lifter.seated_note says what that means for the ground. None without a lifter and for
+    older files."""
     trans: np.ndarray
     root_orient: np.ndarray
     pose_body: np.ndarray
@@ -130,6 +134,7 @@ class FitResult:
     window_final_cost: np.ndarray | None = None
     lifter: str | None = None
     focal: str | None = None
+    seated_share: float | None = None
     batch_key: str | None = None  # grammar.batch's content key of the input and options (its reruns skip)
 
     @property
@@ -225,7 +230,8 @@ class FitResult:
                    **_window_records(data), **_solver_records(data), seed=_seed(data),
                    batch_key=str(data["batch_key"]) if "batch_key" in data else None,
                    lifter=str(data["lifter"]) if "lifter" in data else None,
-                   focal=str(data["focal"]) if "focal" in data else None)
+                   focal=str(data["focal"]) if "focal" in data else None,
+                   seated_share=float(data["seated_share"]) if "seated_share" in data else None)
 
     def save(self, path: str) -> None:
         """Writes the result as .npz with DESIGN.md's fields, atomically (grammar.atomic)."""
@@ -244,6 +250,8 @@ class FitResult:
             camera["lifter"] = np.array(str(self.lifter))
         if self.focal is not None:
             camera["focal"] = np.array(str(self.focal))
+        if self.seated_share is not None:
+            camera["seated_share"] = np.float64(self.seated_share)
         if self.window_kept is not None:
             camera.update(window_kept=np.asarray(self.window_kept, dtype=bool),
                           window_reason=np.array(list(self.window_reason), dtype=np.str_))
