@@ -26,7 +26,8 @@ def load(path: str):
 
 
 def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path,
-         weights: np.ndarray | None = None, upright: bool = True, mirrored: bool | None = None) -> dict:
+         weights: np.ndarray | None = None, upright: bool = True, mirrored: bool | None = None,
+         centred: bool | None = None) -> dict:
     """A keypoint track (T x 22 x 2 pixels, T x 22 confidences) lifted by the lifter at `path` (a
     weight file, or several whose lifts are averaged as _average does):
     dict of joints T x 22 x 3 (root-relative, camera frame, m), depth T (m), up T x 3, contacts
@@ -40,7 +41,9 @@ def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path,
     keypoints are left as they are: there the lean tells the lifter about the camera (turning every
     track upright made the up direction 0.4 degrees worse on validation views). mirrored: also lift
     the track mirrored about the principal point's column (left and right swapped, as the training's
-    mirroring shows it), mirror that result back and average the two; None: MIRRORED_AVERAGE."""
+    mirroring shows it), mirror that result back and average the two; None: MIRRORED_AVERAGE.
+    centred: lift the track as a camera turned about its centre to look at the body would see it
+    (_centring; exact for a pinhole), and turn the result back; None: CENTRED."""
     confidence = np.asarray(confidence, float)
     if weights is not None:
         confidence = np.where(np.asarray(weights, float)[None, :] > 0, confidence, 0.0)
@@ -51,12 +54,18 @@ def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path,
     if not paths:
         raise ValueError("lift: no lifter weight file given (grammar.shipped_lifters() lists the shipped ones)")
     K = np.asarray(K, float)
-    x = _native.lifter_input(turned, confidence, K)
+    R = _centring(turned, confidence, K) if (CENTRED if centred is None else centred) else np.eye(3)
+    view = _view_through(turned, K, R)
+    x = _native.lifter_input(view, confidence, K)
     lifts = [_lift_once(x, p) for p in paths]
     if MIRRORED_AVERAGE if mirrored is None else mirrored:
-        x = _native.lifter_input(_mirror_points(turned, K)[:, MIRROR], confidence[:, MIRROR], K)
+        x = _native.lifter_input(_mirror_points(view, K)[:, MIRROR], confidence[:, MIRROR], K)
         lifts += [_mirror(_lift_once(x, p)) for p in paths]
     out = _average(lifts) if len(lifts) > 1 else lifts[0]
+    if not np.array_equal(R, np.eye(3)):  # back from the camera turned toward the body
+        out["depth"] = out["depth"] * _depth_factor(view, confidence, K, R)
+        out["joints"] = out["joints"] @ R
+        out["up"] = out["up"] @ R
     if roll:
         c, s = np.cos(roll), np.sin(roll)
         Q = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # the turn back, about the optical axis
@@ -64,6 +73,49 @@ def lift(points: np.ndarray, confidence: np.ndarray, K: np.ndarray, path,
         out["up"] = out["up"] @ Q.T
     out["roll"] = float(np.degrees(roll))
     return out
+
+
+def _centring(points: np.ndarray, confidence: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """The rotation (camera frame to a virtual camera's) that turns the camera about its centre,
+    the shortest way, to look along the ray of the body's centre (the median over frames of each
+    frame's confidence-weighted keypoint mean). The lifter's cameras looked at the person, so in
+    its training where the body sits in the picture told the camera's pitch; a webcam above a
+    seated person sees them low in the picture without looking down (docs/MODEL.md "Centred lift")."""
+    p = _normalised(points, K)
+    w = np.where(np.isfinite(p).all(axis=-1), np.asarray(confidence, float), 0.0)
+    frames = w.sum(axis=1) > 0
+    if not frames.any():
+        return np.eye(3)
+    centres = (np.nan_to_num(p) * w[..., None]).sum(axis=1)[frames] / w.sum(axis=1)[frames, None]
+    d = np.array([*np.median(centres, axis=0), 1.0])
+    d /= np.linalg.norm(d)
+    axis = np.cross(d, [0.0, 0.0, 1.0])
+    s, c = np.linalg.norm(axis), d[2]
+    if s < 1e-12:
+        return np.eye(3)
+    X = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]]) / s
+    return np.eye(3) + s * X + (1.0 - c) * X @ X  # Rodrigues: d to the optical axis
+
+
+def _view_through(points: np.ndarray, K: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Pixels as the camera turned by R (camera frame to the turned one's) sees them."""
+    if np.array_equal(R, np.eye(3)):
+        return np.asarray(points, float)
+    p = _normalised(points, K)
+    h = np.concatenate([p, np.ones(p.shape[:-1] + (1,))], axis=-1) @ R.T
+    return h[..., :2] / h[..., 2:3] * K[[0, 1], [0, 1]] + K[:2, 2]
+
+
+def _depth_factor(view: np.ndarray, confidence: np.ndarray, K: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Per frame, the real camera's depth of a point over the turned camera's, along the ray of
+    the frame's keypoint centre in the turned view (the pelvis, which the depth is of, is near it;
+    the optical axis where a frame shows nothing)."""
+    p = _normalised(view, K)
+    w = np.where(np.isfinite(p).all(axis=-1), np.asarray(confidence, float), 0.0)
+    total = w.sum(axis=1)
+    centre = (np.nan_to_num(p) * w[..., None]).sum(axis=1) / np.maximum(total, 1e-12)[:, None]
+    centre[total <= 0] = 0.0
+    return (np.concatenate([centre, np.ones((len(centre), 1))], axis=1) @ R)[:, 2]
 
 
 def _lift_once(x: np.ndarray, path: str) -> dict:
@@ -105,6 +157,7 @@ def _average(lifts: list) -> dict:
 SHIPPED = ("lifter.grmw", "lifter_2.grmw")
 SEPARATOR = " + "  # between the weight files a FitResult's `lifter` names
 MIRRORED_AVERAGE = True  # lift() averages each track's lift with its mirrored one's (docs/MODEL.md "Lifter")
+CENTRED = True  # lift() lifts through a camera turned to look at the body (docs/MODEL.md "Centred lift")
 TRAINED_ROLL_DEG = 10.0  # the training cameras' largest roll (eval/video.random_camera)
 _HIPS, _ANKLES, _SHOULDERS = (1, 2), (7, 8), (16, 17)
 _NECK, _LEG_CHAINS = 12, ((1, 4, 7), (2, 5, 8))  # hip, knee, ankle
@@ -142,7 +195,7 @@ def seated_note(share: float | None) -> str | None:
     if share is None or share <= SEATED_WARN_SHARE:
         return None
     return (f"{SEATED_NOTE_START} in {100 * share:.0f}% of the frames, which the lifters hardly saw in "
-            "training: the ground may be far off (16.9 degrees on average on seated test clips, 2.1 standing; "
+            "training: the ground may be far off (16.7 degrees on average on seated test clips, 2.1 standing; "
             "docs/RESULTS.md \"Seated bodies\"), so check it from the side")
 
 

@@ -23,7 +23,7 @@ ROOT = os.path.join(os.path.dirname(__file__), "..", "..")
 EXAMPLE = os.path.join(ROOT, "examples", "cmu_01_01_openpose")
 INTRINSICS = (1400.0, 1400.0, 960.0, 540.0)
 # Without the intrinsics the lifters pick the focal length (1536 px for the true 1400) and the
-# ground comes within 0.81 degrees here at draft quality, 1.11 at standard; issue 15 asks for 2.
+# ground comes within 1.33 degrees here at draft quality, 1.23 at standard; issue 15 asks for 2.
 GROUND_WITHOUT_INTRINSICS_DEG = 2.0
 # The truth's torso leans 5.4 degrees forward on average over these 150 frames (CMU 01_01 as
 # `grammar data convert examples/cmu_01_01_walk.bvh` gives it; it swings from -14 to +27 degrees);
@@ -234,7 +234,7 @@ def test_the_lifted_pose_keeps_the_torso_leaning_as_the_truth_does(example):
         r = grammar.fit_keypoints2d(kp, image_size=(1920, 1080), prior="grammar", options=options)
         return metrics.torso_lean_deg(r.joints).mean()
 
-    # As the README runs it (standard quality, no intrinsics): measured 5.2 to 5.3 degrees. Without the
+    # As the README runs it (standard quality, no intrinsics): measured 5.1 degrees. Without the
     # lifted pose in the rollout the prior and the camera's tilt lean it 12.4.
     assert abs(lean(None) - TRUE_LEAN_DEG) < 3.0
     assert lean({"lifted_weight": 0.0}) - TRUE_LEAN_DEG > 3.0

@@ -11,6 +11,7 @@ import pathlib
 import numpy as np
 import pytest
 
+import grammar
 from grammar import _native, dataset, lifter as grammar_lifter, lifter_train as lifter
 from grammar.eval import video
 from grammar.io.keypoints import mapping
@@ -256,6 +257,28 @@ def test_a_camera_on_a_slant_is_lifted_as_one_turned_back(walk, tmp_path):
     plain = grammar_lifter.lift(points, confidence, K, path, weights)
     assert abs(np.degrees(grammar_lifter.body_roll(points, confidence, K))) < grammar_lifter.TRAINED_ROLL_DEG
     assert plain["roll"] == 0.0
+
+
+def test_a_camera_turned_about_its_centre_lifts_the_same_world(walk):
+    # The same walk through a camera and through that camera pitched by 8 degrees about its centre:
+    # the centred lift turns both toward the body first, so both give the same world up (measured
+    # 0.01 to 0.26 degrees apart; lifted as they are, 0.25 to 1.8), joints and depths.
+    joints = np.asarray(walk.clip.joints)
+    paths = grammar.shipped_lifters()
+    unit = lambda v: v / np.linalg.norm(v)  # noqa: E731
+    for seed, degrees in ((5000, 8.0), (5001, -8.0), (5002, 8.0)):
+        camera = video.random_camera(np.random.default_rng(seed), joints)
+        a = np.radians(degrees)
+        pitch = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]])
+        lifts = []
+        for R, t in ((camera["R"], camera["t"]), (pitch @ camera["R"], pitch @ camera["t"])):
+            uv, depth = video.project(joints, camera["K"], R, t)
+            out = grammar_lifter.lift(uv, np.ones(uv.shape[:2]), camera["K"], paths, centred=True)
+            lifts.append((R.T @ unit(out["up"].mean(axis=0)), out["joints"] @ R, out["depth"] / depth[:, 0]))
+        (up_a, joints_a, depth_a), (up_b, joints_b, depth_b) = lifts
+        assert np.degrees(np.arccos(np.clip(up_a @ up_b, -1, 1))) < 0.5
+        assert np.abs(joints_a - joints_b).mean() < 0.01  # m, in the world's axes
+        assert np.abs(np.log(depth_a / depth_b)).mean() < 0.02  # each depth against its camera's truth
 
 
 def test_the_mirrored_picture_is_the_picture_of_the_mirrored_world():
