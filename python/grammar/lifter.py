@@ -81,13 +81,10 @@ def _centring(points: np.ndarray, confidence: np.ndarray, K: np.ndarray) -> np.n
     frame's confidence-weighted keypoint mean). The lifter's cameras looked at the person, so in
     its training where the body sits in the picture told the camera's pitch; a webcam above a
     seated person sees them low in the picture without looking down (docs/MODEL.md "Centred lift")."""
-    p = _normalised(points, K)
-    w = np.where(np.isfinite(p).all(axis=-1), np.asarray(confidence, float), 0.0)
-    frames = w.sum(axis=1) > 0
-    if not frames.any():
+    centres, seen = _keypoint_centres(points, confidence, K)
+    if not seen.any():
         return np.eye(3)
-    centres = (np.nan_to_num(p) * w[..., None]).sum(axis=1)[frames] / w.sum(axis=1)[frames, None]
-    d = np.array([*np.median(centres, axis=0), 1.0])
+    d = np.array([*np.median(centres[seen], axis=0), 1.0])
     d /= np.linalg.norm(d)
     axis = np.cross(d, [0.0, 0.0, 1.0])
     s, c = np.linalg.norm(axis), d[2]
@@ -110,12 +107,19 @@ def _depth_factor(view: np.ndarray, confidence: np.ndarray, K: np.ndarray, R: np
     """Per frame, the real camera's depth of a point over the turned camera's, along the ray of
     the frame's keypoint centre in the turned view (the pelvis, which the depth is of, is near it;
     the optical axis where a frame shows nothing)."""
-    p = _normalised(view, K)
+    centres, _ = _keypoint_centres(view, confidence, K)
+    return (np.concatenate([centres, np.ones((len(centres), 1))], axis=1) @ R)[:, 2]
+
+
+def _keypoint_centres(points: np.ndarray, confidence: np.ndarray, K: np.ndarray):
+    """(T x 2, T): each frame's confidence-weighted keypoint mean in normalised camera coordinates
+    (0 where the frame shows nothing), and which frames show something."""
+    p = _normalised(points, K)
     w = np.where(np.isfinite(p).all(axis=-1), np.asarray(confidence, float), 0.0)
     total = w.sum(axis=1)
-    centre = (np.nan_to_num(p) * w[..., None]).sum(axis=1) / np.maximum(total, 1e-12)[:, None]
-    centre[total <= 0] = 0.0
-    return (np.concatenate([centre, np.ones((len(centre), 1))], axis=1) @ R)[:, 2]
+    seen = total > 0
+    centres = (np.nan_to_num(p) * w[..., None]).sum(axis=1) / np.where(seen, total, 1.0)[:, None]
+    return centres, seen
 
 
 def _lift_once(x: np.ndarray, path: str) -> dict:
