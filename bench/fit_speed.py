@@ -229,7 +229,7 @@ def length_scaling(a: argparse.Namespace, long: dict, flops: tuple[float, float]
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--long", type=int, default=3000)
+    p.add_argument("--long", type=int, default=3000, help="0 to skip (and --huge 0)")
     p.add_argument("--huge", type=int, default=20000, help="0 to skip")
     p.add_argument("--no-torch", action="store_true")
     p.add_argument("--repeats", type=int, default=3,
@@ -242,6 +242,8 @@ def main(argv=None) -> int:
         return 0
     if a.repeats < 1:
         p.error(f"--repeats must be at least 1, not {a.repeats}")
+    if a.huge and not a.long:
+        p.error("--huge needs --long: the long track is its baseline (--huge 0 to skip both)")
     if not a.no_torch and importlib.util.find_spec("torch") is None:
         print("bench/fit_speed.py: the comparison with PyTorch needs torch (pip install torch==2.13.0+cpu, "
               "the CPU build), or pass --no-torch", file=sys.stderr)
@@ -261,8 +263,9 @@ def main(argv=None) -> int:
     print(row("90-frame 2D fit (target 4 s)", median(fit_2d), flops) + spread(fit_2d))
     print(f"90-frame 2D fit: {paired_ratio(old_2d, fit_2d):.2f}x faster than 30 initialiser iterations a pass "
           f"(the median of {a.repeats} pairs' ratios)")
-    long = timed_fit(track(a.long))
-    print(row(f"{a.long}-frame track", long, flops))
+    if a.long:
+        long = timed_fit(track(a.long))
+        print(row(f"{a.long}-frame track", long, flops))
     if not a.no_torch:
         for b in (1, 8):
             ours, torch_s = evaluation_ratio(b)
