@@ -24,9 +24,10 @@ FORMAT_ITEMS = [
                        "then fitted; the video shows behind the camera"),
 ]
 QUALITY_ITEMS = [
-    ("DRAFT", "Draft", "Faster than Standard (about 1.5x on 3D joints), less accurate"),
+    ("DRAFT", "Draft", "Faster than Standard, less accurate"),
     ("STANDARD", "Standard", "The settings of the published results"),
-    ("HIGH", "High", "More optimiser iterations than Standard"),
+    ("HIGH", "High", "More optimiser iterations than Standard for 2D keypoints and video; "
+                     "for 3D joints the same as Standard"),
 ]
 
 

@@ -25,14 +25,14 @@ from .io.results import FitResult
 
 FIT_RATE = 30.0
 PRIORS = ("grammar", "humor", "none")
-# FitOptions per quality preset, for 3D joints: "draft" is about 1.5x faster than "standard"
-# (bench/quality_speed.py on the example walk, docs/RESULTS.md) and rougher; "high" runs 150
-# L-BFGS iterations, not 120: 14.00 against 14.27 mm on validation pieces, where more (200 to 600)
-# drift off the truth (docs/RESULTS.md, "Speed").
+# FitOptions per quality preset, for 3D joints: "draft" is faster than "standard"
+# (bench/quality_speed.py on the example walk, docs/RESULTS.md) and rougher; "high" is "standard"
+# (FitOptions' 150 L-BFGS iterations): no longer schedule measured better, as more iterations
+# drift off the truth (180: 14.03 mm against 13.95 on validation pieces; docs/RESULTS.md "Speed").
 QUALITY = {
     "draft": {"iterations": 60, "warmup_iterations": 10, "init": {"max_iterations": 5}},
     "standard": {},
-    "high": {"iterations": 150},
+    "high": {},
 }
 # The same for 2D keypoints, whose fit runs 300 iterations at standard (Fit2DOptions): draft 5x
 # fewer, high twice as many. Its initialiser keeps its iterations in every preset.

@@ -367,8 +367,8 @@ def parser() -> argparse.ArgumentParser:
                    help="3D joints: the ground plane nx,ny,nz,d with n.p + d = 0 (default z = 0), or 'estimate' "
                         "for a level floor found under the track")
     f.add_argument("--quality", choices=("draft", "standard", "high"), default="standard",
-                   help="optimiser effort: draft is faster (about 1.5x on 3D joints), high runs more iterations "
-                        "(default standard)")
+                   help="optimiser effort: draft is faster (about 2x on 3D joints), high runs more iterations on "
+                        "2D keypoints and video and is standard on 3D joints (default standard)")
     f.add_argument("--prior", choices=("grammar", "humor", "none"), default="grammar",
                    help="motion prior: GraMMaR, the HuMoR baseline, or none (the initialiser alone)")
     f.add_argument("--seed", type=int, default=0, help="recorded; the fit is deterministic")

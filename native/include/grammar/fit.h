@@ -75,8 +75,12 @@ struct FitOptions {
   // Stage 2: all frames, this many L-BFGS iterations keeping lbfgs_rank correction pairs. On 16
   // noisy validation pieces (python -m grammar.eval.sweep noisy, docs/RESULTS.md "Speed"), rank
   // 20 (Ceres' default) for 300 iterations left 14.82 mm, rank 200 for 120 iterations 14.27 in
-  // 47% of the evaluations; rank 100 for 100 iterations 14.89.
-  int iterations = 120;
+  // 47% of the evaluations; rank 100 for 100 iterations 14.89. 150 iterations, not 120, since
+  // 2026-12-25: on 54 validation pieces 13.95 mm against 14.34 (paired -0.39 +- 0.09), on CMU
+  // motion of another rig held out of training and the benchmark (Debian's 01_01 and 01_03, 165
+  // fits) 22.79 against 23.72, 0.865 of the initialiser's against 0.900; 180 iterations gave
+  // 14.03 on validation and 200 let 3 of 165 CMU windows run away (docs/RESULTS.md "Speed").
+  int iterations = 150;
   int lbfgs_rank = 200;
   // Windows optimised together, as one L-BFGS problem. The schedule above was chosen on 90-frame
   // pieces, 4 windows; a batch of 32 shares one line search and needs more iterations. On a
