@@ -1,4 +1,4 @@
-"""Speed of the fitter: `python bench/fit_speed.py [--long 3000] [--huge 20000] [--repeats 3] [--no-torch]`.
+"""Speed of the fitter: `python bench/fit_speed.py [--long 3000] [--huge 20000] [--repeats 3] [--no-torch]` (0 skips a track).
 
 Prints, in one run on this machine:
   0. the machine's float32 limits through the networks' Eigen build: a GEMM (256 x 320 by

@@ -3,8 +3,8 @@
 Fits the example walk (examples/cmu_01_01_walk.bvh, all 150 frames at 30 Hz) with 4 cm of
 Gaussian noise (seed 0) at "standard" and at "draft" (grammar.api.QUALITY), grammar prior, one
 thread, alternating the two so that both see the same load; prints each fit's seconds and MPJPE
-and the ratio standard / draft of the mean times: the "draft is about Nx faster" of the README,
-`grammar fit --help` and grammar.api.QUALITY.
+and the ratio standard / draft of the mean times: the "draft is about Nx faster" of `grammar fit
+--help`.
 """
 from __future__ import annotations
 

@@ -28,7 +28,8 @@ PRIORS = ("grammar", "humor", "none")
 # FitOptions per quality preset, for 3D joints: "draft" is faster than "standard"
 # (bench/quality_speed.py on the example walk, docs/RESULTS.md) and rougher; "high" is "standard"
 # (FitOptions' 150 L-BFGS iterations): no longer schedule measured better, as more iterations
-# drift off the truth (180: 14.03 mm against 13.95 on validation pieces; docs/RESULTS.md "Speed").
+# drift off the truth (180: 14.03 mm against 13.95 on validation pieces; docs/RESULTS.md "This
+# round: keeping the prior's rollouts").
 QUALITY = {
     "draft": {"iterations": 60, "warmup_iterations": 10, "init": {"max_iterations": 5}},
     "standard": {},

@@ -79,7 +79,8 @@ struct FitOptions {
   // 2026-12-25: on 54 validation pieces 13.95 mm against 14.34 (paired -0.39 +- 0.09), on CMU
   // motion of another rig held out of training and the benchmark (Debian's 01_01 and 01_03, 165
   // fits) 22.79 against 23.72, 0.865 of the initialiser's against 0.900; 180 iterations gave
-  // 14.03 on validation and 200 let 3 of 165 CMU windows run away (docs/RESULTS.md "Speed").
+  // 14.03 on validation, and under 200 windows of 3 of the 165 CMU fits ran away (docs/RESULTS.md
+  // "This round: keeping the prior's rollouts").
   int iterations = 150;
   int lbfgs_rank = 200;
   // Windows optimised together, as one L-BFGS problem. The schedule above was chosen on 90-frame
