@@ -1,4 +1,5 @@
-"""Speed of the fitter: `python bench/fit_speed.py [--long 3000] [--huge 20000] [--repeats 3] [--no-torch]` (0 skips a track).
+"""Speed of the fitter: `python bench/fit_speed.py [--long 3000] [--huge 20000] [--repeats 3] [--no-torch]`
+(--long 0 --huge 0: the 90-frame fits only).
 
 Prints, in one run on this machine:
   0. the machine's float32 limits through the networks' Eigen build: a GEMM (256 x 320 by
