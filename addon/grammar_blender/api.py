@@ -185,8 +185,9 @@ def prior_report(collection) -> tuple[str, bool]:
         parts.append(f"lifted by {', '.join(used)} alone ({', '.join(sorted(set(shipped) - set(used)))} missing), "
                      "so the ground is less sure")
         warn = True
-    if grammar_lifter.seated_note(collection.get("grammar_seated_share")):
-        parts.append(grammar_lifter.seated_note(collection["grammar_seated_share"]))
+    seated = grammar_lifter.seated_note(collection.get("grammar_seated_share"))
+    if seated:
+        parts.append(seated)
         warn = True
     if collection.get("grammar_focal") == "lifter":
         parts.append(f"focal length {collection['grammar_focal_px']:.0f} px, chosen by the lifter (set the focal "

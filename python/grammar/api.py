@@ -391,8 +391,9 @@ def fit_keypoints2d(keypoints, fps: float | None = None, intrinsics=None, image_
             K, focal = choice["K"], "lifter"
     lifted = _lift(lifter_path, points, conf, K, w) if lifter_path else None
     seated = _lifter_module().seated_share(lifted["joints"]) if lifted is not None else None
-    if _lifter_module().seated_note(seated):
-        warnings.warn(_lifter_module().seated_note(seated), RuntimeWarning, stacklevel=2)
+    note = _lifter_module().seated_note(seated)
+    if note:
+        warnings.warn(note, RuntimeWarning, stacklevel=2)
     r = _native.fit_keypoints2d(model, pose, points, conf, w, K, opts, _native_callback(progress, cancel), lifted)
     return _result(r, fps, T_in, resampled, ground=np.array([0.0, 0.0, 1.0, 0.0]), prior=prior, seed=seed,
                    lifter=_lifter_module().SEPARATOR.join(lifter_path) if lifter_path else "none", focal=focal,

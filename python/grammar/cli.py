@@ -273,8 +273,9 @@ def _cmd_fit(args) -> int:
             how = "the image's larger side (too few keypoints for the lifter to choose one)"
         print(f"fit: focal length {result.camera_K[0, 0]:.0f} px, {how}; give --intrinsics if you know it",
               file=sys.stderr)
-    if grammar_lifter.seated_note(result.seated_share):
-        print(f"fit: warning: {grammar_lifter.seated_note(result.seated_share)}", file=sys.stderr)
+    note = grammar_lifter.seated_note(result.seated_share)
+    if note:
+        print(f"fit: warning: {note}", file=sys.stderr)
     return 0
 
 

@@ -58,7 +58,6 @@ J = {name: k for k, name in enumerate(_native.JOINT_NAMES)}
 CONTACT_JOINTS = tuple(_native.CONTACT_JOINTS)  # the contacts' columns
 
 
-
 def detector_joints(rng: np.random.Generator, joints: np.ndarray) -> np.ndarray:
     """World joints (T x 22 x 3, z up) moved to where a detector's keypoints would be (FORMAT_OFFSETS,
     one draw per clip); the pelvis and neck keypoints follow the hips' and shoulders' midpoints."""
