@@ -357,7 +357,8 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--format", choices=("openpose", "openpose25b", "openpose18", "coco17", "mediapipe"),
                    help="layout of --keypoints2d")
     f.add_argument("--intrinsics", help="camera fx,fy,cx,cy in pixels (default: from --image-size)")
-    f.add_argument("--image-size", help="W,H in pixels: default intrinsics, focal length the larger side")
+    f.add_argument("--image-size", help="W,H in pixels: without --intrinsics, the principal point at the centre and the "
+                        "focal length picked by the lifter (the larger side without one)")
     f.add_argument("--fps", type=float, default=None, help="the track's frame rate (default: the file's, else 30)")
     f.add_argument("--height", type=float, default=None,
                    help="the person's height in metres: sets the scale (default: the training data's mean body)")
