@@ -27,7 +27,7 @@ QUALITY_ITEMS = [
     ("DRAFT", "Draft", "Faster than Standard, less accurate"),
     ("STANDARD", "Standard", "The settings of the published results"),
     ("HIGH", "High", "More optimiser iterations than Standard for 2D keypoints and video; "
-                     "for 3D joints the same as Standard"),
+                     "for 3D joints the track and its mirror image fitted and averaged, about 2.5x the time"),
 ]
 
 

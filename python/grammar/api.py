@@ -26,14 +26,16 @@ from .io.results import FitResult
 FIT_RATE = 30.0
 PRIORS = ("grammar", "humor", "none")
 # FitOptions per quality preset, for 3D joints: "draft" is faster than "standard"
-# (bench/quality_speed.py on the example walk, docs/RESULTS.md) and rougher; "high" is "standard"
-# (FitOptions' 150 L-BFGS iterations): no longer schedule measured better, as more iterations
-# drift off the truth (180: 14.03 mm against 13.95 on validation pieces; docs/RESULTS.md "This
-# round: keeping the prior's rollouts").
+# (bench/quality_speed.py on the example walk, docs/RESULTS.md) and rougher; "high" runs
+# standard's schedule (FitOptions' 150 L-BFGS iterations; more drift off the truth) twice, on the
+# track and on its mirror image, and averages the two fits (MIRRORED_AVERAGE): about 2.5x the
+# time, 0.52 mm nearer on validation pieces with 29% less skating, 0.30 mm on held-out CMU takes
+# (docs/RESULTS.md "The mirrored average").
+MIRRORED_AVERAGE = "mirrored_average"  # the options key (not a FitOptions field) that asks for it
 QUALITY = {
     "draft": {"iterations": 60, "warmup_iterations": 10, "init": {"max_iterations": 5}},
     "standard": {},
-    "high": {},
+    "high": {MIRRORED_AVERAGE: True},
 }
 # The same for 2D keypoints, whose fit runs 300 iterations at standard (Fit2DOptions): draft 5x
 # fewer, high twice as many. Its initialiser keeps its iterations in every preset.
@@ -160,10 +162,11 @@ def describe_progress(report: dict) -> str:
         return f"detecting the person, frame {report['frame']}{of}"
     if report["stage"] == 0:
         part = f", part {report['batch'] + 1} of {report['batches']}" if report["batches"] > 1 else ""
-        return f"initialiser{part}"
+        return ("mirror image, " if report.get("pass") == 1 else "") + f"initialiser{part}"
     what = "warm-up" if report["stage"] == 1 else "rollout"
     batch = f"windows batch {report['batch'] + 1}/{report['batches']}, " if report["batches"] > 1 else ""
-    return f"{batch}{what}, iteration {report['iteration']}, cost {report['cost']:.4g}"
+    mirror = "mirror image, " if report.get("pass") == 1 else ""
+    return f"{mirror}{batch}{what}, iteration {report['iteration']}, cost {report['cost']:.4g}"
 
 
 def progress_fraction(report: dict, options: dict | None = None) -> float:
@@ -172,7 +175,7 @@ def progress_fraction(report: dict, options: dict | None = None) -> float:
     detection comes first, with DETECT_SHARE of the bar."""
     if report["stage"] == "detect":
         return DETECT_SHARE * min(1.0, report["frame"] / report["frames"]) if report.get("frames") else 0.0
-    fraction = _fit_fraction(report, options or {})
+    fraction = (report.get("pass", 0) + _fit_fraction(report, options or {})) / report.get("passes", 1)
     return DETECT_SHARE + (1 - DETECT_SHARE) * fraction if report.get("video") else fraction
 
 
@@ -201,9 +204,10 @@ def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: 
     under the track (estimate_ground). prior: "grammar" (the ground-aware prior), "humor" (the
     baseline) or "none" (the initialiser alone). seed: the fit is deterministic; the seed (a whole
     number, or None) is recorded in the result (FitResult.seed, the file's `seed`). quality: a
-    preset of QUALITY; options: FitOptions fields laid over it (window, overlap, iterations,
-    lbfgs_rank, warmup_frames, warmup_iterations, batch_windows, weights={...}, init={...}). Raises
-    ValueError with what is wrong for bad input."""
+    preset of QUALITY ("high" fits the track and its mirror image and averages the two,
+    _mirrored_average); options: FitOptions fields laid over it (window, overlap, iterations,
+    lbfgs_rank, warmup_frames, warmup_iterations, batch_windows, weights={...}, init={...}), and
+    mirrored_average=True/False. Raises ValueError with what is wrong for bad input."""
     seed = _check_seed(seed)
     a = limits.check_joints(joints)
     fps = limits.check_fps(fps)
@@ -215,8 +219,76 @@ def fit_joints3d(joints, fps: float = 30.0, ground=(0.0, 0.0, 1.0, 0.0), prior: 
     T_in = len(a)
     track = a if abs(fps - FIT_RATE) < 1e-9 or T_in < 2 else _resample_track(a, fps)
 
-    r = _native.fit_joints3d(model, pose, track, g, options, _native_callback(progress, cancel))
+    mirrored = bool(options.pop(MIRRORED_AVERAGE, False))
+    passes = 2 if mirrored else 1
+    r = _native.fit_joints3d(model, pose, track, g, options, _native_callback(progress, cancel, 0, passes))
+    if mirrored and not r["cancelled"]:
+        other = _native.fit_joints3d(model, pose, _mirror_joints(track), g * [-1.0, 1.0, 1.0, 1.0], options,
+                                     _native_callback(progress, cancel, 1, passes))
+        # Cancelled during the mirror image's fit: the result is the first fit's, marked cancelled.
+        r = dict(r, cancelled=True) if other["cancelled"] else _mirrored_average(r, other, pose, g, options)
     return _result(r, fps, T_in, resampled=track is not a, ground=g, prior=prior, seed=seed)
+
+
+def _mirror_joints(joints: np.ndarray) -> np.ndarray:
+    """Joints (T x 22 x 3) mirrored as _native.mirror mirrors a clip: x negated, left and right swapped."""
+    from .lifter import MIRROR
+    out = np.array(joints, np.float64)[:, MIRROR]
+    out[..., 0] *= -1.0
+    return out
+
+
+# The mirrored average's joints are put back on a skeleton by the initialiser run as inverse
+# kinematics: it then trusts the joints to 5 mm (against the 4 cm of noisy capture) and comes
+# within 1 mm of them. The two fits' rotations cannot be averaged themselves: fitted on slightly
+# different skeletons, they differ by 5 to 18 degrees per joint where the joints agree to 1 cm.
+MIRRORED_IK = {"joint_sigma": 0.005, "max_iterations": 20}
+
+
+def _mirrored_average(r: dict, other: dict, pose, ground: np.ndarray, options: dict) -> dict:
+    """A native fit's dict r averaged with `other`, the fit of r's track mirrored (_mirror_joints):
+    other's joints are mirrored back and averaged with r's, and the motion is the initialiser's fit
+    to that average (MIRRORED_IK), then cleaned where it touches the ground as the fit cleans its
+    own (FitOptions::clean_contacts); the contact probabilities are the means. A window counts as
+    kept only where both fits kept it, with the mirrored fit's reason where r kept its own; the
+    costs and iterations are r's, the timings the sums."""
+    joints = 0.5 * (np.asarray(r["clip"].joints) + _mirror_joints(np.asarray(other["clip"].joints)))
+    contacts = 0.5 * (np.asarray(r["contacts"]) + _native.mirror_contacts(np.asarray(other["contacts"], np.float64)))
+    R, origin = _plane_frame(ground)
+    clip = _native.fit_initial((joints - origin) @ R.T, r["clip"].fps, pose, MIRRORED_IK)["clip"]
+    if options.get("clean_contacts", True):
+        clip = _native.clean_contacts(clip, contacts, options.get("cleanup", {}))
+    clip = _moved(clip, R.T, origin)
+    kept = [x and y for x, y in zip(r["window_kept"], other["window_kept"])]
+    reasons = [ra if not ka else ("mirrored image: " + rb if not kb else ra)
+               for ra, rb, ka, kb in zip(r["window_reason"], other["window_reason"], r["window_kept"], other["window_kept"])]
+    timings = {k: r["timings"][k] + other["timings"].get(k, 0.0) for k in r["timings"]}
+    return dict(r, clip=clip, contacts=contacts, window_kept=kept, window_reason=reasons, timings=timings,
+                fallbacks=sum(not k for k in kept), cancelled=bool(r["cancelled"] or other["cancelled"]))
+
+
+def _plane_frame(ground: np.ndarray) -> tuple:
+    """(R, origin): q = R (p - origin) puts the plane n.p + d = 0 at z = 0."""
+    scale = np.linalg.norm(ground[:3])
+    n, d = np.asarray(ground[:3], np.float64) / scale, float(ground[3]) / scale
+    z = np.array([0.0, 0.0, 1.0])
+    axis, c = np.cross(n, z), float(n @ z)
+    if np.linalg.norm(axis) < 1e-12:
+        R = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    else:
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        R = np.eye(3) + k + k @ k / (1.0 + c)  # the shortest turn of n onto z
+    return R, -d * n
+
+
+def _moved(clip, R: np.ndarray, t: np.ndarray):
+    """The clip moved rigidly: p -> R p + t (its root turned by R)."""
+    from .rig_retarget import axis_angle_matrix, matrix_quaternion
+    rotations = np.array(clip.rotations, np.float64)
+    q = matrix_quaternion(R @ axis_angle_matrix(rotations[:, 0]))
+    sin = np.linalg.norm(q[:, 1:], axis=1, keepdims=True)
+    rotations[:, 0] = q[:, 1:] * (2.0 * np.arctan2(sin, q[:, :1]) / np.where(sin > 1e-12, sin, 1.0))
+    return _native.MotionClip(clip.fps, np.asarray(clip.offsets), np.asarray(clip.trans) @ R.T + t, rotations)
 
 
 def _check_seed(seed) -> int | None:
@@ -228,12 +300,14 @@ def _check_seed(seed) -> int | None:
     return int(seed)
 
 
-def _native_callback(progress, cancel):
+def _native_callback(progress, cancel, fit_pass: int = 0, passes: int = 1):
+    """The native fits' callback: cancel's flag stops it, progress sees each report (with the
+    fit's pass and passes where it fits twice, MIRRORED_AVERAGE)."""
     def callback(report: dict) -> bool:
         if cancel is not None and cancel.is_set():
             return False
         if progress is not None:
-            return progress(report) is not False
+            return progress(dict(report, **{"pass": fit_pass, "passes": passes}) if passes > 1 else report) is not False
         return True
     return callback
 

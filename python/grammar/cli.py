@@ -370,7 +370,8 @@ def parser() -> argparse.ArgumentParser:
                         "for a level floor found under the track")
     f.add_argument("--quality", choices=("draft", "standard", "high"), default="standard",
                    help="optimiser effort: draft is faster (about 2x on 3D joints), high runs more iterations on "
-                        "2D keypoints and video and is standard on 3D joints (default standard)")
+                        "2D keypoints and video, and on 3D joints fits the track and its mirror image and "
+                        "averages them, in about 2.5x the time (default standard)")
     f.add_argument("--prior", choices=("grammar", "humor", "none"), default="grammar",
                    help="motion prior: GraMMaR, the HuMoR baseline, or none (the initialiser alone)")
     f.add_argument("--seed", type=int, default=0, help="recorded; the fit is deterministic")

@@ -485,10 +485,11 @@ def test_every_np_load_in_the_package_refuses_pickles():
 
 
 def test_each_fit_has_its_own_quality_presets():
-    # 3D joints: high is standard (FitOptions' 150 iterations; more drift off the truth,
-    # docs/RESULTS.md); 2D keypoints, whose standard runs 300: draft fewer, high more. Unknown
-    # names are errors.
-    assert api.fit_options("high") == api.fit_options("standard") == {}  # 3D: FitOptions' own schedule
+    # 3D joints: high is standard's schedule (FitOptions' 150 iterations; more drift off the
+    # truth, docs/RESULTS.md) on the track and its mirror image; 2D keypoints, whose standard runs
+    # 300: draft fewer, high more. Unknown names are errors.
+    assert api.fit_options("standard") == {}  # 3D: FitOptions' own schedule
+    assert api.fit_options("high") == {api.MIRRORED_AVERAGE: True}
     assert api.fit_options("high", keypoints=True)["iterations"] == 600
     assert api.fit_options("draft", keypoints=True)["iterations"] < 300 < api.fit_options("high", keypoints=True)[
         "iterations"]

@@ -166,6 +166,64 @@ def test_a_tilted_ground_is_respected(walk):
     np.testing.assert_allclose(r.interaction[..., 0], flat.interaction[..., 0], atol=0.01)
 
 
+def test_high_quality_averages_the_fits_of_the_track_and_its_mirror_image(walk):
+    # quality "high" on 3D joints: the track and its mirror image fitted, the mirrored fit mirrored
+    # back, the joints averaged and put back on a skeleton (api.MIRRORED_IK, within 1 to 2 mm of
+    # its target on real capture), then cleaned at the contacts (feet held still).
+    truth = walk[100:160]
+    obs = noisy(truth, seed=3)
+    mirrored = grammar.api._mirror_joints(obs)
+    np.testing.assert_array_equal(grammar.api._mirror_joints(mirrored), obs)
+    plain = grammar.fit_joints3d(obs, 30.0)
+    other = grammar.fit_joints3d(mirrored, 30.0)
+    reports = []
+    high = grammar.fit_joints3d(obs, 30.0, quality="high", progress=reports.append)
+    target = 0.5 * (plain.joints + grammar.api._mirror_joints(other.joints))
+    # Measured: 3.2 mm from the average, which is 5.7 mm from each fit: not just one of the two.
+    assert error(high.joints, target) < 0.006, error(high.joints, target)
+    assert error(high.joints, target) < 0.75 * error(plain.joints, target)
+    clip = grammar.MotionClip(30.0, high.offsets, high.trans, np.concatenate(
+        [high.root_orient[:, None], high.pose_body.reshape(-1, 21, 3)], axis=1))
+    np.testing.assert_allclose(clip.joints, high.joints, atol=1e-9)  # FK of its own parameters
+    # Progress runs through both passes, and the bar never goes back.
+    assert {r["pass"] for r in reports} == {0, 1} and all(r["passes"] == 2 for r in reports)
+    fractions = [grammar.api.progress_fraction(r) for r in reports]
+    assert all(b >= a - 1e-12 for a, b in zip(fractions, fractions[1:])) and fractions[-1] > 0.9
+    assert high.timings["total"] > plain.timings["total"]
+
+
+def test_a_window_that_falls_back_in_the_mirrored_fit_is_reported(walk):
+    truth = walk[100:160]
+    obs = noisy(truth, seed=4)
+    model, pose = grammar.api.load_prior("grammar")
+    options = grammar.api.fit_options("standard")
+    ground = np.array([0.0, 0.0, 1.0, 0.0])
+    r = grammar._native.fit_joints3d(model, pose, obs, ground, options, lambda report: True)
+    other = grammar._native.fit_joints3d(model, pose, grammar.api._mirror_joints(obs), ground, options,
+                                         lambda report: True)
+    assert all(r["window_kept"]) and all(other["window_kept"])
+    other = dict(other, window_kept=[False] + list(other["window_kept"][1:]),
+                 window_reason=["ran away (a test)"] + list(other["window_reason"][1:]))
+    averaged = grammar.api._mirrored_average(r, other, pose, ground, options)
+    assert averaged["window_kept"][0] is False and all(averaged["window_kept"][1:])
+    assert averaged["window_reason"][0] == "mirrored image: ran away (a test)"
+    assert averaged["fallbacks"] == 1
+
+
+def test_the_plane_frame_puts_a_tilted_ground_at_zero_and_moves_clips_rigidly(walk):
+    n = np.array([0.1, -0.2, 0.97])
+    R, origin = grammar.api._plane_frame(np.array([*n, 0.3]))
+    unit = n / np.linalg.norm(n)
+    np.testing.assert_allclose(R @ unit, [0.0, 0.0, 1.0], atol=1e-12)
+    points = np.random.default_rng(0).normal(size=(5, 3))
+    np.testing.assert_allclose(((points - origin) @ R.T)[:, 2], (points @ n + 0.3) / np.linalg.norm(n), atol=1e-12)
+    flat = grammar.fit_joints3d(noisy(walk[100:130]), 30.0, prior="none")
+    c = grammar.MotionClip(30.0, flat.offsets, flat.trans, np.concatenate(
+        [flat.root_orient[:, None], flat.pose_body.reshape(-1, 21, 3)], axis=1))
+    moved = grammar.api._moved(c, R, np.array([0.3, 0.1, -0.2]))
+    np.testing.assert_allclose(moved.joints, np.asarray(c.joints) @ R.T + [0.3, 0.1, -0.2], atol=1e-12)
+
+
 def test_cli_fit_writes_the_result_fields(walk, tmp_path, capsys):
     src = tmp_path / "in.npz"
     np.savez(src, joints=noisy(walk[:60]), fps=30.0)

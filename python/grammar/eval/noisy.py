@@ -46,6 +46,8 @@ def row_metrics(joints: np.ndarray, contacts: np.ndarray | None, truth: np.ndarr
 
 def _fit_one(args) -> dict:
     piece, seed, options = args
+    options = dict(options)
+    quality = "high" if options.pop("high", False) else "standard"
     _native.set_num_threads(1)
     truth = piece["joints"]
     noisy = truth + np.random.default_rng(seed).normal(0.0, SIGMA, truth.shape)
@@ -55,7 +57,7 @@ def _fit_one(args) -> dict:
     out["rows"]["noisy"] = row_metrics(noisy, metrics.contact_labels(noisy), truth, labels)
     for prior in ("humor", "grammar"):
         t0 = time.time()
-        r = api.fit_joints3d(noisy, 30.0, prior=prior, options=options)
+        r = api.fit_joints3d(noisy, 30.0, prior=prior, options=options, quality=quality)
         out["seconds"][prior] = time.time() - t0
         out["fallbacks"][prior] = r.timings["fallbacks"]
         out["rows"][prior] = row_metrics(r.joints, r.contacts, truth, labels)
@@ -129,7 +131,8 @@ def markdown(s: dict) -> str:
 
 
 def main(argv=None) -> int:
-    return benchmark(argv, "noisy", __doc__, _fit_one, summarise, markdown)
+    return benchmark(argv, "noisy", __doc__, _fit_one, summarise, markdown,
+                     flags={"high": "fit both priors at quality high (the track and its mirror image, averaged)"})
 
 
 if __name__ == "__main__":
