@@ -1,10 +1,10 @@
 """Speed of the quality presets: `python bench/quality_speed.py [--repeats 2]`.
 
 Fits the example walk (examples/cmu_01_01_walk.bvh, all 150 frames at 30 Hz) with 4 cm of
-Gaussian noise (seed 0) at "standard" and at "draft" (grammar.api.QUALITY), grammar prior, one
-thread, alternating the two so that both see the same load; prints each fit's seconds and MPJPE
-and the ratio standard / draft of the mean times: the "draft is about Nx faster" of `grammar fit
---help`.
+Gaussian noise (seed 0) at "standard", "draft" and "high" (grammar.api.QUALITY), grammar prior,
+one thread, alternating the three so that all see the same load; prints each fit's seconds and
+MPJPE and the ratios of the mean times to standard's: the "draft is about Nx faster" and "high in
+2.5x the time" of `grammar fit --help`.
 """
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def main() -> int:
     truth = np.asarray(grammar.convert_bvh(EXAMPLE).clip.joints)
     noisy = truth + np.random.default_rng(0).normal(0.0, 0.04, truth.shape)
     grammar.load_prior("grammar")  # loaded once, outside the timings
-    times: dict[str, list[float]] = {"standard": [], "draft": []}
+    times: dict[str, list[float]] = {"standard": [], "draft": [], "high": []}
     for k in range(a.repeats):
         for quality in times:
             t0 = time.perf_counter()
@@ -38,9 +38,10 @@ def main() -> int:
             error = np.linalg.norm(r.joints - truth, axis=2).mean() * 1000
             print(f"{quality:9s} fit {k + 1}: {times[quality][-1]:6.1f} s (initialiser {r.timings['initialiser']:.1f} s), "
                   f"MPJPE {error:.1f} mm", flush=True)
-    ratio = np.mean(times["standard"]) / np.mean(times["draft"])
-    print(f"{len(truth)} frames, 1 thread: standard {np.mean(times['standard']):.1f} s, draft "
-          f"{np.mean(times['draft']):.1f} s, draft {ratio:.1f}x faster")
+    mean = {q: np.mean(t) for q, t in times.items()}
+    print(f"{len(truth)} frames, 1 thread: standard {mean['standard']:.1f} s, draft {mean['draft']:.1f} s, high "
+          f"{mean['high']:.1f} s; draft {mean['standard'] / mean['draft']:.1f}x faster, high "
+          f"{mean['high'] / mean['standard']:.1f}x the time")
     return 0
 
 
