@@ -14,6 +14,7 @@ FitResult and its file are grammar.io.results'; the readers of tracks and keypoi
 from __future__ import annotations
 
 import os
+import time
 import warnings
 from typing import Callable
 
@@ -29,7 +30,7 @@ PRIORS = ("grammar", "humor", "none")
 # (bench/quality_speed.py on the example walk, docs/RESULTS.md) and rougher; "high" runs
 # standard's schedule (FitOptions' 150 L-BFGS iterations; more drift off the truth) twice, on the
 # track and on its mirror image, and averages the two fits (MIRRORED_AVERAGE): about 2.5x the
-# time, 0.52 mm nearer on validation pieces with 29% less skating, 0.30 mm on held-out CMU takes
+# time, 0.52 mm nearer on validation pieces with 29% less skating, 0.29 mm on held-out CMU takes
 # (docs/RESULTS.md "The mirrored average").
 MIRRORED_AVERAGE = "mirrored_average"  # the options key (not a FitOptions field) that asks for it
 QUALITY = {
@@ -251,18 +252,25 @@ def _mirrored_average(r: dict, other: dict, pose, ground: np.ndarray, options: d
     to that average (MIRRORED_IK), then cleaned where it touches the ground as the fit cleans its
     own (FitOptions::clean_contacts); the contact probabilities are the means. A window counts as
     kept only where both fits kept it, with the mirrored fit's reason where r kept its own; the
-    costs and iterations are r's, the timings the sums."""
+    costs and iterations are r's, the timings the sums (timings["mirrored_average"] the averaging's
+    own, in the total)."""
+    start = time.perf_counter()
     joints = 0.5 * (np.asarray(r["clip"].joints) + _mirror_joints(np.asarray(other["clip"].joints)))
     contacts = 0.5 * (np.asarray(r["contacts"]) + _native.mirror_contacts(np.asarray(other["contacts"], np.float64)))
+    # In the ground's frame and at the size the fit cleans at (FitOptions::normalise_size).
     R, origin = _plane_frame(ground)
-    clip = _native.fit_initial((joints - origin) @ R.T, r["clip"].fps, pose, MIRRORED_IK)["clip"]
+    s = float(r["body_scale"])
+    clip = _native.fit_initial((joints - origin) @ R.T / s, r["clip"].fps, pose, MIRRORED_IK)["clip"]
     if options.get("clean_contacts", True):
         clip = _native.clean_contacts(clip, contacts, options.get("cleanup", {}))
-    clip = _moved(clip, R.T, origin)
+    clip = _moved(_native.MotionClip(clip.fps, np.asarray(clip.offsets) * s, np.asarray(clip.trans) * s,
+                                     np.asarray(clip.rotations)), R.T, origin)
     kept = [x and y for x, y in zip(r["window_kept"], other["window_kept"])]
     reasons = [ra if not ka else ("mirrored image: " + rb if not kb else ra)
                for ra, rb, ka, kb in zip(r["window_reason"], other["window_reason"], r["window_kept"], other["window_kept"])]
     timings = {k: r["timings"][k] + other["timings"].get(k, 0.0) for k in r["timings"]}
+    timings["mirrored_average"] = time.perf_counter() - start  # the average's inverse kinematics and clean-up
+    timings["total"] += timings["mirrored_average"]
     return dict(r, clip=clip, contacts=contacts, window_kept=kept, window_reason=reasons, timings=timings,
                 fallbacks=sum(not k for k in kept), cancelled=bool(r["cancelled"] or other["cancelled"]))
 
@@ -271,14 +279,13 @@ def _plane_frame(ground: np.ndarray) -> tuple:
     """(R, origin): q = R (p - origin) puts the plane n.p + d = 0 at z = 0."""
     scale = np.linalg.norm(ground[:3])
     n, d = np.asarray(ground[:3], np.float64) / scale, float(ground[3]) / scale
-    z = np.array([0.0, 0.0, 1.0])
-    axis, c = np.cross(n, z), float(n @ z)
-    if np.linalg.norm(axis) < 1e-12:
-        R = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    else:
-        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        R = np.eye(3) + k + k @ k / (1.0 + c)  # the shortest turn of n onto z
-    return R, -d * n
+    # A normal pointing down is first turned half-way round x, so the turn onto z below is never
+    # near its singular half-turn.
+    flip = np.diag([1.0, -1.0, -1.0]) if n[2] < 0 else np.eye(3)
+    m = flip @ n
+    axis, c = np.cross(m, [0.0, 0.0, 1.0]), float(m[2])
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return (np.eye(3) + k + k @ k / (1.0 + c)) @ flip, -d * n  # the shortest turn of m onto z
 
 
 def _moved(clip, R: np.ndarray, t: np.ndarray):

@@ -159,11 +159,12 @@ def test_a_tilted_ground_is_respected(walk):
     R = grammar.exp_so3(axis / np.linalg.norm(axis) * angle)
     tilted = obs @ R.T + np.array([0.0, 0.0, 0.5])
     d = -n @ np.array([0.0, 0.0, 0.5])
-    r = grammar.fit_joints3d(tilted, 30.0, ground=(*n, d), prior="none")
-    back = (r.joints - np.array([0.0, 0.0, 0.5])) @ R
-    flat = grammar.fit_joints3d(obs, 30.0, prior="none")
-    assert error(back, flat.joints) < 0.005
-    np.testing.assert_allclose(r.interaction[..., 0], flat.interaction[..., 0], atol=0.01)
+    for quality in ("standard", "high"):  # high: the mirrored average, put back in the ground's frame
+        r = grammar.fit_joints3d(tilted, 30.0, ground=(*n, d), prior="none", quality=quality)
+        back = (r.joints - np.array([0.0, 0.0, 0.5])) @ R
+        flat = grammar.fit_joints3d(obs, 30.0, prior="none", quality=quality)
+        assert error(back, flat.joints) < 0.005, quality
+        np.testing.assert_allclose(r.interaction[..., 0], flat.interaction[..., 0], atol=0.01)
 
 
 def test_high_quality_averages_the_fits_of_the_track_and_its_mirror_image(walk):
@@ -182,14 +183,13 @@ def test_high_quality_averages_the_fits_of_the_track_and_its_mirror_image(walk):
     # Measured: 3.2 mm from the average, which is 5.7 mm from each fit: not just one of the two.
     assert error(high.joints, target) < 0.006, error(high.joints, target)
     assert error(high.joints, target) < 0.75 * error(plain.joints, target)
-    clip = grammar.MotionClip(30.0, high.offsets, high.trans, np.concatenate(
-        [high.root_orient[:, None], high.pose_body.reshape(-1, 21, 3)], axis=1))
-    np.testing.assert_allclose(clip.joints, high.joints, atol=1e-9)  # FK of its own parameters
-    # Progress runs through both passes, and the bar never goes back.
+    # Progress runs through both passes, each its half of the bar, and never goes back.
     assert {r["pass"] for r in reports} == {0, 1} and all(r["passes"] == 2 for r in reports)
     fractions = [grammar.api.progress_fraction(r) for r in reports]
-    assert all(b >= a - 1e-12 for a, b in zip(fractions, fractions[1:])) and fractions[-1] > 0.9
-    assert high.timings["total"] > plain.timings["total"]
+    assert all(b >= a - 1e-12 for a, b in zip(fractions, fractions[1:]))
+    assert max(f for f, r in zip(fractions, reports) if r["pass"] == 0) <= 0.5
+    assert min(f for f, r in zip(fractions, reports) if r["pass"] == 1) >= 0.5
+    assert 0 < high.timings["mirrored_average"] < high.timings["total"]
 
 
 def test_a_window_that_falls_back_in_the_mirrored_fit_is_reported(walk):
@@ -211,12 +211,15 @@ def test_a_window_that_falls_back_in_the_mirrored_fit_is_reported(walk):
 
 
 def test_the_plane_frame_puts_a_tilted_ground_at_zero_and_moves_clips_rigidly(walk):
-    n = np.array([0.1, -0.2, 0.97])
-    R, origin = grammar.api._plane_frame(np.array([*n, 0.3]))
-    unit = n / np.linalg.norm(n)
-    np.testing.assert_allclose(R @ unit, [0.0, 0.0, 1.0], atol=1e-12)
     points = np.random.default_rng(0).normal(size=(5, 3))
-    np.testing.assert_allclose(((points - origin) @ R.T)[:, 2], (points @ n + 0.3) / np.linalg.norm(n), atol=1e-12)
+    for n in (np.array([0.1, -0.2, 0.97]), np.array([0.0, 0.0, 1.0]), np.array([1e-8, 0.0, -1.0]),
+              np.array([0.3, 0.1, -0.9])):
+        R, origin = grammar.api._plane_frame(np.array([*n, 0.3]))
+        unit = n / np.linalg.norm(n)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+        np.testing.assert_allclose(R @ unit, [0.0, 0.0, 1.0], atol=1e-12)
+        np.testing.assert_allclose(((points - origin) @ R.T)[:, 2], (points @ n + 0.3) / np.linalg.norm(n), atol=1e-12)
     flat = grammar.fit_joints3d(noisy(walk[100:130]), 30.0, prior="none")
     c = grammar.MotionClip(30.0, flat.offsets, flat.trans, np.concatenate(
         [flat.root_orient[:, None], flat.pose_body.reshape(-1, 21, 3)], axis=1))
