@@ -39,4 +39,9 @@ void wrap_state(py::module_& m) {
       },
       py::arg("clip"), py::arg("ground") = Eigen::Vector4d(0, 0, 1, 0),
       "T x 22 x 2: signed distance to the plane n.p + d = 0 and its rate of change, per joint.");
+  m.def(
+      "plane_frame", [](const Eigen::Vector4d& ground) { return Eigen::Matrix4d(plane_frame(ground).matrix()); },
+      py::arg("ground"),
+      "4 x 4 rigid motion taking the world to the plane's frame (the plane n.p + d = 0, |n| = 1, at z = 0, its "
+      "normal +z), as the fits use it.");
 }

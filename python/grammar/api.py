@@ -161,12 +161,12 @@ def describe_progress(report: dict) -> str:
     if report["stage"] == "detect":
         of = f" of {report['frames']}" if report.get("frames") else ""
         return f"detecting the person, frame {report['frame']}{of}"
+    mirror = "mirror image, " if report.get("pass") == 1 else ""  # the second fit of quality high
     if report["stage"] == 0:
         part = f", part {report['batch'] + 1} of {report['batches']}" if report["batches"] > 1 else ""
-        return ("mirror image, " if report.get("pass") == 1 else "") + f"initialiser{part}"
+        return f"{mirror}initialiser{part}"
     what = "warm-up" if report["stage"] == 1 else "rollout"
     batch = f"windows batch {report['batch'] + 1}/{report['batches']}, " if report["batches"] > 1 else ""
-    mirror = "mirror image, " if report.get("pass") == 1 else ""
     return f"{mirror}{batch}{what}, iteration {report['iteration']}, cost {report['cost']:.4g}"
 
 
@@ -258,13 +258,14 @@ def _mirrored_average(r: dict, other: dict, pose, ground: np.ndarray, options: d
     joints = 0.5 * (np.asarray(r["clip"].joints) + _mirror_joints(np.asarray(other["clip"].joints)))
     contacts = 0.5 * (np.asarray(r["contacts"]) + _native.mirror_contacts(np.asarray(other["contacts"], np.float64)))
     # In the ground's frame and at the size the fit cleans at (FitOptions::normalise_size).
-    R, origin = _plane_frame(ground)
+    to_plane = _native.plane_frame(ground)
+    R, t = to_plane[:3, :3], to_plane[:3, 3]
     s = float(r["body_scale"])
-    clip = _native.fit_initial((joints - origin) @ R.T / s, r["clip"].fps, pose, MIRRORED_IK)["clip"]
+    clip = _native.fit_initial((joints @ R.T + t) / s, r["clip"].fps, pose, MIRRORED_IK)["clip"]
     if options.get("clean_contacts", True):
         clip = _native.clean_contacts(clip, contacts, options.get("cleanup", {}))
     clip = _moved(_native.MotionClip(clip.fps, np.asarray(clip.offsets) * s, np.asarray(clip.trans) * s,
-                                     np.asarray(clip.rotations)), R.T, origin)
+                                     np.asarray(clip.rotations)), R.T, -R.T @ t)
     kept = [x and y for x, y in zip(r["window_kept"], other["window_kept"])]
     reasons = [ra if not ka else ("mirrored image: " + rb if not kb else ra)
                for ra, rb, ka, kb in zip(r["window_reason"], other["window_reason"], r["window_kept"], other["window_kept"])]
@@ -272,29 +273,13 @@ def _mirrored_average(r: dict, other: dict, pose, ground: np.ndarray, options: d
     timings["mirrored_average"] = time.perf_counter() - start  # the average's inverse kinematics and clean-up
     timings["total"] += timings["mirrored_average"]
     return dict(r, clip=clip, contacts=contacts, window_kept=kept, window_reason=reasons, timings=timings,
-                fallbacks=sum(not k for k in kept), cancelled=bool(r["cancelled"] or other["cancelled"]))
-
-
-def _plane_frame(ground: np.ndarray) -> tuple:
-    """(R, origin): q = R (p - origin) puts the plane n.p + d = 0 at z = 0."""
-    scale = np.linalg.norm(ground[:3])
-    n, d = np.asarray(ground[:3], np.float64) / scale, float(ground[3]) / scale
-    # A normal pointing down is first turned half-way round x, so the turn onto z below is never
-    # near its singular half-turn.
-    flip = np.diag([1.0, -1.0, -1.0]) if n[2] < 0 else np.eye(3)
-    m = flip @ n
-    axis, c = np.cross(m, [0.0, 0.0, 1.0]), float(m[2])
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return (np.eye(3) + k + k @ k / (1.0 + c)) @ flip, -d * n  # the shortest turn of m onto z
+                fallbacks=sum(not k for k in kept))
 
 
 def _moved(clip, R: np.ndarray, t: np.ndarray):
-    """The clip moved rigidly: p -> R p + t (its root turned by R)."""
-    from .rig_retarget import axis_angle_matrix, matrix_quaternion
+    """The clip moved rigidly, p -> R p + t: its root position and rotation (fit.cpp's `moved`)."""
     rotations = np.array(clip.rotations, np.float64)
-    q = matrix_quaternion(R @ axis_angle_matrix(rotations[:, 0]))
-    sin = np.linalg.norm(q[:, 1:], axis=1, keepdims=True)
-    rotations[:, 0] = q[:, 1:] * (2.0 * np.arctan2(sin, q[:, :1]) / np.where(sin > 1e-12, sin, 1.0))
+    rotations[:, 0] = [_native.log_so3(R @ _native.exp_so3(w)) for w in rotations[:, 0]]
     return _native.MotionClip(clip.fps, np.asarray(clip.offsets), np.asarray(clip.trans) @ R.T + t, rotations)
 
 

@@ -214,12 +214,14 @@ def test_the_plane_frame_puts_a_tilted_ground_at_zero_and_moves_clips_rigidly(wa
     points = np.random.default_rng(0).normal(size=(5, 3))
     for n in (np.array([0.1, -0.2, 0.97]), np.array([0.0, 0.0, 1.0]), np.array([1e-8, 0.0, -1.0]),
               np.array([0.3, 0.1, -0.9])):
-        R, origin = grammar.api._plane_frame(np.array([*n, 0.3]))
         unit = n / np.linalg.norm(n)
+        A = grammar._native.plane_frame(np.array([*unit, 0.3 / np.linalg.norm(n)]))
+        R, t = A[:3, :3], A[:3, 3]
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
         np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
-        np.testing.assert_allclose(R @ unit, [0.0, 0.0, 1.0], atol=1e-12)
-        np.testing.assert_allclose(((points - origin) @ R.T)[:, 2], (points @ n + 0.3) / np.linalg.norm(n), atol=1e-12)
+        # Eigen's FromTwoVectors, near opposite vectors: 1e-8 off for the normal 1e-8 from straight down.
+        np.testing.assert_allclose(R @ unit, [0.0, 0.0, 1.0], atol=1e-7)
+        np.testing.assert_allclose((points @ R.T + t)[:, 2], (points @ n + 0.3) / np.linalg.norm(n), atol=1e-12)
     flat = grammar.fit_joints3d(noisy(walk[100:130]), 30.0, prior="none")
     c = grammar.MotionClip(30.0, flat.offsets, flat.trans, np.concatenate(
         [flat.root_orient[:, None], flat.pose_body.reshape(-1, 21, 3)], axis=1))
